@@ -91,6 +91,15 @@ class Box:
         pts = self._points(points)
         return np.min(np.minimum(pts - self.lower, self.upper - pts), axis=-1)
 
+    def contains_box(self, points, halfwidths) -> np.ndarray:
+        """Whether the box ``point ± halfwidths`` lies in this box, per point.
+
+        Negative half-widths test whether the point lies in the box inflated by them.
+        """
+        pts = self._points(points)
+        h = np.asarray(halfwidths, dtype=float)
+        return np.all((pts - h >= self.lower) & (pts + h <= self.upper), axis=-1)
+
     def is_subset_of(self, other: "Box") -> bool:
         """Whether this box lies inside ``other``."""
         return bool(np.all(self.lower >= other.lower) and np.all(self.upper <= other.upper))
@@ -141,20 +150,31 @@ class Region:
         """Which points lie in the union."""
         return np.any([b.contains(points) for b in self.boxes], axis=0)
 
-    def intersects_ball(self, points, radius: float) -> np.ndarray:
-        """Whether the closed Euclidean ball of ``radius`` around each point meets the region.
+    def intersects_ball(self, points, radius) -> np.ndarray:
+        """Whether the closed ball of ``radius`` around each point meets the region.
 
-        Exact for a union of boxes.
+        A scalar radius is the Euclidean ball (exact for a union of boxes). An array of
+        per-axis radii ε_i (DESIGN §5.6) is the box ``∏ [−ε_i, ε_i]``, which contains the
+        relation's output ellipse: "meets" is then reported at least as often as for the
+        ellipse, the safe direction for robust labelling.
         """
-        return np.any([b.distance(points) <= radius for b in self.boxes], axis=0)
+        r = np.asarray(radius, dtype=float)
+        if r.ndim == 0:
+            return np.any([b.distance(points) <= r for b in self.boxes], axis=0)
+        return np.any([b.contains_box(points, -r) for b in self.boxes], axis=0)
 
-    def contains_ball(self, points, radius: float) -> np.ndarray:
+    def contains_ball(self, points, radius) -> np.ndarray:
         """Whether the ball of ``radius`` around each point lies in one box of the region.
 
         Conservative for unions (a ball covered only by several boxes together
-        reports False), which is the safe direction for robust labelling.
+        reports False), which is the safe direction for robust labelling. Per-axis radii
+        test the box ``∏ [−ε_i, ε_i]`` (exact for the box, conservative for the ellipse
+        inside it).
         """
-        return np.any([b.depth(points) >= radius for b in self.boxes], axis=0)
+        r = np.asarray(radius, dtype=float)
+        if r.ndim == 0:
+            return np.any([b.depth(points) >= r for b in self.boxes], axis=0)
+        return np.any([b.contains_box(points, r) for b in self.boxes], axis=0)
 
     def bounding_box(self) -> Box:
         lo = np.min([b.lower for b in self.boxes], axis=0)

@@ -20,6 +20,7 @@ from .coupling.gridding import (
     gridding_coupling,
     residual_halfwidths,
 )
+from .coupling.certificate import Certification
 from .coupling.parametric import parametric_delta
 from .coupling.relation import Relation
 from .errors import InfeasibleCouplingError, ModelError
@@ -90,6 +91,7 @@ def relation_for(
 
     uncertain = model if isinstance(model, UncertainSystem) else None
     nominal = model.nominal if uncertain else model
+    cert = Certification.of(nominal, grid, inputs, subcells, feedback=feedback)
     chol = _distinct_cholesky(nominal)
     residual = residual_halfwidths(grid.widths, subcells)
     if isinstance(nominal, LinearSystem):
@@ -115,7 +117,7 @@ def relation_for(
         delta1 = parametric_delta(uncertain, grid.centers(), inputs, epsilon, coupling.D, K=coupling.K)
         delta = np.minimum(delta1 + delta2, 1.0)
         info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K)
+    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert)
     return relation, info
 
 
@@ -370,7 +372,7 @@ def figures(out: Path, case: Case, base: System, maps: dict, points, point_rows,
     if base.n_states != 2:
         return
     for name, (ab, result, bounds, _) in maps.items():
-        labelling = ab.labelling(result.epsilon, result.dfa.atoms)
+        labelling = ab.labelling(result.label_precision, result.dfa.atoms)
         title = f"{case.name}: lower bound" + (f" ({name})" if name != "known" else "")
         suffix = f"_{name}" if name != "known" else ""
         estimates = [r["mc"]["estimate"] for r in point_rows

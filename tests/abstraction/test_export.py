@@ -76,7 +76,7 @@ def test_round_trip_matches_synthesis(abstraction, spec, tmp_path):
             assert info["states"][s] == (q, c) and info["index"][q, c] == s
     assert set(model.initial.tolist()) == set(info["initial"].tolist())
 
-    res = synthesize(ab, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-12, progress=False)
+    res = synthesize(ab, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-12, progress=False, allow_uncertified=True)
     assert res.converged
     V = max_reach(model, 0)
     expected = res.value[q_first, np.arange(ab.n_cells)]
@@ -199,7 +199,7 @@ def test_storm_agrees(abstraction, spec, tmp_path):
     else:  # stormpy 1.x
         values = np.array(result.get_values())
     assert values.shape == (info["n_states"],)
-    res = synthesize(abstraction, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-12, progress=False)
+    res = synthesize(abstraction, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-12, progress=False, allow_uncertified=True)
     letters = abstraction.system.letters(abstraction.outputs)
     q_first = dfa.transitions[dfa.initial, letters]
     expected = res.value[q_first, np.arange(abstraction.n_cells)]

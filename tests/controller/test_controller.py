@@ -7,7 +7,7 @@ from scipy import stats
 from subsim import Box, GaussianMixture, LinearSystem
 from subsim.abstraction import abstract
 from subsim.controller import RefinedController, clopper_pearson, monte_carlo, simulate
-from subsim.coupling import Relation, gridding_coupling
+from subsim.coupling import gridding_coupling
 from subsim.errors import ModelError
 from subsim.spec import to_dfa
 from subsim.synthesis import synthesize
@@ -24,7 +24,7 @@ def small_case():
     ab = abstract(system, (60, 60), 5)
     c = gridding_coupling(system.A, system.B, ab.residual_halfwidths(), system.noise.cholesky[:1], 0.15)
     dfa = to_dfa("!p2 U p1", system.atoms)
-    res = synthesize(ab, dfa, Relation(c.epsilon, c.D, c.delta_max), progress=False)
+    res = synthesize(ab, dfa, c.to_relation(abstraction=ab), progress=False)
     return system, res, RefinedController.from_result(res)
 
 

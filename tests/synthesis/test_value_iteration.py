@@ -66,7 +66,7 @@ def test_matches_dense_value_iteration(spec):
     delta = rng.uniform(0, 0.02, size=(ab.n_cells, ab.n_inputs))
     eps = 0.2
     rel = Relation(eps, np.eye(2) / 1.0, delta)
-    res = synthesize(ab, dfa, rel, tolerance=1e-12, progress=False)
+    res = synthesize(ab, dfa, rel, tolerance=1e-12, progress=False, allow_uncertified=True)
     assert res.converged
     ref = dense_robust_vi(ab, dfa, eps, delta)
     assert np.abs(res.value - ref).max() < 1e-8
@@ -80,8 +80,8 @@ def test_early_stop_is_still_a_lower_bound():
     ab = abstract(system, (14, 12), 3)
     dfa = to_dfa("F(p1 & (!p2 U p3))", system.atoms)
     rel = Relation(0.2, np.eye(2), 0.005)
-    full = synthesize(ab, dfa, rel, tolerance=1e-12, progress=False)
-    early = solve(SynthesisProblem(ab, dfa, rel), RobustValueIteration(max_iterations=3, progress=False))
+    full = synthesize(ab, dfa, rel, tolerance=1e-12, progress=False, allow_uncertified=True)
+    early = solve(SynthesisProblem(ab, dfa, rel, allow_uncertified=True), RobustValueIteration(max_iterations=3, progress=False))
     assert not early.converged
     assert np.all(early.value <= full.value + 1e-12)
     assert all(r.iterations <= 3 for r in early.reports)
@@ -91,8 +91,8 @@ def test_delta_lowers_the_bound_and_zero_inputs_cases():
     system = delivery_system()
     ab = abstract(system, (14, 12), 3)
     dfa = to_dfa("!p2 U p1", system.atoms)
-    lo = synthesize(ab, dfa, Relation(0.2, np.eye(2), 0.05), progress=False)
-    hi = synthesize(ab, dfa, Relation(0.2, np.eye(2), 0.0), progress=False)
+    lo = synthesize(ab, dfa, Relation(0.2, np.eye(2), 0.05), progress=False, allow_uncertified=True)
+    hi = synthesize(ab, dfa, Relation(0.2, np.eye(2), 0.0), progress=False, allow_uncertified=True)
     assert np.all(lo.value <= hi.value + 1e-12) and lo.value.sum() < hi.value.sum()
 
 
@@ -100,7 +100,7 @@ def test_lower_bound_and_round_trip(tmp_path):
     system = delivery_system()
     ab = abstract(system, (14, 12), 3)
     dfa = to_dfa("!p2 U p1", system.atoms)
-    res = synthesize(ab, dfa, Relation(0.3, np.eye(2), 0.01), progress=False)
+    res = synthesize(ab, dfa, Relation(0.3, np.eye(2), 0.01), progress=False, allow_uncertified=True)
     x0 = np.array([[2.5, 0.0], [-2.0, 2.0], [0.2, -1.0]])
     lb = res.lower_bound(x0)
     assert lb[0] == 1.0  # starts in p1: accepted at once
@@ -120,10 +120,10 @@ def test_problem_validation():
     ab = abstract(system, (6, 6), 2)
     dfa = to_dfa("F q", ["q"])
     with pytest.raises(ModelError, match="atoms"):
-        SynthesisProblem(ab, dfa, Relation(0.1, np.eye(2), 0.0))
+        SynthesisProblem(ab, dfa, Relation(0.1, np.eye(2), 0.0), allow_uncertified=True)
     dfa = to_dfa("F p1", system.atoms)
     with pytest.raises(ModelError, match="broadcast"):
-        SynthesisProblem(ab, dfa, Relation(0.1, np.eye(2), np.zeros((5, 4))))
+        SynthesisProblem(ab, dfa, Relation(0.1, np.eye(2), np.zeros((5, 4))), allow_uncertified=True)
 
 
 @pytest.mark.parametrize("atoms", [("p1",), ("p2", "p1"), ("p3", "p1", "p2")])
@@ -133,8 +133,8 @@ def test_dfa_atom_order_and_subset(atoms):
     ab = abstract(system, (14, 12), 3)
     spec = "!p2 U p1" if "p2" in atoms else "F p1"
     rel = Relation(0.2, np.eye(2), 0.004)
-    res = synthesize(ab, to_dfa(spec, atoms), rel, tolerance=1e-12, progress=False)
-    ref = synthesize(ab, to_dfa(spec, [a for a in system.atoms if a in atoms]), rel, tolerance=1e-12, progress=False)
+    res = synthesize(ab, to_dfa(spec, atoms), rel, tolerance=1e-12, progress=False, allow_uncertified=True)
+    ref = synthesize(ab, to_dfa(spec, [a for a in system.atoms if a in atoms]), rel, tolerance=1e-12, progress=False, allow_uncertified=True)
     x0 = np.array([[-2.0, 2.0], [2.5, 0.0], [0.2, -1.0], [1.0, 1.0]])
     assert np.allclose(res.lower_bound(x0), ref.lower_bound(x0), atol=1e-12)
 
@@ -176,7 +176,7 @@ def test_finite_horizon_with_adversary_matches_dense(hold):
     dfa = to_dfa("!b U a", system.atoms)
     delta = np.random.default_rng(3).uniform(0, 0.01, size=(ab.n_cells, ab.n_inputs))
     H = 6
-    res = synthesize(ab, dfa, Relation(0.1, np.eye(2), delta), horizon=H, hold=hold, progress=False)
+    res = synthesize(ab, dfa, Relation(0.1, np.eye(2), delta), horizon=H, hold=hold, progress=False, allow_uncertified=True)
     assert res.value.shape == (H + 1, dfa.n_states, ab.n_cells)
     ref = dense_bounded_vi(ab, dfa, 0.1, delta, H, hold, adversarial=2)
     assert np.abs(res.final_value - ref).max() < 1e-9

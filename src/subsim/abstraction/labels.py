@@ -23,8 +23,9 @@ class RobustLabelling:
         Labelled output regions, in atom order.
     outputs : ndarray of shape (N, p)
         Abstract outputs ``ĥ(x̂)`` of the cells.
-    epsilon : float
-        Output precision of the relation (Euclidean).
+    epsilon : float or array_like of shape (p,)
+        Output precision of the relation: a Euclidean radius, or one precision per
+        output axis (DESIGN §5.6).
 
     Notes
     -----
@@ -36,12 +37,13 @@ class RobustLabelling:
 
     def __init__(self, regions: Mapping[str, Region], outputs: np.ndarray, epsilon: float):
         self.atoms = tuple(regions)
-        self.epsilon = float(epsilon)
+        eps = np.asarray(epsilon, dtype=float)
+        self.epsilon = float(eps) if eps.ndim == 0 else eps
         outputs = np.asarray(outputs, dtype=float)
         status = np.empty((outputs.shape[0], len(self.atoms)), dtype=np.int8)
         for a, region in enumerate(regions.values()):
             meets = region.intersects_ball(outputs, self.epsilon)
-            inside = region.contains_ball(outputs, self.epsilon) if self.epsilon > 0 else meets
+            inside = region.contains_ball(outputs, self.epsilon) if np.any(eps > 0) else meets
             status[:, a] = np.where(inside, _YES, np.where(meets, _MAYBE, _NO))
         weights = 3 ** np.arange(len(self.atoms), dtype=np.int64)
         codes = status.astype(np.int64) @ weights if self.atoms else np.zeros(len(outputs), np.int64)
@@ -98,6 +100,7 @@ class RobustLabelling:
 
     def __repr__(self) -> str:
         return (
-            f"RobustLabelling({self.n_cells} cells, atoms={self.atoms}, epsilon={self.epsilon:g}, "
+            f"RobustLabelling({self.n_cells} cells, atoms={self.atoms}, "
+            f"epsilon={np.array2string(np.asarray(self.epsilon), precision=4)}, "
             f"{len(self.signatures)} distinct letter sets)"
         )

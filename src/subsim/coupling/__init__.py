@@ -11,6 +11,7 @@ from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_couplin
 from .mixture import component_overlap, coupling_delta, mahalanobis_shift, robust_coupling_delta
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
+from .certificate import Certification
 from .relation import Relation
 
 __all__ = [
@@ -26,4 +27,5 @@ __all__ = [
     "mahalanobis_shift",
     "parametric_delta",
     "Relation",
+    "Certification",
 ]

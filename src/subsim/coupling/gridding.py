@@ -28,6 +28,7 @@ from scipy.special import ndtr
 
 from .._validation import as_float_array, check_positive, check_positive_int
 from ..errors import InfeasibleCouplingError, ModelError
+from .certificate import Certification
 from .relation import Relation, _jsonable
 
 __all__ = ["GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "residual_halfwidths"]
@@ -126,7 +127,7 @@ class GriddingCoupling:
         """Largest δ2 over the pieces (sound for every state)."""
         return float(np.max(self.delta))
 
-    def to_relation(self, pieces=None):
+    def to_relation(self, pieces=None, *, abstraction=None):
         """The relation this coupling certifies, as a :class:`~subsim.coupling.Relation`.
 
         Parameters
@@ -134,6 +135,17 @@ class GriddingCoupling:
         pieces : array_like of int of shape (N,), optional
             Piece index of each grid state. Without it δ is the scalar
             :attr:`delta_max`; with it δ has shape (N, 1) (broadcast over inputs).
+        abstraction : GridAbstraction, optional
+            The abstraction the coupling was solved for. The relation then carries its
+            :class:`~subsim.coupling.Certification` (which the synthesis requires), after
+            a check that the coupling's residual box covers the abstraction's
+            ``(g/2)(1 + 1/s)`` and, for a linear system, that A and B are the system's.
+
+        Raises
+        ------
+        ModelError
+            If the coupling was solved for a smaller residual or other dynamics than the
+            abstraction has.
         """
         if pieces is None:
             delta = self.delta_max
@@ -149,7 +161,29 @@ class GriddingCoupling:
             delta = self.delta[idx][:, None]
         K = self.K if np.any(self.K) else None
         info = {"coupling": "gridding", "r": self.r.tolist(), "lam": self.lam}
-        return Relation(self.epsilon, self.D, delta, K=K, info=info)
+        cert = None
+        if abstraction is not None:
+            cert = self._certification(abstraction)
+        return Relation(self.epsilon, self.D, delta, K=K, info=info, certified_for=cert,
+                        output_precision=self.info.get("output_precision"))
+
+    def _certification(self, abstraction) -> Certification:
+        residual = self.info.get("residual")
+        needed = abstraction.residual_halfwidths()
+        if residual is None or np.any(np.min(np.atleast_2d(residual), axis=0) < needed * (1 - 1e-12)):
+            raise ModelError(
+                f"the coupling was solved for the residual half-widths {residual}, smaller than the "
+                f"abstraction's {needed.tolist()} (other cells or sub-cells)", argument="abstraction")
+        system = abstraction.system
+        A, B = getattr(system, "A", None), getattr(system, "B", None)
+        if A is not None and self.info.get("A") is not None:
+            B_ext = np.asarray(B)[:, list(abstraction.inputs.external)]
+            if not (np.allclose(self.info["A"], A) and np.shape(self.info["B"]) == B_ext.shape
+                    and np.allclose(self.info["B"], B_ext)):
+                raise ModelError("the coupling was solved for other dynamics (A, B) than the "
+                                 "abstraction's system", argument="abstraction")
+        return Certification.of(system, abstraction.grid, abstraction.inputs.points, abstraction.subcells,
+                                feedback=self.info.get("feedback"), external=abstraction.inputs.external)
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary (lists of floats); inverse of :meth:`from_dict`."""
@@ -206,6 +240,8 @@ class _Problem:
     chol: np.ndarray  # (k, n, n), distinct factors
     C: np.ndarray  # (q, n)
     kmax: np.ndarray | None  # (m,)
+    center: np.ndarray  # (p, n) centre of each residual box (zero: symmetric)
+    weights: np.ndarray  # (q,) output precision per axis relative to ε (all ones: scalar ε)
 
     @property
     def n(self):
@@ -220,13 +256,16 @@ class _Problem:
         return self.A.shape[0]
 
     def vertices(self, i: int) -> np.ndarray:
-        """Residual-box vertices of piece i, one of each ±β pair (the LMI is even in β)."""
-        b = self.residual[i]
-        signs = np.array(list(itertools.product(*([(1.0,)] + [(1.0, -1.0)] * (self.n - 1)))))
-        return np.unique(signs * b, axis=0)
+        """Residual-box vertices of piece i; for a box centred at 0 one of each ±β pair
+        (the LMI is even in β), otherwise all 2ⁿ."""
+        b, c = self.residual[i], self.center[i]
+        first = [(1.0,)] if not np.any(c) else [(1.0, -1.0)]
+        signs = np.array(list(itertools.product(*(first + [(1.0, -1.0)] * (self.n - 1)))))
+        return np.unique(c + signs * b, axis=0)
 
     def eps_min(self) -> float:
-        return float(max(np.max(np.linalg.norm(self.vertices(i) @ self.C.T, axis=1))
+        """Largest weighted output norm ``‖diag(w)⁻¹ C β‖`` of a residual vertex."""
+        return float(max(np.max(np.linalg.norm(self.vertices(i) @ self.C.T / self.weights, axis=1))
                          for i in range(self.p)))
 
 
@@ -240,7 +279,7 @@ def _stacked(value, name: str, base_ndim: int, shape_hint: str):
                      argument=name)
 
 
-def _validate(A, B, residual, noise_cholesky, C, feedback) -> _Problem:
+def _validate(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None) -> _Problem:
     A, pA = _stacked(A, "A", 2, "(n, n) or (p, n, n)")
     n = A.shape[-1]
     if A.shape[-2] != n or n == 0:
@@ -291,8 +330,16 @@ def _validate(A, B, residual, noise_cholesky, C, feedback) -> _Problem:
         kmax = as_float_array(feedback, "feedback", shape=(m,))
         if np.any(kmax < 0):
             raise ModelError("feedback bounds must be non-negative", argument="feedback")
+    if center is None:
+        center = np.zeros((p, n))
+    else:
+        center = np.array(np.broadcast_to(as_float_array(center, "center"), (p, n)))
+    q = C.shape[0]
+    w = np.ones(q) if weights is None else as_float_array(weights, "epsilon", shape=(q,))
+    if np.any(w <= 0):
+        raise ModelError("every output precision must be positive", argument="epsilon")
     return _Problem(A=np.array(A), B=np.array(B), residual=np.array(res), chol=L,
-                    C=np.array(C), kmax=kmax)
+                    C=np.array(C), kmax=kmax, center=center, weights=np.array(w))
 
 
 def residual_halfwidths(cell_widths, subcells: int) -> np.ndarray:
@@ -353,7 +400,7 @@ class _Program:
         t = cp.Variable()
         Z, q = self.Z, prob.C.shape[0]
         cons = [Z >> self.floor * np.eye(n), self.s <= t]
-        cons.append(_psd([[Z, Z @ prob.C.T], [prob.C @ Z, (1 - MARGIN) * np.eye(q)]]))
+        cons.append(_psd([[Z, Z @ prob.C.T], [prob.C @ Z, (1 - MARGIN) * np.diag(prob.weights**2)]]))
         if self.Q is not None:
             for j, k in enumerate(prob.kmax):
                 row = self.Q[j : j + 1, :]
@@ -511,16 +558,29 @@ def _certify(prob: _Problem, epsilon: float, lam: float, sol: dict):
         Lz = cholesky(Z, lower=True)
         Zi = solve_triangular(Lz, np.eye(n), lower=True)
         D = _sym(Zi.T @ Zi)
-        R = cholesky(D, lower=True)  # D = R Rᵀ, u = Rᵀ e / ε
     except (LinAlgError, ValueError):
         return None, "the relation metric D = Z⁻¹ is not numerically positive definite"
-    Rit = solve_triangular(R, np.eye(n), lower=True).T  # R⁻ᵀ: e = ε R⁻ᵀ u
     F = np.einsum("pij,jk->pik", np.asarray(sol["Lf"], dtype=float), D)
     K = np.zeros((prob.m, n)) if sol["Q"] is None else np.asarray(sol["Q"]) @ D
     if prob.kmax is not None:
         K[prob.kmax == 0] = 0.0
+    return check_certificate(prob, epsilon, lam, D, F, K)
 
-    output = float(np.linalg.norm(prob.C @ Rit, 2) ** 2)
+
+def check_certificate(prob: _Problem, epsilon: float, lam: float, D, F, K):
+    """Check in numpy that (D, F, K) is a gridding coupling for every piece of ``prob``.
+
+    Returns ``(certificate, None)`` or ``(None, reason)``; the certificate holds the
+    exact r per piece and the levels of every condition (each ≤ 1), with the
+    invariance level per piece in ``"invariance_levels"``.
+    """
+    n = prob.n
+    try:
+        R = cholesky(D, lower=True)  # D = R Rᵀ, u = Rᵀ e / ε
+    except (LinAlgError, ValueError):
+        return None, "the relation metric D is not numerically positive definite"
+    Rit = solve_triangular(R, np.eye(n), lower=True).T  # R⁻ᵀ: e = ε R⁻ᵀ u
+    output = float(np.linalg.norm((prob.C / prob.weights[:, None]) @ Rit, 2) ** 2)
     feedback = 0.0
     if prob.kmax is not None:
         sup = epsilon * np.linalg.norm(K @ Rit, axis=1)
@@ -529,17 +589,18 @@ def _certify(prob: _Problem, epsilon: float, lam: float, sol: dict):
     Linv = [solve_triangular(Lk, np.eye(n), lower=True) for Lk in prob.chol]
     r = np.array([max(epsilon * np.linalg.norm(Li @ F[i] @ Rit, 2) for Li in Linv)
                   for i in range(prob.p)])
-    invariance = 0.0
+    levels_per_piece = np.zeros(prob.p)
     for i in range(prob.p):
         Mt = prob.A[i] + prob.B[i] @ K - F[i]
         P = R.T @ Mt @ Rit
         for beta in prob.vertices(i):
-            invariance = max(invariance, _sup_level(P, R.T @ beta / epsilon, lam))
+            levels_per_piece[i] = max(levels_per_piece[i], _sup_level(P, R.T @ beta / epsilon, lam))
+    invariance = float(np.max(levels_per_piece, initial=0.0))
     levels = {"invariance_level": invariance, "output_level": output, "feedback_level": feedback}
     failed = [name for name, v in levels.items() if not v <= 1.0]
     if failed:
         return None, ", ".join(f"{k} = {levels[k]:.12g} > 1" for k in failed)
-    return {"D": D, "F": F, "K": K, "r": r, **levels}, None
+    return {"D": D, "F": F, "K": K, "r": r, "invariance_levels": levels_per_piece, **levels}, None
 
 
 def _attempt(prob: _Problem, epsilon: float, solver: str, floor: float, lambdas):
@@ -565,6 +626,19 @@ def _attempt(prob: _Problem, epsilon: float, solver: str, floor: float, lambdas)
 
 
 # --------------------------------------------------------------------------- public API
+
+
+def _precision(epsilon):
+    """``(radius, weights, per-axis list or None)`` from a scalar or per-axis ε (DESIGN §5.6)."""
+    eps = np.asarray(epsilon, dtype=float) if not isinstance(epsilon, (int, float)) else None
+    if eps is None or eps.ndim == 0:
+        return check_positive(epsilon, "epsilon"), None, None
+    eps = as_float_array(eps, "epsilon", ndim=1)
+    if eps.size == 0 or np.any(eps <= 0):
+        raise ModelError(f"every output precision must be positive, got {eps.tolist()}", argument="epsilon")
+    radius = float(np.max(eps))
+    return radius, eps / radius, eps.tolist()
+
 
 
 def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=None):
@@ -608,7 +682,7 @@ def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=N
 
 
 def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedback=None,
-                      lambdas=None, solver="CLARABEL") -> GriddingCoupling:
+                      lambdas=None, solver="CLARABEL", center=None) -> GriddingCoupling:
     r"""Synthesise and certify the gridding coupling of DESIGN §5.2.
 
     For the error ``e = x − x̂``, interface ``u = û + K e`` and noise coupling
@@ -632,13 +706,19 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     noise_cholesky : array_like of shape (n, n) or (k, n, n)
         Lower-triangular Cholesky factors L_k of the noise components' covariances
         (identical factors are used once).
-    epsilon : float
-        Precision ε > 0.
+    epsilon : float or array_like of shape (q,)
+        Precision ε > 0, or one precision ε_i > 0 per output axis (DESIGN §5.6): the
+        output condition is then ``‖diag(ε)⁻¹ C e‖₂ ≤ 1`` on R. The relation's radius
+        is ``max ε_i`` and ``info["output_precision"]`` holds the ε_i.
     C : array_like of shape (q, n), optional
         Output matrix; default identity.
     feedback : array_like of shape (m,), optional
         Per-input bounds k_max: optimise K subject to ``|(K e)_j| ≤ k_max_j`` on R.
         Default: K = 0.
+    center : array_like of shape (n,) or (p, n), optional
+        Centre of each piece's residual box (default 0): the box is
+        ``center ± residual`` and all 2ⁿ vertices enter the invariance condition
+        (a parametric deviation carried in the residual, DESIGN §5.4, is not symmetric).
     lambdas : array_like of float in (0, 1), optional
         Coarse grid of the λ line search (refined by golden section around its best
         point to width 1e-3); one value fixes λ. Default: 13 points in [0.01, 0.99].
@@ -698,8 +778,8 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     >>> bool(np.isclose(c.r[0], max(0.0, (np.hypot(0.1, 0.1) - 0.5 * 0.3) / 0.2), atol=1e-4))
     True
     """
-    prob = _validate(A, B, residual, noise_cholesky, C, feedback)
-    epsilon = check_positive(epsilon, "epsilon")
+    epsilon, weights, precision = _precision(epsilon)
+    prob = _validate(A, B, residual, noise_cholesky, C, feedback, center, weights)
     if not isinstance(solver, str) or solver.upper() not in _SOLVERS:
         raise ModelError(f"solver must be one of {_SOLVERS}, got {solver!r}", argument="solver")
     solver = solver.upper()
@@ -747,6 +827,12 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
         "invariance_level": cert["invariance_level"],
         "output_level": cert["output_level"],
         "feedback_level": cert["feedback_level"],
+        "residual": prob.residual.tolist(),
+        "center": prob.center.tolist(),
+        "feedback": None if prob.kmax is None else prob.kmax.tolist(),
+        "output_precision": precision,
     }
+    if prob.p == 1:
+        info["A"], info["B"] = prob.A[0].tolist(), prob.B[0].tolist()
     return GriddingCoupling(epsilon=epsilon, D=cert["D"], F=cert["F"], K=cert["K"], r=r,
                             delta=1.0 - 2.0 * ndtr(-r / 2.0), lam=lam, info=info)

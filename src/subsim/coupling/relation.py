@@ -12,6 +12,7 @@ from scipy.linalg import LinAlgError, cholesky
 from .._validation import as_float_array
 from ..io import write_npz
 from ..errors import ModelError
+from .certificate import Certification
 
 __all__ = ["Relation"]
 
@@ -39,6 +40,14 @@ class Relation:
         Interface feedback ``u = û + K (x − x̂)``; None for ``u = û``.
     info : mapping, optional
         JSON-serialisable metadata (where the relation came from).
+    certified_for : Certification, optional
+        The abstraction (grid, sub-cells, inputs, nominal model, feedback) the coupling
+        was certified for; the synthesis refuses any other. Relations built by
+        :func:`~subsim.pipeline.relation_for` or ``coupling.to_relation`` carry it.
+    output_precision : array_like of shape (q,), optional
+        Per output axis, a bound ε_i on ``|(C e)_i|`` over R (DESIGN §5.6); the robust
+        labels then shrink or grow each axis by its own ε_i. None: the Euclidean ball of
+        radius ε (``‖C e‖₂ ≤ ε``).
 
     Attributes
     ----------
@@ -47,6 +56,8 @@ class Relation:
     delta : ndarray, read-only
     K : ndarray of shape (m, n) or None, read-only
     info : dict
+    certified_for : Certification or None
+    output_precision : ndarray of shape (q,) or None
 
     Raises
     ------
@@ -61,7 +72,8 @@ class Relation:
     [True, False]
     """
 
-    def __init__(self, epsilon, D, delta, *, K=None, info=None):
+    def __init__(self, epsilon, D, delta, *, K=None, info=None, certified_for=None,
+                 output_precision=None):
         eps = float(epsilon)
         if not (np.isfinite(eps) and eps >= 0):
             raise ModelError(f"epsilon must be a finite number >= 0, got {epsilon!r}",
@@ -92,11 +104,26 @@ class Relation:
             info = {}
         if not isinstance(info, Mapping):
             raise ModelError(f"info must be a mapping, got {type(info).__name__}", argument="info")
+        if certified_for is not None and not isinstance(certified_for, Certification):
+            raise ModelError("certified_for must be a Certification", argument="certified_for")
+        if output_precision is not None:
+            output_precision = np.array(as_float_array(output_precision, "output_precision", ndim=1))
+            if np.any(~np.isfinite(output_precision)) or np.any(output_precision < 0):
+                raise ModelError("output_precision must hold finite values >= 0",
+                                 argument="output_precision")
+            output_precision.setflags(write=False)
         self.epsilon = eps
         self.D = D
         self.delta = delta
         self.K = K
         self.info = dict(info)
+        self.certified_for = certified_for
+        self.output_precision = output_precision
+
+    @property
+    def label_precision(self):
+        """What the robust labels inflate each region by: ε, or the per-axis ε_i (DESIGN §5.6)."""
+        return self.epsilon if self.output_precision is None else self.output_precision
 
     @classmethod
     def identity(cls, n: int, delta, *, info=None) -> Relation:
@@ -178,7 +205,8 @@ class Relation:
                 f"delta shapes {self.delta.shape} and {other.delta.shape} do not broadcast",
                 argument="other") from exc
         info = {"composed": [self.info, other.info]}
-        return Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info)
+        return Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info,
+                        certified_for=self.certified_for, output_precision=self.output_precision)
 
     # ---------------------------------------------------------------- saving
 
@@ -194,6 +222,8 @@ class Relation:
             "delta": float(self.delta) if self.delta.ndim == 0 else None,
             "delta_shape": list(self.delta.shape),
             "info": _jsonable(self.info),
+            "certified_for": None if self.certified_for is None else self.certified_for.to_dict(),
+            "output_precision": None if self.output_precision is None else self.output_precision.tolist(),
         }
 
     @classmethod
@@ -211,7 +241,10 @@ class Relation:
                 raise ModelError(
                     f"delta has shape {np.shape(delta)}, the dictionary says "
                     f"{tuple(data['delta_shape'])}", argument="delta")
-            return cls(data["epsilon"], data["D"], delta, K=data.get("K"), info=data.get("info"))
+            cert = data.get("certified_for")
+            return cls(data["epsilon"], data["D"], delta, K=data.get("K"), info=data.get("info"),
+                       certified_for=None if cert is None else Certification.from_dict(cert),
+                       output_precision=data.get("output_precision"))
         except KeyError as exc:
             raise ModelError(f"relation dictionary lacks the key {exc}", argument="data") from exc
 
@@ -229,6 +262,8 @@ class Relation:
             K=np.zeros((0, self.n)) if self.K is None else self.K,
             has_K=np.bool_(self.K is not None),
             info=np.array(json.dumps(meta["info"])),
+            certified_for=np.array(json.dumps(meta["certified_for"])),
+            output_precision=np.array(json.dumps(meta["output_precision"])),
         )
 
     @classmethod
@@ -239,8 +274,12 @@ class Relation:
             path += ".npz"
         with np.load(path, allow_pickle=False) as f:
             K = f["K"] if bool(f["has_K"]) else None
+            cert = json.loads(str(f["certified_for"])) if "certified_for" in f.files else None
+            prec = json.loads(str(f["output_precision"])) if "output_precision" in f.files else None
             return cls(float(f["epsilon"]), f["D"], f["delta"], K=K,
-                       info=json.loads(str(f["info"])))
+                       info=json.loads(str(f["info"])),
+                       certified_for=None if cert is None else Certification.from_dict(cert),
+                       output_precision=prec)
 
     def __repr__(self) -> str:
         shape = "scalar" if self.delta.ndim == 0 else "x".join(map(str, self.delta.shape))

@@ -23,6 +23,7 @@ from ..abstraction.abstraction import abstract, check_memory
 from ..abstraction.grid import Grid, InputSet, _level_grid
 from ..controller.refined import RefinedController
 from ..coupling.gridding import gridding_coupling, residual_halfwidths
+from ..coupling.certificate import Certification
 from ..coupling.parametric import parametric_delta
 from ..coupling.relation import Relation
 from ..errors import ModelError
@@ -178,7 +179,9 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
                                   K=K_full, input_halfwidths=half)
         delta = np.minimum(delta1 + delta, 1.0)
         info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K)
+    cert = Certification.of(nominal, grid, inputs.points, design.subcells, feedback=design.feedback,
+                            external=ext)
+    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert)
     info["coupling_s"] = time.perf_counter() - t0
     dfa = to_dfa(sub.spec, nominal.atoms)
     t0 = time.perf_counter()

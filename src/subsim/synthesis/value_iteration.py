@@ -39,12 +39,26 @@ class SynthesisProblem:
     dfa : DFA
         Its atoms must be region names of the abstraction's system.
     relation : Relation
-        ε (for the robust labels) and δ over (cell, input), scalar or array.
+        ε (for the robust labels) and δ over (cell, input), scalar or array. It must
+        carry the :class:`~subsim.coupling.Certification` of the abstraction it was
+        certified for (relations from :func:`~subsim.pipeline.relation_for` or
+        ``coupling.to_relation`` do).
+    allow_uncertified : bool, default False
+        Accept a relation without a certification (one built by hand). The bound is
+        then only as sound as the user's own proof of that relation.
+
+    Raises
+    ------
+    ModelError
+        If the atoms are not regions, δ does not broadcast, the relation carries no
+        certification (and ``allow_uncertified`` is False), or it was certified for
+        another grid, sub-cell count, input set, nominal model or feedback.
     """
 
     abstraction: GridAbstraction
     dfa: DFA
     relation: Relation
+    allow_uncertified: bool = False
 
     def __post_init__(self):
         missing = [a for a in self.dfa.atoms if a not in self.abstraction.system.regions]
@@ -63,6 +77,16 @@ class SynthesisProblem:
                 f"which does not broadcast to (cells, inputs) = {shape}",
                 argument="relation",
             ) from None
+        cert = self.relation.certified_for
+        if cert is None:
+            if not self.allow_uncertified:
+                raise ModelError(
+                    "the relation carries no certification of the abstraction it holds for (was it "
+                    "built by hand?); build it with subsim.relation_for(...) or coupling.to_relation(...), "
+                    "or pass allow_uncertified=True if you have proven it yourself",
+                    argument="relation")
+        else:
+            cert.check(self.abstraction, self.relation.K)
 
 
 @dataclass(frozen=True)
@@ -146,6 +170,12 @@ class SynthesisResult:
     output_matrix: np.ndarray | None = None
     K: np.ndarray | None = None
     horizon: int | None = None
+    output_precision: np.ndarray | None = None
+
+    @property
+    def label_precision(self):
+        """What the robust labels used: ε, or the per-axis precisions (DESIGN §5.6)."""
+        return self.epsilon if self.output_precision is None else self.output_precision
 
     @property
     def final_value(self) -> np.ndarray:
@@ -212,6 +242,8 @@ class SynthesisResult:
             arrays["output_matrix"] = self.output_matrix
         if self.K is not None:
             arrays["K"] = self.K
+        if self.output_precision is not None:
+            arrays["output_precision"] = self.output_precision
         write_npz(path.with_suffix(".npz"), **arrays)
         write_json(path.with_suffix(".json"), meta)
 
@@ -234,6 +266,7 @@ class SynthesisResult:
             output_matrix=arrays.get("output_matrix"),
             K=arrays.get("K"),
             horizon=meta.get("horizon"),
+            output_precision=arrays.get("output_precision"),
         )
 
     def __repr__(self) -> str:
@@ -284,7 +317,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
     ab = problem.abstraction
     dfa = problem.dfa
     N, U = ab.n_cells, ab.n_inputs
-    labelling = ab.labelling(problem.relation.epsilon, dfa.atoms)
+    labelling = ab.labelling(problem.relation.label_precision, dfa.atoms)
     delta = np.asarray(problem.relation.delta, dtype=float)
     if not (delta.ndim == 0 or delta.size == 1):
         delta = np.ascontiguousarray(np.broadcast_to(delta, (N, U)))
@@ -309,6 +342,8 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         output_matrix=np.array(system.output_matrix),
         K=None if problem.relation.K is None else np.array(problem.relation.K),
         horizon=algo.horizon,
+        output_precision=None if problem.relation.output_precision is None
+        else np.array(problem.relation.output_precision),
     )
 
 
@@ -407,11 +442,14 @@ def _bounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
     return value, policy, [SCCReport(states, H, 0.0, True, time.perf_counter() - start)]
 
 
-def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, **options) -> SynthesisResult:
-    """Shortcut for ``solve(SynthesisProblem(abstraction, dfa, relation), RobustValueIteration(**options))``.
+def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,
+               allow_uncertified: bool = False, **options) -> SynthesisResult:
+    """Shortcut for ``solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified),
+    RobustValueIteration(**options))``.
 
     The abstraction's input set may carry adversarial levels (internal inputs of a
     network subsystem): the Bellman step then takes the min over them for each
     controller choice (DESIGN §7).
     """
-    return solve(SynthesisProblem(abstraction, dfa, relation), RobustValueIteration(**options))
+    return solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified),
+                 RobustValueIteration(**options))
