@@ -21,7 +21,7 @@ def test_composed_relation_adds_delta1_and_delta2():
     m = uncertain()
     grid = Grid(m.state_space, (40, 40))
     inputs = abstract_inputs(m.nominal, (3, 3), (0.05, 0.05))
-    rel, info = relation_for(m, grid, inputs, 1, 0.2, feedback=(0.05, 0.05))
+    rel, info = relation_for(m, grid, inputs, 1, 0.2, feedback=(0.05, 0.05), coupling="transitive")
     d1, d2 = info["delta1_range"], info["delta2_range"]
     assert rel.delta.shape in {(1, 9), (grid.n_cells, 9)}
     assert rel.delta_max == pytest.approx(min(1.0, d1[1] + d2[1]), rel=1e-9)

@@ -28,6 +28,17 @@ def _assignment(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--theta expects NAME=VALUE, got {text!r}") from None
 
 
+def _auto_or_float(flag: str):
+    def parse(text: str):
+        if text.strip().lower() == "auto":
+            return "auto"
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} expects a number or 'auto', got {text!r}") from None
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="subsim", description="Controller synthesis with formal guarantees "
                                 "for stochastic systems with partly known models.")
@@ -40,12 +51,17 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--mc-runs", type=int, help="Monte Carlo runs per initial state (0: none)")
     run.add_argument("--x0", type=_point, action="append", default=[], metavar="X1,X2,...",
                      help="extra initial state (repeatable)")
-    run.add_argument("--epsilon", type=float, help="output precision of the gridding relation")
+    run.add_argument("--epsilon", type=_auto_or_float("--epsilon"),
+                     help="precision of the relation, or 'auto' (default: the case's)")
     run.add_argument("--subcells", type=int, help="sub-cell snapping factor s")
-    run.add_argument("--feedback", type=float, metavar="SHARE",
+    run.add_argument("--feedback", type=_auto_or_float("--feedback"), metavar="SHARE",
                      help="input share reserved for the interface feedback u = û + K(x − x̂) "
-                          "(per input; 0 turns it off; default: the case's)")
-    run.add_argument("--horizon", type=int, help="Monte Carlo horizon in steps")
+                          "(per input; 0 turns it off; 'auto' searches; default: the case's)")
+    run.add_argument("--coupling", choices=("joint", "transitive"), default="joint",
+                     help="joint: one coupling for grid and parameters (default); transitive: the paper's")
+    run.add_argument("--compare", action=argparse.BooleanOptionalAction, default=None,
+                     help="also run the other coupling at the same (epsilon, K) (default: the case's)")
+    run.add_argument("--horizon", type=int, help="horizon of the guarantee and of the Monte Carlo runs, in steps")
     run.add_argument("--theta", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                      help="true parameter value for the Monte Carlo check (repeatable; names in the case's docs)")
     run.add_argument("--vertex-runs", type=int, help="Monte Carlo runs per vertex of Θ (default mc-runs/10, min 100)")
@@ -77,7 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(case, NetworkCase):
             unused = [flag for flag, v in (("--grid", args.grid), ("--epsilon", args.epsilon),
                                            ("--subcells", args.subcells), ("--horizon", args.horizon),
-                                           ("--feedback", args.feedback)) if v is not None]
+                                           ("--feedback", args.feedback),
+                                           ("--compare", args.compare)) if v is not None]
             if unused:
                 raise SubsimError(f"{', '.join(unused)} do not apply to the network case {case.name!r}; "
                                   "its local designs are fixed in the case")
@@ -94,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,
                 epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon, seed=args.seed,
                 theta=dict(args.theta), vertex_runs=args.vertex_runs, feedback=args.feedback,
-                progress=not args.quiet,
+                coupling=args.coupling, compare=args.compare, progress=not args.quiet,
             )
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)

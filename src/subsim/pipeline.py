@@ -12,6 +12,7 @@ import numpy as np
 from .abstraction.abstraction import GridAbstraction, abstract, check_memory
 from .abstraction.grid import Grid
 from .cases.base import Case
+from .design import abstract_inputs, choose_design
 from .controller.refined import RefinedController
 from .controller.simulate import monte_carlo, simulate
 from .coupling.gridding import (
@@ -28,11 +29,11 @@ from .geometry import Box
 from .io import write_json
 from .models.system import LinearSystem, System
 from .models.uncertain import UncertainSystem
-from .plotting import plot_bound_comparison, plot_trajectories, plot_value_map
+from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
 from .spec.dfa import DFA, to_dfa
 from .synthesis.value_iteration import RobustValueIteration, SynthesisResult, synthesize
 
-__all__ = ["linear_gridding_coupling", "relation_for", "sweep_epsilon", "run_case", "peak_rss_mb"]
+__all__ = ["linear_gridding_coupling", "relation_for", "run_case", "peak_rss_mb", "abstract_inputs", "COUPLINGS"]
 
 
 def peak_rss_mb() -> float:
@@ -59,52 +60,85 @@ def linear_gridding_coupling(abstraction: GridAbstraction, epsilon: float, **kwa
     )
 
 
+COUPLINGS = ("joint", "transitive")
+
+
 def relation_for(
     model: System | UncertainSystem,
     grid: Grid,
     inputs: np.ndarray,
     subcells: int,
-    epsilon: float,
+    epsilon,
     *,
     regions: Sequence[int] | None = None,
     feedback: Sequence[float] | None = None,
+    coupling: str = "joint",
+    carry="auto",
 ) -> tuple[Relation, dict]:
     """The relation between the grid abstraction of the nominal model and every model.
 
-    For a known :class:`LinearSystem` this is the gridding relation (ε2, δ2) alone;
-    for an :class:`UncertainSystem` it is composed by transitivity with the mixture
-    coupling: ``ε = ε1 + ε2`` with ε1 = 0, ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)``
-    (DESIGN §5.3). Only the grid geometry is needed, so this runs before the
-    abstraction is built and an infeasible ε is reported at once.
+    For a known :class:`LinearSystem` this is the gridding relation (ε2, δ2) alone.
+    For an :class:`UncertainSystem`:
+
+    - ``coupling="joint"`` (default): one coupling for grid and parameters
+      (:func:`~subsim.coupling.joint.joint_relation`, DESIGN §5.4), never worse than
+      transitivity at the same (D, ε, K); if the model is outside what it supports
+      (not symbolic, y ≠ x) the transitive construction is used and ``info["why"]``
+      says why;
+    - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
+      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3).
+
+    Only the grid geometry is needed, so this runs before the abstraction is built and
+    an infeasible ε is reported at once.
 
     ``feedback`` (bounds on ``|K e|`` per input) lets the coupling use the
     interface ``u = û + K (x − x̂)``; the abstract inputs must then keep that share
-    of the input range free (see :func:`abstract_inputs`).
+    of the input range free (see :func:`abstract_inputs`). ``epsilon`` may hold one
+    precision per output axis (DESIGN §5.6) for the joint coupling; ``carry`` is its
+    share of the deviation carried in the residual.
 
     Returns
     -------
     relation : Relation
+        Certified for the abstraction of ``model`` on ``grid`` with ``inputs``.
     info : dict
-        ``delta1_range``, ``delta2_range`` and the gridding coupling.
+        ``coupling`` (which construction was used), ``why``, the δ ranges, and the
+        gridding coupling.
     """
+    from .coupling.joint import joint_relation
     from .coupling.nonlinear import nonlinear_gridding_coupling
 
+    if coupling not in COUPLINGS:
+        raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     uncertain = model if isinstance(model, UncertainSystem) else None
     nominal = model.nominal if uncertain else model
     cert = Certification.of(nominal, grid, inputs, subcells, feedback=feedback)
+    why = "the model has no uncertain parameters: the gridding coupling alone" if uncertain is None else \
+        "requested: the paper's construction (DESIGN §5.3)"
+    if uncertain is not None and coupling == "joint":
+        try:
+            relation, info = joint_relation(uncertain, grid, inputs, subcells, epsilon, regions=regions,
+                                            feedback=feedback, carry=carry)
+            return relation, info
+        except ModelError as exc:
+            if isinstance(exc, InfeasibleCouplingError):
+                raise
+            why = f"the joint coupling does not apply ({exc}); transitive construction used"
+    if np.ndim(epsilon) > 0:
+        raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
     chol = _distinct_cholesky(nominal)
     residual = residual_halfwidths(grid.widths, subcells)
     if isinstance(nominal, LinearSystem):
-        coupling = gridding_coupling(nominal.A, nominal.B, residual, chol, epsilon, C=nominal.output_matrix,
-                                     feedback=feedback)
-        delta2 = np.array(coupling.delta_max)
+        grid_coupling = gridding_coupling(nominal.A, nominal.B, residual, chol, epsilon,
+                                          C=nominal.output_matrix, feedback=feedback)
+        delta2 = np.array(grid_coupling.delta_max)
     elif uncertain is not None and hasattr(uncertain.dynamics, "jacobian_enclosure"):
-        coupling, piece = nonlinear_gridding_coupling(
+        grid_coupling, piece = nonlinear_gridding_coupling(
             uncertain.dynamics, uncertain.dynamics_theta(uncertain.parameters.nominal), grid, subcells,
             nominal.input_space.lower, nominal.input_space.upper, chol, epsilon,
             regions=tuple(regions or (1,) * grid.dim), C=nominal.output_matrix, feedback=feedback,
         )
-        delta2 = np.asarray(coupling.delta)[piece][:, None]
+        delta2 = np.asarray(grid_coupling.delta)[piece][:, None]
     else:
         raise ModelError(
             "subsim bounds the gridding coupling for linear systems and for symbolic dynamics; "
@@ -112,71 +146,17 @@ def relation_for(
             argument="dynamics",
         )
     delta = delta2
-    info = {"coupling": coupling, "delta2_range": [float(delta2.min()), float(delta2.max())]}
+    info = {"coupling": "gridding" if uncertain is None else "transitive", "why": why,
+            "gridding": grid_coupling, "delta2_range": [float(delta2.min()), float(delta2.max())]}
     if uncertain is not None:
-        delta1 = parametric_delta(uncertain, grid.centers(), inputs, epsilon, coupling.D, K=coupling.K)
+        delta1 = parametric_delta(uncertain, grid.centers(), inputs, epsilon, grid_coupling.D,
+                                  K=grid_coupling.K)
         delta = np.minimum(delta1 + delta2, 1.0)
         info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert)
+    info["delta_range"] = [float(np.min(delta)), float(np.max(delta))]
+    relation = Relation(grid_coupling.epsilon, grid_coupling.D, delta, K=grid_coupling.K, certified_for=cert,
+                        info={"coupling": info["coupling"], "why": why})
     return relation, info
-
-
-def sweep_epsilon(
-    model: System | UncertainSystem,
-    abstraction: GridAbstraction,
-    dfa: DFA,
-    epsilons: Sequence[float],
-    x0: Sequence[Sequence[float]],
-    *,
-    regions: Sequence[int] | None = None,
-    feedback: Sequence[float] | None = None,
-    tolerance: float = 1e-6,
-    progress: bool = False,
-) -> tuple[float, list[dict]]:
-    """Synthesise for several ε and pick the one with the largest mean bound at ``x0``.
-
-    Parameters
-    ----------
-    model : System or UncertainSystem
-        The model the abstraction was built from (its nominal, if uncertain).
-    abstraction : GridAbstraction
-    dfa : DFA
-    epsilons : sequence of float
-    x0 : sequence of points
-        Initial states whose mean bound is maximised.
-    regions, feedback
-        As for :func:`relation_for`; the abstraction's inputs must leave the
-        feedback share free (see :func:`abstract_inputs`).
-
-    Returns
-    -------
-    best_epsilon : float
-    rows : list of dict
-        Per ε tried: ``{"epsilon", "delta_max", "mean_bound"}`` (``None`` when infeasible).
-
-    Notes
-    -----
-    DESIGN §5.2: a larger ε lowers δ2 but coarsens the robust labels L_ε, so the
-    best trade-off depends on the specification and the regions.
-    """
-    rows = []
-    best_eps, best_val = None, -1.0
-    points = np.asarray(x0, dtype=float)
-    for eps in epsilons:
-        try:
-            relation, _ = relation_for(model, abstraction.grid, abstraction.inputs.points,
-                                       abstraction.subcells, float(eps), regions=regions, feedback=feedback)
-        except InfeasibleCouplingError:
-            rows.append({"epsilon": float(eps), "delta_max": None, "mean_bound": None})
-            continue
-        result = synthesize(abstraction, dfa, relation, tolerance=tolerance, progress=progress)
-        val = float(np.mean(result.lower_bound(points)))
-        rows.append({"epsilon": float(eps), "delta_max": relation.delta_max, "mean_bound": val})
-        if val > best_val:
-            best_eps, best_val = float(eps), val
-    if best_eps is None:
-        raise ModelError("no epsilon of the sweep is feasible", argument="epsilons")
-    return best_eps, rows
 
 
 def _check_points(points, system: System, name: str) -> np.ndarray:
@@ -193,6 +173,15 @@ def _check_points(points, system: System, name: str) -> np.ndarray:
     return pts
 
 
+def _resolve_feedback(value, n_inputs: int):
+    """A feedback setting as a per-input tuple, None (K = 0) or "auto"."""
+    if value is None or (isinstance(value, str) and value == "auto"):
+        return value
+    if np.ndim(value) == 0:
+        return None if float(value) == 0 else (float(value),) * n_inputs
+    return tuple(float(v) for v in value)
+
+
 def run_case(
     case: Case,
     out: str | Path,
@@ -206,6 +195,8 @@ def run_case(
     theta: dict[str, float] | None = None,
     vertex_runs: int | None = None,
     feedback: float | None = None,
+    coupling: str = "joint",
+    compare: bool | None = None,
     seed: int = 0,
     progress: bool = True,
     n_trajectories: int = 8,
@@ -214,32 +205,49 @@ def run_case(
 
     For an uncertain case it synthesises once per uncertainty set of the case
     (e.g. Θ and Θ̄) and checks each controller by Monte Carlo on the true system
-    (``case.true_theta`` updated by ``theta``) and at every vertex of its set.
+    (``case.true_theta`` updated by ``theta``) and at every vertex of its set. The
+    guarantee is for the horizon H (``horizon``, default the case's): the refined
+    controller is time-indexed, see docs/soundness.md.
 
-    Writes ``summary.json`` (DESIGN §8 fields; uncertain cases add ``"set"`` to each
-    point and a ``"sets"`` block with ε and the δ ranges), the value function and
-    policy (``synthesis[_SET].npz/.json``), the refined controller
+    ``epsilon`` and ``feedback`` override the case's settings; where the case (or the
+    argument) says ``"auto"`` they are chosen by :func:`~subsim.design.choose_design`
+    and the summary lists the candidates and the cost of the search. ``coupling`` is
+    ``"joint"`` (DESIGN §5.4) or ``"transitive"`` (the paper's); ``compare`` (default:
+    the case's ``compare_couplings``) also runs the other one at the same (ε, K) for the
+    side-by-side figure.
+
+    Writes ``summary.json`` (DESIGN §8 fields; uncertain cases add ``"set"`` and
+    ``"coupling"`` to each point and a ``"sets"`` block with ε, the feedback, the δ
+    ranges and the coupling used), the value function and policy
+    (``synthesis[_SET].npz/.json``), the refined controller
     (``controller[_SET].npz/.json``) and PNG figures. Every argument is checked
     before the long computations start, and every file is written atomically.
     """
     t_start = time.perf_counter()
+    if coupling not in COUPLINGS:
+        raise ModelError(f"--coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     model = case.build_system()
     uncertain = isinstance(model, UncertainSystem)
     base = model.nominal if uncertain else model
     counts = tuple(case.grid if grid is None else grid)
     if len(counts) != base.n_states:
         raise ModelError(f"--grid needs {base.n_states} cell counts, got {len(counts)}", argument="grid")
-    eps = case.epsilon if epsilon is None else float(epsilon)
+    eps = case.epsilon if epsilon is None else epsilon
+    if not (isinstance(eps, str) and eps == "auto"):
+        eps = float(eps)
+        if not (np.isfinite(eps) and eps > 0):
+            raise ModelError(f"--epsilon must be a positive number, got {eps!r}", argument="epsilon")
     s = case.subcells if subcells is None else int(subcells)
     runs = case.mc_runs if mc_runs is None else int(mc_runs)
     if runs < 0:
         raise ModelError("--mc-runs must be >= 0", argument="mc_runs")
     n_vertex_runs = max(100, runs // 10) if vertex_runs is None else int(vertex_runs)
-    T = case.horizon if horizon is None else int(horizon)
-    if feedback is None:
-        share = case.feedback
-    else:
-        share = None if feedback == 0 else (float(feedback),) * base.n_inputs
+    T = case.horizon if horizon is None else horizon
+    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
+        raise ModelError(f"--horizon must be a positive integer, got {T!r}", argument="horizon")
+    T = int(T)
+    share = _resolve_feedback(case.feedback if feedback is None else feedback, base.n_inputs)
+    compare = case.compare_couplings if compare is None else bool(compare)
     points = _check_points(list(case.x0) + [tuple(p) for p in x0], base, "x0")
     if uncertain:
         sets = {name: model.with_parameters(box) for name, box in case.parameter_sets.items()}
@@ -250,89 +258,132 @@ def run_case(
                              argument="theta")
         sets = {"known": model}
         true_theta = {}
+        compare = False
+    couplings = [coupling] + ([c for c in COUPLINGS if c != coupling] if compare else [])
     out = Path(out)
     dfa = to_dfa(case.spec, base.atoms)
     grid_obj = Grid(base.state_space, counts)
-    check_memory(base, counts, int(np.prod(case.input_levels)), subcells=s, n_dfa_states=dfa.n_states)
+    check_memory(base, counts, int(np.prod(case.input_levels)), subcells=s, n_dfa_states=dfa.n_states,
+                 horizon=T)
 
     def log(msg: str) -> None:
         if progress:
             print(f"[subsim {case.name}] {msg}", flush=True)
 
-    timings = {"abstraction": 0.0, "coupling": 0.0, "synthesis": 0.0}
-    relations = {}
+    timings = {"design_search": 0.0, "coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}
+    designs = {}
     for name, m in sets.items():
-        t = time.perf_counter()
-        nominal = m.nominal if uncertain else m
-        inputs = abstract_inputs(nominal, case.input_levels, share)
-        relations[name] = relation_for(m, grid_obj, inputs, s, eps, regions=case.coupling_regions,
-                                       feedback=share)
-        timings["coupling"] += time.perf_counter() - t
-        rel, info = relations[name]
-        ranges = ", ".join(f"{k} {v[0]:.4g}..{v[1]:.4g}" for k, v in info.items() if k.endswith("range"))
-        log(f"{name}: coupling epsilon={eps:g}, {ranges}")
+        if eps == "auto" or share == "auto":
+            log(f"{name}: choosing the design (coupling {coupling})")
+            search = choose_design(
+                m, dfa, counts, case.input_levels, points, horizon=T, subcells=s, regions=case.coupling_regions,
+                coupling=coupling, epsilons=None if eps == "auto" else [eps],
+                feedbacks=None if share == "auto" else [share], log=log)
+            timings["design_search"] += search.seconds["total"]
+            designs[name] = (search.best.epsilon, search.best.feedback, search, None)
+            log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
+                f"{search.seconds['total']:.1f} s")
+        else:
+            # an infeasible epsilon is reported here, before any long step
+            nominal = m.nominal if uncertain else m
+            t = time.perf_counter()
+            pre = relation_for(m, grid_obj, abstract_inputs(nominal, case.input_levels, share), s, eps,
+                               regions=case.coupling_regions, feedback=share, coupling=coupling)
+            timings["coupling"] += time.perf_counter() - t
+            designs[name] = (eps, share, None, pre)
 
     rng = np.random.default_rng(seed)
     point_rows, set_rows, maps = [], {}, {}
     true_system = model.at(true_theta) if uncertain else model
     for name, m in sets.items():
         nominal = m.nominal if uncertain else m
-        relation, info = relations[name]
-        t = time.perf_counter()
-        ab = abstract(nominal, counts, abstract_inputs(nominal, case.input_levels, share),
-                      subcells=s, n_dfa_states=dfa.n_states)
-        timings["abstraction"] += time.perf_counter() - t
-        log(f"{name}: abstraction {ab.grid.n_cells} cells x {ab.n_inputs} inputs in {time.perf_counter() - t:.2f} s")
-        t = time.perf_counter()
-        result = synthesize(ab, dfa, relation, progress=progress)
-        timings["synthesis"] += time.perf_counter() - t
-        log(f"{name}: synthesis {result.iterations} sweeps, converged={result.converged} "
-            f"in {time.perf_counter() - t:.2f} s")
-        controller = RefinedController.from_result(result)
-        suffix = f"_{name}" if uncertain else ""
-        result.save(out / f"synthesis{suffix}")
-        controller.save(out / f"controller{suffix}")
-        bounds = result.lower_bound(points)
+        e_set, k_set, search, pre = designs[name]
+        inputs = abstract_inputs(nominal, case.input_levels, k_set)
         vertices = m.parameters.vertices() if uncertain else []
-        for p, b in zip(points, bounds):
-            row = {"set": name, "x0": p.tolist(), "lower_bound": float(b)} if uncertain else \
-                {"x0": p.tolist(), "lower_bound": float(b)}
-            if runs > 0:
-                est = monte_carlo(true_system, controller, p, runs=runs, horizon=T, rng=rng)
-                row["mc"] = {"theta": true_theta, **est.to_dict()}
-                log(f"{name}: x0={p.tolist()}: bound {b:.4f}, MC {est.estimate:.4f} "
-                    f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
-                checks = []
-                for vtx in vertices:
-                    v = monte_carlo(model.at(vtx), controller, p, runs=n_vertex_runs, horizon=T, rng=rng)
-                    checks.append({"theta": vtx, **v.to_dict()})
-                if checks:
-                    row["mc_vertices"] = checks
-                    worst = min(c["ci95"][1] for c in checks)
-                    log(f"{name}:   {len(checks)} vertices of the set: lowest upper CI end {worst:.4f}")
-            point_rows.append(row)
-        set_rows[name] = {
-            "epsilon": relation.epsilon,
-            "delta_max": relation.delta_max,
-            **{k: v for k, v in info.items() if k.endswith("range")},
-            "converged": result.converged,
-            "iterations": result.iterations,
-        }
-        maps[name] = (ab, result, bounds, controller)
+        theta_inside = m.parameters.contains(true_theta) if uncertain else True
+        if not theta_inside:
+            log(f"{name}: WARNING the true parameters lie outside this set; its bound does not cover them")
+        for cname in couplings:
+            t = time.perf_counter()
+            if search is not None and cname == coupling:
+                relation, info, ab = search.relation, search.info, search.abstraction
+            else:
+                if cname == coupling:
+                    relation, info = pre
+                else:
+                    relation, info = relation_for(m, grid_obj, inputs, s, e_set, regions=case.coupling_regions,
+                                                  feedback=k_set, coupling=cname)
+                    timings["coupling"] += time.perf_counter() - t
+                t = time.perf_counter()
+                ab = abstract(nominal, counts, inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
+                timings["abstraction"] += time.perf_counter() - t
+            ranges = ", ".join(f"{k} {v[0]:.4g}..{v[1]:.4g}" for k, v in info.items() if k.endswith("range"))
+            log(f"{name}/{cname}: {info.get('coupling', cname)} coupling, epsilon={e_set:g}, {ranges}")
+            t = time.perf_counter()
+            if search is not None and cname == coupling:
+                result = search.result
+            else:
+                result = synthesize(ab, dfa, relation, horizon=T, progress=progress)
+                timings["synthesis"] += time.perf_counter() - t
+            log(f"{name}/{cname}: synthesis over {T} steps in {time.perf_counter() - t:.2f} s")
+            controller = RefinedController.from_result(result)
+            suffix = (f"_{name}" if uncertain else "") + ("" if cname == coupling else f"_{cname}")
+            result.save(out / f"synthesis{suffix}")
+            controller.save(out / f"controller{suffix}")
+            bounds = result.lower_bound(points)
+            for p, b in zip(points, bounds):
+                row = {"x0": p.tolist(), "lower_bound": float(b)}
+                if uncertain:
+                    row = {"set": name, "coupling": cname, **row}
+                if runs > 0:
+                    est = monte_carlo(true_system, controller, p, runs=runs, horizon=T, rng=rng)
+                    row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
+                    log(f"{name}/{cname}: x0={p.tolist()}: bound {b:.4f}, MC {est.estimate:.4f} "
+                        f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
+                    checks = []
+                    for vtx in vertices:
+                        v = monte_carlo(model.at(vtx), controller, p, runs=n_vertex_runs, horizon=T, rng=rng)
+                        checks.append({"theta": vtx, **v.to_dict()})
+                    if checks:
+                        row["mc_vertices"] = checks
+                        worst = min(c["ci95"][1] for c in checks)
+                        log(f"{name}/{cname}:   {len(checks)} vertices of the set: lowest upper CI end {worst:.4f}")
+                point_rows.append(row)
+            key = name if cname == coupling else f"{name}/{cname}"
+            set_rows[key] = {
+                "coupling": info.get("coupling", cname),
+                "why": info.get("why", ""),
+                "epsilon": e_set,
+                "output_precision": None if relation.output_precision is None else relation.output_precision.tolist(),
+                "feedback": None if k_set is None else list(k_set),
+                "delta_max": relation.delta_max,
+                **{k: v for k, v in info.items() if k.endswith("range")},
+                **({"choices": info["choices"]} if "choices" in info else {}),
+                "horizon": T,
+                "converged": result.converged,
+                "iterations": result.iterations,
+            }
+            if search is not None and cname == coupling:
+                set_rows[key]["design_search"] = search.to_dict()
+            maps[(name, cname)] = (ab, result, bounds, controller)
 
-    figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories)
+    figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, coupling)
     timings["total"] = time.perf_counter() - t_start
     first = next(iter(set_rows.values()))
+    chosen = {k: v for k, v in set_rows.items() if "/" not in k}
     summary = {
         "case": case.name,
         "spec": case.spec,
+        "guarantee": f"P(spec satisfied within {T} steps) >= lower_bound, for every parameter in the set",
+        "horizon": T,
+        "coupling": coupling,
         "grid": list(counts),
         "n_abstract_states": grid_obj.n_cells,
         "n_inputs": int(np.prod(case.input_levels)),
         "n_dfa_states": dfa.n_states,
         "epsilon": first["epsilon"],
-        "delta_max": max(r["delta_max"] for r in set_rows.values()),
-        "feedback": None if share is None else list(share),
+        "delta_max": max(r["delta_max"] for r in chosen.values()),
+        "feedback": first["feedback"],
         "timings_s": timings,
         "peak_rss_mb": peak_rss_mb(),
         "converged": all(r["converged"] for r in set_rows.values()),
@@ -340,49 +391,42 @@ def run_case(
         "points": point_rows,
     }
     if uncertain:
-        summary["sets"] = {name: {**row, "parameters": sets[name].parameters.to_dict()}
-                           for name, row in set_rows.items()}
+        summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict()}
+                           for key, row in set_rows.items()}
         summary["true_theta"] = true_theta
+        outside = [n for n, m in sets.items() if not m.parameters.contains(true_theta)]
+        if outside:
+            summary["warnings"] = [f"the true parameters lie outside {outside}: the bounds of those sets do "
+                                   "not cover the true system, so their Monte Carlo checks are not soundness checks"]
     write_json(out / "summary.json", summary)
     return summary
 
 
-def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:
-    """The abstract input set: levels per axis of U, shrunk by the feedback share if any.
-
-    With the interface ``u = û + K e`` and ``|(K e)_j| ≤ k_j`` on the relation, the
-    abstract inputs lie in ``[lo_j + k_j, hi_j − k_j]`` so that every applied input
-    stays in U.
-    """
-    from .abstraction.grid import InputSet
-
-    box = system.input_space
-    if feedback is not None:
-        k = np.asarray(feedback, dtype=float)
-        if np.any(k < 0) or np.any(2 * k >= box.widths):
-            raise ModelError(f"feedback share {k.tolist()} must be >= 0 and leave part of {box!r}",
-                             argument="feedback")
-        box = Box(box.lower + k, box.upper - k)
-    return InputSet.from_levels(box, levels).points
-
-
 def figures(out: Path, case: Case, base: System, maps: dict, points, point_rows, true_system, T, rng,
-            n_trajectories: int) -> None:
-    """Bound maps per set, bound-versus-Monte-Carlo comparison, and sample trajectories."""
+            n_trajectories: int, coupling: str) -> None:
+    """Bound maps per set and coupling, bound-versus-Monte-Carlo comparison, and sample trajectories."""
     if base.n_states != 2:
         return
-    for name, (ab, result, bounds, _) in maps.items():
+    panels = []
+    for (name, cname), (ab, result, bounds, _) in maps.items():
         labelling = ab.labelling(result.label_precision, result.dfa.atoms)
-        title = f"{case.name}: lower bound" + (f" ({name})" if name != "known" else "")
-        suffix = f"_{name}" if name != "known" else ""
+        title = f"{case.name}: lower bound over {T} steps" + (f" ({name}, {cname})" if name != "known" else "")
         estimates = [r["mc"]["estimate"] for r in point_rows
-                     if r.get("set", "known") == name and "mc" in r]
-        plot_value_map(out / f"value{suffix}.png", ab.grid, result.value_map(labelling), base.regions,
-                       title=title + ("\nmarks: bound / Monte Carlo estimate" if estimates else ""),
-                       points=points, point_values=bounds, point_estimates=estimates)
+                     if r.get("set", "known") == name and r.get("coupling", cname) == cname and "mc" in r]
+        panel = dict(values=result.value_map(labelling), point_values=bounds, point_estimates=estimates,
+                     title=title + ("\nmarks: bound / Monte Carlo estimate" if estimates else ""))
+        panels.append(panel)
+        if cname == coupling:
+            suffix = f"_{name}" if name != "known" else ""
+            plot_value_maps(out / f"value{suffix}.png", ab.grid, [panel], base.regions, points=points)
+    n_couplings = len({c for _, c in maps})
+    if n_couplings > 1:
+        order = sorted(range(len(panels)), key=lambda i: list(maps)[i][0])
+        plot_value_maps(out / "couplings.png", next(iter(maps.values()))[0].grid, [panels[i] for i in order],
+                        base.regions, points=points, ncols=n_couplings)
     if any("mc" in r for r in point_rows):
         plot_bound_comparison(out / "bounds.png", point_rows, title=f"{case.name}: guaranteed bound vs Monte Carlo")
-    name, (_, _, _, controller) = next(iter(maps.items()))
+    _, (_, _, _, controller) = next(iter(maps.items()))
     trajs = simulate(true_system, controller, points[0], T, runs=n_trajectories, rng=rng)
     plot_trajectories(out / "trajectories.png", trajs.states, trajs.satisfied, base.state_space,
                       base.regions, title=f"{case.name}: closed loop from {points[0].tolist()}")

@@ -14,7 +14,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from .abstraction.grid import Grid  # noqa: E402
 from .geometry import Region  # noqa: E402
 
-__all__ = ["plot_regions", "plot_value_map", "plot_trajectories", "plot_bound_comparison"]
+__all__ = ["plot_regions", "plot_value_map", "plot_value_maps", "plot_trajectories", "plot_bound_comparison"]
 
 _COLOURS = ["tab:green", "tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:brown"]
 
@@ -39,26 +39,43 @@ def plot_value_map(path, grid: Grid, values: np.ndarray, regions: Mapping[str, R
     Each marked initial state is annotated with its bound and, if given, the
     Monte Carlo estimate (``bound / MC``).
     """
+    plot_value_maps(path, grid, [dict(values=values, title=title, point_values=point_values,
+                                      point_estimates=point_estimates)], regions, points=points)
+
+
+def plot_value_maps(path, grid: Grid, panels: Sequence[dict], regions: Mapping[str, Region], *,
+                    points: Sequence[Sequence[float]] = (), ncols: int | None = None) -> None:
+    """Bound maps side by side (e.g. one per coupling and uncertainty set), one colour scale.
+
+    Each panel is a dict with ``values`` (per cell), ``title``, ``point_values`` and
+    optionally ``point_estimates`` (Monte Carlo) at ``points``.
+    """
     if grid.dim != 2:
         raise ValueError("plot_value_map draws 2-D grids; slice higher-dimensional ones first")
-    fig, ax = plt.subplots(figsize=(6, 5))
-    img = values.reshape(grid.counts).T
+    ncols = ncols or len(panels)
+    nrows = -(-len(panels) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols + 0.8, 4.6 * nrows), squeeze=False)
     extent = (grid.box.lower[0], grid.box.upper[0], grid.box.lower[1], grid.box.upper[1])
-    im = ax.imshow(img, origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis", aspect="auto")
-    fig.colorbar(im, ax=ax, label="lower bound on P(spec)")
-    plot_regions(ax, regions)
-    estimates = list(point_estimates) or [None] * len(point_values)
-    for p, v, est in zip(points, point_values, estimates):
-        ax.plot(p[0], p[1], "w^", ms=7, mec="k")
-        label = f"{v:.2f}" if est is None else f"{v:.2f} / MC {est:.2f}"
-        right = p[0] > 0.5 * (grid.box.lower[0] + grid.box.upper[0])
-        ax.annotate(label, (p[0], p[1]), textcoords="offset points", xytext=(-5 if right else 5, 5),
-                    ha="right" if right else "left",
-                    color="w", fontsize=8)
-    ax.set_xlabel("$x_1$")
-    ax.set_ylabel("$x_2$")
-    ax.set_title(title, fontsize=9)
+    im = None
+    for ax, panel in zip(axes.ravel(), panels):
+        img = np.asarray(panel["values"]).reshape(grid.counts).T
+        im = ax.imshow(img, origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis", aspect="auto")
+        plot_regions(ax, regions)
+        values = list(panel.get("point_values", ()))
+        estimates = list(panel.get("point_estimates", ())) or [None] * len(values)
+        for p, v, est in zip(points, values, estimates):
+            ax.plot(p[0], p[1], "w^", ms=7, mec="k")
+            label = f"{v:.2f}" if est is None else f"{v:.2f} / MC {est:.2f}"
+            right = p[0] > 0.5 * (grid.box.lower[0] + grid.box.upper[0])
+            ax.annotate(label, (p[0], p[1]), textcoords="offset points", xytext=(-5 if right else 5, 5),
+                        ha="right" if right else "left", color="w", fontsize=8)
+        ax.set_xlabel("$x_1$")
+        ax.set_ylabel("$x_2$")
+        ax.set_title(panel.get("title", ""), fontsize=9)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
     fig.tight_layout()
+    fig.colorbar(im, ax=axes.ravel().tolist(), label="lower bound on P(spec)", shrink=0.9)
     _save(fig, path)
 
 
@@ -85,13 +102,16 @@ def plot_bound_comparison(path, point_rows: Sequence[dict], *, title: str = "") 
 
     One group of bars per initial state, one colour per uncertainty set.
     """
-    sets = list(dict.fromkeys(r.get("set", "known") for r in point_rows))
+    def key(r):
+        return r.get("set", "known") + (f", {r['coupling']}" if "coupling" in r else "")
+
+    sets = list(dict.fromkeys(key(r) for r in point_rows))
     x0s = list(dict.fromkeys(tuple(r["x0"]) for r in point_rows))
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(x0s)), 4))
     width = 0.8 / len(sets)
     for j, name in enumerate(sets):
         colour = _COLOURS[(2 * j) % len(_COLOURS)]
-        rows = {tuple(r["x0"]): r for r in point_rows if r.get("set", "known") == name}
+        rows = {tuple(r["x0"]): r for r in point_rows if key(r) == name}
         xs = np.arange(len(x0s)) + (j - (len(sets) - 1) / 2) * width
         bounds = [rows[p]["lower_bound"] if p in rows else np.nan for p in x0s]
         ax.bar(xs, bounds, width * 0.9, color=colour, alpha=0.6, label=f"lower bound ({name})")

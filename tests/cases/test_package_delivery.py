@@ -1,5 +1,5 @@
-"""The package delivery on a reduced grid: Monte Carlo at the true θ and at every vertex of Θ never
-falls below the guaranteed bound beyond its confidence interval."""
+"""The package delivery on a reduced grid, with both couplings: Monte Carlo at the true θ and at every
+vertex of Θ never falls below the guaranteed bound beyond its confidence interval."""
 
 import dataclasses
 import json
@@ -13,16 +13,17 @@ from subsim.pipeline import run_case
 
 @pytest.fixture(scope="module")
 def reduced_run(tmp_path_factory):
-    case = dataclasses.replace(CASES["package-delivery"], x0=[(5.5, 0.0), (3.0, -1.0), (4.5, 0.0)])
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (5.5, 0.0), (3.0, -1.0)])
     out = tmp_path_factory.mktemp("pd")
-    summary = run_case(case, out, grid=(250, 250), epsilon=0.1, mc_runs=400, vertex_runs=100, horizon=80,
-                       progress=False)
+    summary = run_case(case, out, grid=(200, 200), epsilon=0.2, feedback=0.1, mc_runs=400, vertex_runs=100,
+                       horizon=40, progress=False)
     return summary, out
 
 
 def test_monte_carlo_never_below_the_bound(reduced_run):
     summary, _ = reduced_run
     assert {p["set"] for p in summary["points"]} == {"Theta", "Theta_tight"}
+    assert {p["coupling"] for p in summary["points"]} == {"joint", "transitive"}
     informative = 0
     for p in summary["points"]:
         assert p["lower_bound"] <= p["mc"]["ci95"][1]
@@ -34,16 +35,22 @@ def test_monte_carlo_never_below_the_bound(reduced_run):
     assert informative >= 2
 
 
-def test_tight_set_gives_larger_bounds(reduced_run):
+def test_joint_coupling_beats_transitivity_and_tight_set_helps(reduced_run):
     summary, out = reduced_run
-    by = {(p["set"], tuple(p["x0"])): p["lower_bound"] for p in summary["points"]}
-    for x0 in [(5.5, 0.0), (3.0, -1.0), (4.5, 0.0)]:
-        assert by[("Theta_tight", x0)] >= by[("Theta", x0)]
-    assert by[("Theta_tight", (5.5, 0.0))] > by[("Theta", (5.5, 0.0))] + 0.05
+    by = {(p["set"], p["coupling"], tuple(p["x0"])): p["lower_bound"] for p in summary["points"]}
+    for x0 in [(-4.0, 4.0), (5.5, 0.0), (3.0, -1.0)]:
+        for c in ("joint", "transitive"):
+            assert by[("Theta_tight", c, x0)] >= by[("Theta", c, x0)] - 1e-9
+        assert by[("Theta", "joint", x0)] >= by[("Theta", "transitive", x0)]
+    # far from P1 the transitive bound for Θ is void, the joint one is not
+    assert by[("Theta", "transitive", (-4.0, 4.0))] < 0.05
+    assert by[("Theta", "joint", (-4.0, 4.0))] > 0.5
     sets = summary["sets"]
-    assert sets["Theta"]["delta1_range"][1] > sets["Theta_tight"]["delta1_range"][1]
+    assert sets["Theta"]["coupling"] == "joint" and sets["Theta/transitive"]["coupling"] == "transitive"
+    assert sets["Theta/transitive"]["delta1_range"][1] > sets["Theta_tight/transitive"]["delta1_range"][1]
+    assert sets["Theta"]["delta_max"] < sets["Theta/transitive"]["delta_max"]
     assert json.loads((out / "summary.json").read_text())["case"] == "package-delivery"
-    for f in ("bounds.png", "value_Theta.png", "value_Theta_tight.png", "trajectories.png"):
+    for f in ("bounds.png", "value_Theta.png", "value_Theta_tight.png", "couplings.png", "trajectories.png"):
         assert (out / f).stat().st_size > 0
 
 
@@ -54,6 +61,9 @@ def test_theta_override_and_unknown_name(tmp_path):
     with pytest.raises(ModelError, match="unknown parameters"):
         run_case(case, tmp_path / "x", grid=(60, 60), epsilon=0.4, mc_runs=10, theta={"mass": 1.0}, progress=False)
     assert not (tmp_path / "x").exists()
-    s = run_case(case, tmp_path / "y", grid=(60, 60), epsilon=0.4, mc_runs=20, vertex_runs=10,
-                 theta={"theta": 1.04}, progress=False)
+    s = run_case(case, tmp_path / "y", grid=(60, 60), epsilon=0.4, feedback=0.1, mc_runs=20, vertex_runs=10,
+                 theta={"theta": 1.04}, horizon=20, compare=False, progress=False)
     assert all(p["mc"]["theta"]["theta"] == 1.04 for p in s["points"])
+    # θ̄ = 1.04 lies in Θ but outside the tight Θ̄: the summary says so
+    assert {p["set"]: p["mc"]["theta_in_set"] for p in s["points"]} == {"Theta": True, "Theta_tight": False}
+    assert "Theta_tight" in s["warnings"][0]

@@ -27,7 +27,7 @@ def test_small_run_writes_summary_and_figures(tmp_path):
     assert keys <= set(s)
     assert s["grid"] == [60, 60] and s["n_abstract_states"] == 3600 and s["n_inputs"] == 9
     assert s["n_dfa_states"] == 3 and s["epsilon"] == 0.3
-    assert set(s["timings_s"]) == {"abstraction", "coupling", "synthesis", "total"}
+    assert set(s["timings_s"]) == {"design_search", "abstraction", "coupling", "synthesis", "total"}
     assert s["points"][-1]["x0"] == [5.5, 0.5]
     for p in s["points"]:
         assert set(p["mc"]) >= {"theta", "runs", "horizon", "estimate", "ci95"}

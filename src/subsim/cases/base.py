@@ -30,14 +30,16 @@ class Case:
         Default cells per axis.
     input_levels : tuple of int
         Input levels per axis.
-    epsilon : float
-        Output precision ε of the gridding relation.
+    epsilon : float or "auto"
+        Output precision ε of the relation; "auto" lets
+        :func:`~subsim.design.choose_design` pick it.
     subcells : int
         Sub-cell snapping factor s.
     x0 : list of tuple of float
         Default initial states for the bounds and Monte Carlo runs.
     horizon : int
-        Monte Carlo horizon (long enough for the infinite-horizon spec).
+        Horizon H of the guarantee and of the Monte Carlo runs: the bound is on
+        P(spec satisfied within H steps), a lower bound on P(spec).
     mc_runs : int
         Default Monte Carlo runs per initial state.
     parameter_sets : dict of str to ParameterBox, optional
@@ -47,9 +49,12 @@ class Case:
         Parameters of the true system used for the Monte Carlo check.
     coupling_regions : tuple of int, optional
         Regions per axis of the piecewise-linear gridding coupling (nonlinear f).
-    feedback : tuple of float, optional
+    feedback : tuple of float or "auto", optional
         Share of each input's range reserved for the interface feedback
-        ``u = û + K (x − x̂)`` (bound on ``|K e|``); None means K = 0.
+        ``u = û + K (x − x̂)`` (bound on ``|K e|``); None means K = 0, "auto" a search.
+    compare_couplings : bool, default False
+        Also run the other coupling (joint or transitive) at the chosen (ε, K), for the
+        side-by-side figure ``couplings.png``.
     """
 
     name: str
@@ -58,7 +63,7 @@ class Case:
     spec: str
     grid: tuple[int, ...]
     input_levels: tuple[int, ...]
-    epsilon: float
+    epsilon: float | str
     subcells: int = 1
     x0: list[tuple[float, ...]] = field(default_factory=list)
     horizon: int = 100
@@ -66,7 +71,8 @@ class Case:
     parameter_sets: dict[str, ParameterBox] = field(default_factory=dict)
     true_theta: dict[str, float] = field(default_factory=dict)
     coupling_regions: tuple[int, ...] | None = None
-    feedback: tuple[float, ...] | None = None
+    feedback: tuple[float, ...] | str | None = None
+    compare_couplings: bool = False
 
 
 @dataclass(frozen=True)

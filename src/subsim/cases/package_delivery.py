@@ -3,10 +3,12 @@
 Parameters (names for ``--theta``): ``theta`` (θ̄, the input gain factor of x₁),
 ``m1x, m1y`` (mean of noise component 1), ``m2x, m2y`` (mean of component 2).
 
-The gridding coupling uses the interface ``u = û + K (x − x̂)`` with 0.05 of each
-input's range reserved for ``K e`` (the abstract inputs are the levels of
-[−0.95, 0.95]²); this brings δ2 from 0.033 (K = 0, as in the paper) to about 2e-7.
-``subsim run package-delivery --feedback 0`` runs the K = 0 variant.
+The relation is the joint coupling of DESIGN §5.4 (``--coupling transitive`` gives the
+paper's construction), with the interface ``u = û + K (x − x̂)``; ε and the share of each
+input's range reserved for ``K e`` are chosen by :func:`~subsim.design.choose_design`
+(``--epsilon`` and ``--feedback`` override; ``--feedback 0`` is K = 0). The guarantee is for
+60 steps, and the run also synthesises with the transitive coupling at the chosen (ε, K)
+for the side-by-side figure ``couplings.png``.
 """
 
 from __future__ import annotations
@@ -65,13 +67,14 @@ PACKAGE_DELIVERY = Case(
     spec=PACKAGE_DELIVERY_SPEC,
     grid=(400, 400),
     input_levels=(3, 3),
-    epsilon=0.075,
+    epsilon="auto",
     subcells=1,
     x0=[(-4.0, 4.0), (0.0, 0.0), (3.0, 3.0), (5.5, 0.0), (-3.0, -3.5), (2.0, -4.0)],
-    horizon=100,
+    horizon=60,
     mc_runs=2000,
     parameter_sets={"Theta": THETA, "Theta_tight": THETA_TIGHT},
     true_theta={"theta": 1.0, **_NOMINAL_MEANS},
     coupling_regions=(1, 4),
-    feedback=(0.05, 0.05),
+    feedback="auto",
+    compare_couplings=True,
 )

@@ -57,7 +57,9 @@ class RefinedController:
         self.D = np.asarray(D, dtype=float)
         self.epsilon = float(epsilon)
         self.value = np.asarray(value, dtype=float)
-        self.policy = np.asarray(policy, dtype=np.int64)
+        self.policy = np.asarray(policy)
+        if not np.issubdtype(self.policy.dtype, np.integer):
+            raise ModelError("policy must hold integer input indices", argument="policy")
         self.transitions = np.asarray(transitions, dtype=np.int64)
         self.initial = int(initial)
         self.accepting = int(accepting)

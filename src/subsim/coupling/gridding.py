@@ -836,3 +836,140 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
         info["A"], info["B"] = prob.A[0].tolist(), prob.B[0].tolist()
     return GriddingCoupling(epsilon=epsilon, D=cert["D"], F=cert["F"], K=cert["K"], r=r,
                             delta=1.0 - 2.0 * ndtr(-r / 2.0), lam=lam, info=info)
+
+
+# --------------------------------------------------------------------------- fixed metric
+
+
+class _FixedMetric:
+    """With D and K fixed, the smallest shift r of one piece (DESIGN §5.4).
+
+    The piece's dynamics and residual vertices are cvxpy parameters, so one compiled
+    program serves every (region, input) piece.
+    """
+
+    def __init__(self, D: np.ndarray, K: np.ndarray, epsilon: float, chol: np.ndarray, solver: str):
+        n, m = D.shape[0], K.shape[0]
+        Z = _sym(np.linalg.inv(D))
+        self.n, self.solver = n, solver
+        self.A = cp.Parameter((n, n))
+        self.BQ = cp.Parameter((n, n))
+        self.V = cp.Parameter((n, 2**n))
+        self.lam = cp.Parameter(nonneg=True)
+        self.Lf = cp.Variable((n, n))
+        self.s = cp.Variable(nonneg=True)
+        self.Z, self.Q = Z, K @ Z if m else np.zeros((0, n))
+        W = [epsilon * solve_triangular(Lk, np.eye(n), lower=True) for Lk in chol]
+        cons = [_psd([[Z, (Wk @ self.Lf).T], [Wk @ self.Lf, self.s * np.eye(n)]]) for Wk in W]
+        M = self.A @ Z + self.BQ - self.Lf
+        corner = cp.reshape(1 - self.lam - MARGIN, (1, 1), order="C")
+        for j in range(2**n):
+            col = self.V[:, j : j + 1]
+            cons.append(_psd([[self.lam * Z, np.zeros((n, 1)), M.T], [np.zeros((1, n)), corner, col.T],
+                              [M, col, Z]]))
+        self.problem = cp.Problem(cp.Minimize(self.s), cons)
+
+    def solve(self, A, B, vertices, epsilon, lam) -> np.ndarray | None:
+        """The gain F of the piece, or None if the solver found none."""
+        v = np.asarray(vertices, dtype=float) / epsilon
+        full = np.zeros((2**self.n, self.n))
+        full[: len(v)] = v
+        full[len(v):] = v[-1]  # repeat a vertex: the constraint set is unchanged
+        self.A.value = np.asarray(A, dtype=float)
+        self.BQ.value = np.asarray(B, dtype=float) @ self.Q if self.Q.shape[0] else np.zeros((self.n, self.n))
+        self.V.value = full.T
+        self.lam.value = lam
+        if not _solve(self.problem, self.solver) or self.Lf.value is None:
+            return None
+        return np.asarray(self.Lf.value) @ np.linalg.inv(self.Z)
+
+
+def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cholesky, *, C=None,
+                   fallback=None, solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray]:
+    r"""Certified shifts for new pieces with the metric D and the feedback K of ``coupling`` fixed.
+
+    Parameters
+    ----------
+    coupling : GriddingCoupling
+        Supplies ε (and the per-axis precisions), D, K and λ.
+    A, B : array_like of shape (p, n, n) and (p, n, m)
+        Error dynamics and input matrix per piece.
+    residual, center : array_like of shape (p, n)
+        The residual box ``center ± residual`` of each piece.
+    noise_cholesky : array_like of shape (k, n, n)
+        Cholesky factors of the noise components.
+    C : array_like of shape (q, n), optional
+        Output matrix (default identity).
+    fallback : array_like of shape (p, n, n), optional
+        A gain F per piece to try when the tightened one fails its re-check (e.g. the
+        design gain of the piece's region, certified for a box that contains this one).
+    solver : str
+
+    Returns
+    -------
+    r : ndarray of shape (p,)
+        The certified bound on the whitened shift ``max_k ‖L_k⁻¹ F e‖`` over R per piece;
+        ``inf`` where neither gain passes the numpy re-check.
+    F : ndarray of shape (p, n, n)
+
+    Notes
+    -----
+    DESIGN §5.4: D, ε and K stay those of one solve (the controller implements them);
+    only F, which appears in the proof alone, is chosen per piece, by minimising r over
+    the S-procedure multiplier λ (a few values and a short golden section; the fallback
+    gain is kept when its δ is already below 1e-9). Every returned r is re-checked in numpy exactly as in
+    :func:`gridding_coupling` (invariance at every vertex of the piece's box, output and
+    feedback levels).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    p, n = A.shape[0], A.shape[1]
+    precision = coupling.info.get("output_precision")
+    weights = None if precision is None else np.asarray(precision) / coupling.epsilon
+    prob = _validate(A, B, residual, noise_cholesky, C, coupling.info.get("feedback"), center, weights)
+    program = _FixedMetric(coupling.D, coupling.K, coupling.epsilon, prob.chol, solver)
+    r = np.full(p, np.inf)
+    F = np.zeros((p, n, n))
+    for i in range(p):
+        piece = _one_piece(prob, i)
+        vertices = piece.vertices(0)
+
+        def attempt(Fi):
+            if Fi is None:
+                return np.inf
+            cert, _ = check_certificate(piece, coupling.epsilon, coupling.lam, coupling.D, Fi[None], coupling.K)
+            if cert is not None and cert["r"][0] < r[i]:
+                r[i], F[i] = cert["r"][0], Fi
+            return np.inf if cert is None else cert["r"][0]
+
+        if fallback is not None:
+            attempt(np.asarray(fallback[i], dtype=float))
+        if r[i] <= NEGLIGIBLE_R:
+            continue
+        cache = {}
+
+        def f(lam):
+            if lam not in cache:
+                cache[lam] = attempt(program.solve(A[i], B[i], vertices, coupling.epsilon, lam))
+            return cache[lam]
+
+        grid = sorted({coupling.lam, *PIECE_LAMBDAS})
+        values = [f(lam) for lam in grid]
+        j = int(np.argmin(values))
+        if np.isfinite(values[j]) and values[j] > NEGLIGIBLE_R:
+            _golden(f, grid[j - 1] if j > 0 else 0.0, grid[j + 1] if j + 1 < len(grid) else 1.0,
+                    xtol=0.02, max_evals=6)
+    return r, F
+
+
+#: Below this whitened shift δ is under 1e-9: no piece needs a smaller one.
+NEGLIGIBLE_R = 2.5e-9
+#: λ values tried per piece with the metric fixed (refined by a short golden section).
+PIECE_LAMBDAS = (0.1, 0.3, 0.5, 0.7, 0.9)
+
+
+def _one_piece(prob: _Problem, i: int) -> _Problem:
+    """The one-piece problem of piece i."""
+    return _Problem(A=prob.A[i : i + 1], B=prob.B[i : i + 1], residual=prob.residual[i : i + 1],
+                    chol=prob.chol, C=prob.C, kmax=prob.kmax, center=prob.center[i : i + 1],
+                    weights=prob.weights)

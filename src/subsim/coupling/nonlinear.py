@@ -110,15 +110,20 @@ def _round_up(q: Fraction) -> float:
     return float(np.nextafter(f, np.inf)) if Fraction(f) < q else f
 
 
-def _pieces(setup: _Setup, epsilon: float) -> dict:
-    """Linear pieces and enlarged residuals for a given ε (Notes of the public function)."""
+def _pieces(setup: _Setup, epsilon) -> dict:
+    """Linear pieces and enlarged residuals for a given ε (Notes of the public function).
+
+    ``epsilon`` may be one bound per axis on ``|e_d|`` (DESIGN §5.6); the remainder of
+    axis d is then ``Σ_j ε_j · spread_dj``.
+    """
     dyn, n = setup.dynamics, setup.dynamics.n
-    eps = Fraction(epsilon)
+    eps_axes = np.broadcast_to(np.asarray(epsilon, dtype=float), (n,))
+    eps = [Fraction(float(e)) for e in eps_axes]
     out = {"A": [], "J_lower": [], "J_upper": [], "remainder": [], "residual": [], "box": []}
     for lo_c, hi_c in setup.hull:
-        # region ⊕ [−ε, ε]ⁿ, rounded outward so that it contains every x̂ + t e
-        lo = np.nextafter(lo_c - epsilon, -np.inf)
-        hi = np.nextafter(hi_c + epsilon, np.inf)
+        # region ⊕ ∏[−ε_d, ε_d], rounded outward so that it contains every x̂ + t e
+        lo = np.nextafter(lo_c - eps_axes, -np.inf)
+        hi = np.nextafter(hi_c + eps_axes, np.inf)
         J_lo, J_hi = dyn.jacobian_enclosure(lo, hi, setup.u_lower, setup.u_upper, setup.theta)
         if not (np.all(np.isfinite(J_lo)) and np.all(np.isfinite(J_hi))):
             raise ModelError(f"the Jacobian of the dynamics is unbounded on the region box "
@@ -127,10 +132,10 @@ def _pieces(setup: _Setup, epsilon: float) -> dict:
         A = 0.5 * J_lo + 0.5 * J_hi
         rem, res = np.empty(n), np.empty(n)
         for d in range(n):
-            spread = sum(max(abs(Fraction(J_lo[d, j]) - Fraction(A[d, j])),
-                             abs(Fraction(J_hi[d, j]) - Fraction(A[d, j]))) for j in range(n))
-            rem[d] = _round_up(eps * spread)
-            res[d] = _round_up(Fraction(setup.base[d]) + eps * spread)
+            extra = sum(eps[j] * max(abs(Fraction(J_lo[d, j]) - Fraction(A[d, j])),
+                                     abs(Fraction(J_hi[d, j]) - Fraction(A[d, j]))) for j in range(n))
+            rem[d] = _round_up(extra)
+            res[d] = _round_up(Fraction(setup.base[d]) + extra)
         out["A"].append(A)
         out["J_lower"].append(J_lo)
         out["J_upper"].append(J_hi)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import ModelError
 from ..models.uncertain import UncertainSystem
 from .mixture import mahalanobis_shift, robust_coupling_delta
 
-__all__ = ["parametric_delta"]
+__all__ = ["parametric_delta", "vertex_model", "VertexModel"]
 
 
 def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D, K=None,
@@ -89,46 +91,12 @@ def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D
         if np.any(~np.isfinite(delta)) or np.any(delta < 0) or np.any(delta > 1):
             raise ModelError("delta1_bound must return values in [0, 1]", argument="delta1_bound")
         return delta
-    dyn = system.dynamics
-    if not hasattr(dyn, "monotone_affine_parameters"):
-        raise ModelError(
-            "δ1 needs symbolic dynamics (SymbolicDynamics) to check where vertex enumeration is exact; "
-            "a plain callable must come with delta1_bound",
-            argument="dynamics",
-        )
-    box = system.parameters
-    dyn_params = [p for p in dyn.parameter_names if p in box.uncertain]
-    ok, reason = dyn.monotone_affine_parameters(
-        {p: box.lower[p] for p in dyn.parameter_names}, {p: box.upper[p] for p in dyn.parameter_names}
-    )
-    if not ok:
-        raise ModelError(f"{reason}; vertex enumeration over Θ would not be sound, give delta1_bound",
-                         argument="dynamics")
-    structure = dyn.offset_structure()
-    if structure == "general" and dyn_params:
-        raise ModelError(
-            "the parameter offset γ = f(θ) − f(θ̂) is not affine in the state, so its sup over the "
-            "relation set is not bounded by subsim; give delta1_bound",
-            argument="dynamics",
-        )
-    state_free = structure == "state-independent" or not dyn_params
-    shared = set(dyn.parameter_names) & system.noise.parameter_names & set(box.uncertain)
-    if shared:
-        raise ModelError(
-            f"parameters {sorted(shared)} enter both the dynamics and the noise; the shift is then not "
-            "affine in independent transformed parameters and vertex enumeration may miss the sup",
-            argument="parameters",
-        )
-    feedback = K is not None and np.any(np.asarray(K) != 0) and bool(dyn_params)
-    deviation = h is not None and np.any(h > 0) and bool(dyn_params)
-    vertex_list = box.vertices(dyn_params + [p for p in system.noise.parameter_names if p in box.uncertain])
-    if (feedback or deviation) and any(dyn.input_gain(system.dynamics_theta(th)) is None
-                                        for th in [box.nominal] + vertex_list):
-        raise ModelError(
-            "with interface feedback or inexact inputs the inputs must enter f through a constant "
-            "gain B(θ) (f = g(x; θ) + B(θ) u) at every θ for subsim to bound δ1",
-            argument="dynamics",
-        )
+    feedback = K is not None and np.any(np.asarray(K) != 0)
+    deviation = h is not None and np.any(h > 0)
+    vm = vertex_model(system, need_gain=bool(feedback or deviation))
+    dyn, box, state_free, vertex_list = vm.dynamics, vm.box, vm.state_free, vm.vertices
+    feedback = feedback and bool(vm.dynamics_parameters)
+    deviation = deviation and bool(vm.dynamics_parameters)
     xs = centers[:1] if state_free else centers
     N, U = xs.shape[0], inputs.shape[0]
     x = np.repeat(xs, U, axis=0)
@@ -172,3 +140,84 @@ def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D
 def _inverse_sqrt(D: np.ndarray) -> np.ndarray:
     w, V = np.linalg.eigh(D)
     return (V / np.sqrt(w)) @ V.T
+
+
+@dataclass(frozen=True)
+class VertexModel:
+    """An uncertain model whose sup over Θ is attained at the vertices of Θ (DESIGN §5.1).
+
+    Attributes
+    ----------
+    dynamics : SymbolicDynamics
+    box : ParameterBox
+    dynamics_parameters : list of str
+        Uncertain parameters of the dynamics.
+    state_free : bool
+        True if ``γ = f(·; θ) − f(·; θ̂)`` does not depend on the state.
+    vertices : list of dict
+        The vertices of Θ over the uncertain parameters of the dynamics and the noise.
+    """
+
+    dynamics: object
+    box: object
+    dynamics_parameters: list
+    state_free: bool
+    vertices: list
+
+
+def vertex_model(system: UncertainSystem, *, need_gain: bool) -> VertexModel:
+    """Check that vertex enumeration over Θ is exact for ``system`` (DESIGN §5.1).
+
+    Parameters
+    ----------
+    system : UncertainSystem
+    need_gain : bool
+        The input varies over the relation (feedback ``K e``, inexact internal inputs):
+        the inputs must then enter through a constant gain ``B(θ)`` at every vertex.
+
+    Raises
+    ------
+    ModelError
+        If the dynamics are not symbolic, f is not affine in coordinate-wise monotone
+        functions of the parameters, γ is not affine in the state, a parameter enters both
+        the dynamics and the noise, or (with ``need_gain``) the input gain is not constant.
+    """
+    dyn = system.dynamics
+    if not hasattr(dyn, "monotone_affine_parameters"):
+        raise ModelError(
+            "δ1 needs symbolic dynamics (SymbolicDynamics) to check where vertex enumeration is exact; "
+            "a plain callable must come with delta1_bound",
+            argument="dynamics",
+        )
+    box = system.parameters
+    dyn_params = [p for p in dyn.parameter_names if p in box.uncertain]
+    ok, reason = dyn.monotone_affine_parameters(
+        {p: box.lower[p] for p in dyn.parameter_names}, {p: box.upper[p] for p in dyn.parameter_names}
+    )
+    if not ok:
+        raise ModelError(f"{reason}; vertex enumeration over Θ would not be sound, give delta1_bound",
+                         argument="dynamics")
+    structure = dyn.offset_structure()
+    if structure == "general" and dyn_params:
+        raise ModelError(
+            "the parameter offset γ = f(θ) − f(θ̂) is not affine in the state, so its sup over the "
+            "relation set is not bounded by subsim; give delta1_bound",
+            argument="dynamics",
+        )
+    state_free = structure == "state-independent" or not dyn_params
+    shared = set(dyn.parameter_names) & system.noise.parameter_names & set(box.uncertain)
+    if shared:
+        raise ModelError(
+            f"parameters {sorted(shared)} enter both the dynamics and the noise; the shift is then not "
+            "affine in independent transformed parameters and vertex enumeration may miss the sup",
+            argument="parameters",
+        )
+    vertex_list = box.vertices(dyn_params + [p for p in system.noise.parameter_names if p in box.uncertain])
+    if need_gain and dyn_params and any(dyn.input_gain(system.dynamics_theta(th)) is None
+                                        for th in [box.nominal] + vertex_list):
+        raise ModelError(
+            "with interface feedback or inexact inputs the inputs must enter f through a constant "
+            "gain B(θ) (f = g(x; θ) + B(θ) u) at every θ for subsim to bound δ1",
+            argument="dynamics",
+        )
+    return VertexModel(dyn, box, dyn_params, state_free, vertex_list)

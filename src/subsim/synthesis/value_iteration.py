@@ -355,6 +355,7 @@ class _Bellman:
         self.delta = delta
         self.n_cells = abstraction.n_cells
         self.adversarial = abstraction.inputs.adversarial
+        self.n_choices = abstraction.n_inputs // self.adversarial
         self.rows = np.arange(self.n_cells)
 
     def __call__(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -364,6 +365,14 @@ class _Bellman:
             E = E.reshape(self.n_cells, -1, self.adversarial).min(axis=2)
         best = np.argmax(E, axis=1)
         return np.clip(E[self.rows, best], 0.0, 1.0), best
+
+
+def _policy_dtype(n_choices: int):
+    """The smallest integer type that holds every input index (DESIGN §4.1)."""
+    for dtype in (np.int8, np.int16, np.int32):
+        if n_choices - 1 <= np.iinfo(dtype).max:
+            return dtype
+    return np.int64
 
 
 def _successor_worst(value: np.ndarray, groups) -> np.ndarray:
@@ -381,7 +390,7 @@ def _unbounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
     N = bellman.n_cells
     value = np.zeros((dfa.n_states, N))
     value[dfa.accepting] = 1.0
-    policy = np.zeros((dfa.n_states, N), dtype=np.int32)
+    policy = np.zeros((dfa.n_states, N), dtype=_policy_dtype(bellman.n_choices))
     reports: list[SCCReport] = []
     for scc in dfa.sccs():
         states = [q for q in scc if q in groups]
@@ -428,7 +437,7 @@ def _bounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
     H, N = algo.horizon, bellman.n_cells
     value = np.zeros((H + 1, dfa.n_states, N))
     value[:, dfa.accepting] = 1.0
-    policy = np.zeros((H + 1, dfa.n_states, N), dtype=np.int32)
+    policy = np.zeros((H + 1, dfa.n_states, N), dtype=_policy_dtype(bellman.n_choices))
     start = time.perf_counter()
     bar = _progress_bar(H, f"synthesis horizon {H}", algo)
     for k in range(1, H + 1):

@@ -1,0 +1,208 @@
+"""Design choices made for the user: ε and the feedback share, by a costed search (issue: ε chosen for the user).
+
+The relation's precision ε trades δ (a small ε leaves the coupling no slack) against the
+robust labels (a large ε shrinks every region), and the feedback share k reserved for
+``u = û + K e`` trades the slack of the relation against the abstract inputs' range.
+:func:`choose_design` tries candidates with a cheap surrogate, a synthesis over a
+fraction of the horizon, and runs the full synthesis only for the best few.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .abstraction.abstraction import GridAbstraction, abstract
+from .abstraction.grid import Grid
+from .coupling.gridding import residual_halfwidths
+from .coupling.joint import joint_epsilon_min
+from .coupling.relation import Relation
+from .errors import InfeasibleCouplingError, ModelError
+from .models.system import System
+from .models.uncertain import UncertainSystem
+from .spec.dfa import DFA
+from .synthesis.value_iteration import SynthesisResult, synthesize
+
+__all__ = ["Design", "DesignSearch", "choose_design", "abstract_inputs"]
+
+#: Multiples of the smallest feasible ε tried for each feedback share.
+EPSILON_FACTORS = (1.05, 1.3, 1.7)
+#: Feedback shares tried (fraction of each input's range reserved for K e).
+FEEDBACK_SHARES = (0.05, 0.08, 0.12)
+
+
+def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:
+    """The abstract input set: levels per axis of U, shrunk by the feedback share if any.
+
+    With the interface ``u = û + K e`` and ``|(K e)_j| ≤ k_j`` on the relation, the
+    abstract inputs lie in ``[lo_j + k_j, hi_j − k_j]`` so that every applied input
+    stays in U.
+    """
+    from .abstraction.grid import InputSet
+    from .geometry import Box
+
+    box = system.input_space
+    if feedback is not None:
+        k = np.asarray(feedback, dtype=float)
+        if np.any(k < 0) or np.any(2 * k >= box.widths):
+            raise ModelError(f"feedback share {k.tolist()} must be >= 0 and leave part of {box!r}",
+                             argument="feedback")
+        box = Box(box.lower + k, box.upper - k)
+    return InputSet.from_levels(box, levels).points
+
+
+@dataclass
+class Design:
+    """One candidate: precision, feedback share, and what it gave."""
+
+    epsilon: float
+    feedback: tuple | None
+    surrogate: float | None = None
+    bound: float | None = None
+    delta_max: float | None = None
+    coupling: str = ""
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"epsilon": self.epsilon, "feedback": None if self.feedback is None else list(self.feedback),
+                "surrogate_mean_bound": self.surrogate, "mean_bound": self.bound, "delta_max": self.delta_max,
+                "coupling": self.coupling, "error": self.error}
+
+
+@dataclass
+class DesignSearch:
+    """Outcome of :func:`choose_design`: the best design, its artefacts, and the cost."""
+
+    best: Design
+    relation: Relation
+    info: dict
+    abstraction: GridAbstraction
+    result: SynthesisResult
+    candidates: list = field(default_factory=list)
+    seconds: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"best": self.best.to_dict(), "candidates": [c.to_dict() for c in self.candidates],
+                "seconds": self.seconds}
+
+
+def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
+    if coupling == "joint" and isinstance(model, UncertainSystem):
+        try:
+            return joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share)
+        except ModelError:
+            pass
+    return float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
+
+
+def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
+                  horizon: int, subcells: int = 1, regions=None, coupling: str = "joint",
+                  epsilons: Sequence[float] | None = None, feedbacks: Sequence | None = None,
+                  surrogate_fraction: float = 0.25, finalists: int = 2, log=None) -> DesignSearch:
+    r"""Pick ε and the feedback share that maximise the mean bound at ``points``.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    dfa : DFA
+    grid : sequence of int
+        Cells per axis.
+    input_levels : sequence of int
+        Input levels per axis.
+    points : array_like of shape (k, n)
+        Initial states whose mean bound is maximised.
+    horizon : int
+        Horizon H of the guarantee.
+    subcells, regions, coupling
+        As for :func:`~subsim.pipeline.relation_for`.
+    epsilons : sequence of float, optional
+        Candidate ε; default :data:`EPSILON_FACTORS` times the smallest feasible ε of
+        each feedback share.
+    feedbacks : sequence, optional
+        Candidate feedback shares (a float per input axis, a tuple, or None for K = 0);
+        default :data:`FEEDBACK_SHARES`.
+    surrogate_fraction : float, default 0.25
+        The surrogate is the synthesis over this fraction of the horizon (at least one
+        step), on the full abstraction.
+    finalists : int, default 2
+        Candidates that get the full synthesis.
+    log : callable, optional
+        Progress messages.
+
+    Returns
+    -------
+    DesignSearch
+        The winner's relation, abstraction and full synthesis (the run reuses them), the
+        candidates with their surrogate and full bounds, and the seconds spent on each
+        part (``surrogates``, ``finalists``, ``total``).
+
+    Raises
+    ------
+    ModelError
+        If no candidate is feasible (the message lists why each failed).
+
+    Notes
+    -----
+    Every candidate's bound is a sound lower bound for its own (ε, K); choosing the
+    best of them after looking at the bounds keeps each sound, because the statement is
+    made for the controller of the chosen design only.
+    """
+    from .pipeline import relation_for
+
+    start = time.perf_counter()
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    grid_obj = Grid(nominal.state_space, grid)
+    m = nominal.n_inputs
+    shares = FEEDBACK_SHARES if feedbacks is None else feedbacks
+    shares = [None if s is None else tuple(np.broadcast_to(np.asarray(s, dtype=float), (m,)).tolist())
+              for s in shares]
+    short = max(1, int(round(horizon * surrogate_fraction)))
+    candidates, kept = [], []
+    for share in shares:
+        inputs = abstract_inputs(nominal, input_levels, share)
+        if epsilons is None:
+            floor = _epsilon_floor(model, grid_obj, inputs, subcells, regions, share, coupling)
+            eps_list = [float(f * floor) for f in EPSILON_FACTORS] if np.isfinite(floor) else []
+        else:
+            eps_list = [float(e) for e in epsilons]
+        ab = None
+        for eps in eps_list:
+            cand = Design(eps, share)
+            candidates.append(cand)
+            try:
+                rel, info = relation_for(model, grid_obj, inputs, subcells, eps, regions=regions,
+                                         feedback=share, coupling=coupling)
+            except InfeasibleCouplingError as exc:
+                cand.error = str(exc).split(";")[0]
+                continue
+            if ab is None:
+                ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states,
+                              horizon=horizon)
+            res = synthesize(ab, dfa, rel, horizon=short, progress=False)
+            cand.surrogate = float(np.mean(res.lower_bound(pts)))
+            cand.delta_max, cand.coupling = rel.delta_max, info.get("coupling", "")
+            kept.append((cand, rel, info, ab))
+            if log:
+                log(f"  design eps={eps:.4g} feedback={share}: delta_max {rel.delta_max:.3g}, "
+                    f"{short}-step surrogate {cand.surrogate:.4f}")
+    t_surrogate = time.perf_counter() - start
+    if not kept:
+        raise ModelError("no design candidate is feasible: " + "; ".join(
+            f"eps={c.epsilon:.4g}, feedback={c.feedback}: {c.error}" for c in candidates), argument="epsilon")
+    kept.sort(key=lambda item: -item[0].surrogate)
+    best = None
+    for cand, rel, info, ab in kept[:max(1, finalists)]:
+        res = synthesize(ab, dfa, rel, horizon=horizon, progress=False)
+        cand.bound = float(np.mean(res.lower_bound(pts)))
+        if log:
+            log(f"  finalist eps={cand.epsilon:.4g} feedback={cand.feedback}: mean bound {cand.bound:.4f}")
+        if best is None or cand.bound > best[0].bound:
+            best = (cand, rel, info, ab, res)
+    seconds = {"surrogates": t_surrogate, "finalists": time.perf_counter() - start - t_surrogate,
+               "total": time.perf_counter() - start}
+    cand, rel, info, ab, res = best
+    return DesignSearch(cand, rel, info, ab, res, candidates, seconds)
