@@ -93,8 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(case, NetworkCase):
             unused = [flag for flag, v in (("--grid", args.grid), ("--epsilon", args.epsilon),
                                            ("--subcells", args.subcells), ("--horizon", args.horizon),
-                                           ("--feedback", args.feedback),
-                                           ("--compare", args.compare)) if v is not None]
+                                           ("--feedback", args.feedback)) if v is not None]
             if unused:
                 raise SubsimError(f"{', '.join(unused)} do not apply to the network case {case.name!r}; "
                                   "its local designs are fixed in the case")
@@ -105,7 +104,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     raise SubsimError(f"--theta for a network needs SUBSYSTEM.NAME=VALUE, got {key!r}")
                 theta.setdefault(sub, {})[par] = value
             summary = run_network_case(case, out, mc_runs=args.mc_runs, x0=args.x0, theta=theta,
-                                       vertex_runs=args.vertex_runs, seed=args.seed, progress=not args.quiet)
+                                       vertex_runs=args.vertex_runs, coupling=args.coupling, compare=args.compare,
+                                       seed=args.seed, progress=not args.quiet)
         else:
             summary = run_case(
                 case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,

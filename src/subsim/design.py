@@ -29,7 +29,7 @@ from .synthesis.value_iteration import SynthesisResult, synthesize
 __all__ = ["Design", "DesignSearch", "choose_design", "abstract_inputs"]
 
 #: Multiples of the smallest feasible ε tried for each feedback share.
-EPSILON_FACTORS = (1.05, 1.3, 1.7)
+EPSILON_FACTORS = (1.1, 1.4)
 #: Feedback shares tried (fraction of each input's range reserved for K e).
 FEEDBACK_SHARES = (0.05, 0.08, 0.12)
 
@@ -101,7 +101,7 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
 def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                   horizon: int, subcells: int = 1, regions=None, coupling: str = "joint",
                   epsilons: Sequence[float] | None = None, feedbacks: Sequence | None = None,
-                  surrogate_fraction: float = 0.25, finalists: int = 2, log=None) -> DesignSearch:
+                  surrogate_fraction: float = 0.2, finalists: int = 2, log=None) -> DesignSearch:
     r"""Pick ε and the feedback share that maximise the mean bound at ``points``.
 
     Parameters
@@ -124,9 +124,10 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     feedbacks : sequence, optional
         Candidate feedback shares (a float per input axis, a tuple, or None for K = 0);
         default :data:`FEEDBACK_SHARES`.
-    surrogate_fraction : float, default 0.25
+    surrogate_fraction : float, default 0.2
         The surrogate is the synthesis over this fraction of the horizon (at least one
-        step), on the full abstraction.
+        step), on the full abstraction, with the relation's per-piece shifts not tightened
+        (``tighten=False``, a sound but larger δ).
     finalists : int, default 2
         Candidates that get the full synthesis.
     log : callable, optional
@@ -175,7 +176,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             candidates.append(cand)
             try:
                 rel, info = relation_for(model, grid_obj, inputs, subcells, eps, regions=regions,
-                                         feedback=share, coupling=coupling)
+                                         feedback=share, coupling=coupling, tighten=False)
             except InfeasibleCouplingError as exc:
                 cand.error = str(exc).split(";")[0]
                 continue
@@ -185,7 +186,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             res = synthesize(ab, dfa, rel, horizon=short, progress=False)
             cand.surrogate = float(np.mean(res.lower_bound(pts)))
             cand.delta_max, cand.coupling = rel.delta_max, info.get("coupling", "")
-            kept.append((cand, rel, info, ab))
+            kept.append((cand, inputs, ab))
             if log:
                 log(f"  design eps={eps:.4g} feedback={share}: delta_max {rel.delta_max:.3g}, "
                     f"{short}-step surrogate {cand.surrogate:.4f}")
@@ -195,7 +196,10 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             f"eps={c.epsilon:.4g}, feedback={c.feedback}: {c.error}" for c in candidates), argument="epsilon")
     kept.sort(key=lambda item: -item[0].surrogate)
     best = None
-    for cand, rel, info, ab in kept[:max(1, finalists)]:
+    for cand, inputs, ab in kept[:max(1, finalists)]:
+        rel, info = relation_for(model, grid_obj, inputs, subcells, cand.epsilon, regions=regions,
+                                 feedback=cand.feedback, coupling=coupling)
+        cand.delta_max = rel.delta_max
         res = synthesize(ab, dfa, rel, horizon=horizon, progress=False)
         cand.bound = float(np.mean(res.lower_bound(pts)))
         if log:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -81,10 +83,16 @@ def run_network_case(
     x0: Sequence[Sequence[float]] = (),
     theta: Mapping[str, Mapping[str, float]] | None = None,
     vertex_runs: int | None = None,
+    coupling: str = "joint",
+    compare: bool | None = None,
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
     """Run a network case: synthesise per set, bound, validate by Monte Carlo, write results.
+
+    ``coupling`` ("joint", DESIGN §5.4, or "transitive", the paper's) is used by every
+    subsystem; ``compare`` (default: the case's ``compare_couplings``) also runs the
+    other one, reported under ``"SET/transitive"`` (or ``"SET/joint"``).
 
     Points of ``summary.json`` carry the full network state as ``x0`` (subsystems in
     network order), the global bound as ``lower_bound``, the local bounds as
@@ -93,6 +101,10 @@ def run_network_case(
     (``mc_vertices``).
     """
     t_start = time.perf_counter()
+    if coupling not in ("joint", "transitive"):
+        raise ModelError(f"--coupling must be 'joint' or 'transitive', got {coupling!r}", argument="coupling")
+    compare = case.compare_couplings if compare is None else bool(compare)
+    couplings = [coupling] + ([c for c in ("joint", "transitive") if c != coupling] if compare else [])
     runs = case.mc_runs if mc_runs is None else int(mc_runs)
     if runs < 0:
         raise ModelError("--mc-runs must be >= 0", argument="mc_runs")
@@ -119,21 +131,31 @@ def run_network_case(
 
     rng = np.random.default_rng(seed)
     rows, set_rows, results = [], {}, {}
-    for set_name, net in networks.items():
+    runs_by_key = [(set_name, net, c) for set_name, net in networks.items() for c in couplings]
+    for set_name, net, cname in runs_by_key:
+        key = set_name if cname == coupling else f"{set_name}/{cname}"
         t = time.perf_counter()
-        nr = synthesize_network(net, case.designs, horizon=case.horizon, progress=progress)
-        results[set_name] = nr
+        designs = {n: dataclasses.replace(d, coupling=cname) for n, d in case.designs.items()}
+        nr = synthesize_network(net, designs, horizon=case.horizon, progress=progress)
+        if cname == coupling:
+            results[set_name] = nr
         for n, loc in nr.locals.items():
             info = loc.info
-            log(f"{set_name}/{n}: {info['n_cells']} cells x {info['n_inputs']} inputs, epsilon "
-                f"{loc.relation.epsilon:g}, delta2 {info['delta2']:.4g}, delta1 {info.get('delta1_range')}, "
+            log(f"{key}/{n}: {info['n_cells']} cells x {info['n_inputs']} inputs, {info['coupling']} coupling, "
+                f"epsilon {info.get('output_precision') or loc.relation.epsilon}, delta max "
+                f"{loc.relation.delta_max:.4g} (delta2 {info['delta2']:.4g}, delta1 {info.get('delta1_range')}), "
                 f"{info['coupling_s'] + info['abstraction_s'] + info['synthesis_s']:.1f} s")
-        set_rows[set_name] = {
+        set_rows[key] = {
+            "coupling": cname,
             "cyclic": net.is_cyclic,
             "epsilon": nr.epsilon,
             "delta": nr.delta,
-            "subsystems": {n: {"epsilon": loc.relation.epsilon, "delta_max": loc.relation.delta_max,
+            "subsystems": {n: {"coupling": loc.info["coupling"], "epsilon": loc.relation.epsilon,
+                               "output_precision": loc.info.get("output_precision"),
+                               "delta_max": loc.relation.delta_max,
                                "delta2": loc.info["delta2"], "delta1_range": loc.info.get("delta1_range"),
+                               "delta_joint_range": loc.info.get("delta_joint_range"),
+                               "choices": loc.info.get("choices"),
                                "grid": list(case.designs[n].grid), "n_cells": loc.info["n_cells"],
                                "n_inputs": loc.info["n_inputs"], "hold": loc.info["hold"],
                                "timings_s": {"coupling": loc.info["coupling_s"],
@@ -146,7 +168,7 @@ def run_network_case(
         for p in points:
             local = nr.local_bounds(p)
             bound = nr.lower_bound(p)
-            row = {"set": set_name, "x0": [float(v) for n in net.subsystems for v in p[n]],
+            row = {"set": set_name, "coupling": cname, "x0": [float(v) for n in net.subsystems for v in p[n]],
                    "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
                    "lower_bound": bound, "local_bounds": local}
             if runs > 0:
@@ -157,7 +179,7 @@ def run_network_case(
                                                           horizon=case.horizon, theta=th, rng=rng).to_dict()}
                       for th in checks]
                 row["mc_vertices"] = vs
-                log(f"{set_name}: x0={row['x0']}: global bound {bound:.4f} (local "
+                log(f"{key}: x0={row['x0']}: global bound {bound:.4f} (local "
                     f"{', '.join(f'{k} {v:.3f}' for k, v in local.items())}), MC {est.estimate:.4f} "
                     f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]"
                     + (f"; lowest upper CI over {len(vs)} θ: {min(v['ci95'][1] for v in vs):.4f}" if vs else ""))
@@ -167,11 +189,14 @@ def run_network_case(
     platoon_figures(out, case, results)
     summary = {
         "case": case.name,
+        "guarantee": f"P(every local spec satisfied within {case.horizon} steps) >= lower_bound, for every "
+                     "parameter in the set",
+        "coupling": coupling,
         "horizon": case.horizon,
         "subsystems": list(first.subsystems),
         "cyclic": first.is_cyclic,
-        "epsilon": max(r["epsilon"] for r in set_rows.values()),
-        "delta_max": max(r["delta"] for r in set_rows.values()),
+        "epsilon": max(r["epsilon"] for k, r in set_rows.items() if "/" not in k),
+        "delta_max": max(r["delta"] for k, r in set_rows.items() if "/" not in k),
         "timings_s": {"total": time.perf_counter() - t_start,
                       **{s: r["seconds"] for s, r in set_rows.items()}},
         "peak_rss_mb": peak_rss_mb(),

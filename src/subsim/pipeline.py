@@ -74,6 +74,7 @@ def relation_for(
     feedback: Sequence[float] | None = None,
     coupling: str = "joint",
     carry="auto",
+    tighten: bool = True,
 ) -> tuple[Relation, dict]:
     """The relation between the grid abstraction of the nominal model and every model.
 
@@ -95,7 +96,8 @@ def relation_for(
     interface ``u = û + K (x − x̂)``; the abstract inputs must then keep that share
     of the input range free (see :func:`abstract_inputs`). ``epsilon`` may hold one
     precision per output axis (DESIGN §5.6) for the joint coupling; ``carry`` is its
-    share of the deviation carried in the residual.
+    share of the deviation carried in the residual and ``tighten=False`` skips its
+    per-piece search for smaller shifts (cheaper, still sound).
 
     Returns
     -------
@@ -118,7 +120,7 @@ def relation_for(
     if uncertain is not None and coupling == "joint":
         try:
             relation, info = joint_relation(uncertain, grid, inputs, subcells, epsilon, regions=regions,
-                                            feedback=feedback, carry=carry)
+                                            feedback=feedback, carry=carry, tighten=tighten)
             return relation, info
         except ModelError as exc:
             if isinstance(exc, InfeasibleCouplingError):

@@ -31,6 +31,10 @@ from .grid import Grid
 __all__ = ["TransitionOperator", "interval_probability", "kernel_bandwidth"]
 
 _UNIT_ROUNDOFF = np.finfo(float).eps / 2
+#: Bound, in units of the unit round-off, on the error of one 1-D kernel entry
+#: ``Φ(hi) − Φ(lo)`` (two ndtr evaluations of a few ulps each, and the difference);
+#: generous on purpose.
+KERNEL_ENTRY_ULPS = 64
 
 
 def interval_probability(lo, hi) -> np.ndarray:
@@ -207,10 +211,16 @@ class TransitionOperator:
         # A normwise bound on the error of an FFT convolution (forward transforms,
         # product, inverse transform; Higham, Accuracy and Stability, §24.1) is of order
         # u·log2(M)·(‖W‖₂‖κ‖₁ + ‖W‖₁‖κ‖₂), and it bounds every entry; c = 16 is generous.
+        # The kernel entries are differences of two Φ values, each off by a few ulps, so
+        # each 1-D entry is off by at most KERNEL_ENTRY_ULPS·u; through the product
+        # kernel a sum Σ κ W then moves by at most Σ_d (2b_d + 1)·KERNEL_ENTRY_ULPS·u·max|W|
+        # (about 3e-14 for the package delivery, guarded here rather than neglected).
         size = int(np.prod(self.fft_shape))
         l1, l2 = self._kernel_norm
         w1, w2 = float(np.sum(np.abs(W))), float(np.sqrt(np.sum(W**2)))
-        return 16 * _UNIT_ROUNDOFF * np.log2(max(size, 2)) * (w2 * l1 + w1 * l2) + 1e-300
+        entries = float(sum(2 * b + 1 for b in self.bandwidth))
+        kernel = KERNEL_ENTRY_ULPS * _UNIT_ROUNDOFF * entries * float(np.max(np.abs(W), initial=0.0))
+        return 16 * _UNIT_ROUNDOFF * np.log2(max(size, 2)) * (w2 * l1 + w1 * l2) + kernel + 1e-300
 
     def expectation(self, W: np.ndarray) -> np.ndarray:
         """Lower bound on ``E[W(x̂⁺) | x̂, û]`` for all cells and inputs, shape (n_cells, n_inputs).

@@ -98,6 +98,8 @@ class NetworkCase:
         True parameters per subsystem for the Monte Carlo check.
     figure_reference : dict
         Settings of the figures (e.g. the leader state of the global-bound figure).
+    compare_couplings : bool, default False
+        Also run every subsystem with the other coupling (joint or transitive).
     """
 
     name: str
@@ -110,3 +112,4 @@ class NetworkCase:
     mc_runs: int = 2000
     true_theta: dict = field(default_factory=dict)
     figure_reference: dict = field(default_factory=dict)
+    compare_couplings: bool = False

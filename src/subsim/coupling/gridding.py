@@ -885,7 +885,7 @@ class _FixedMetric:
 
 
 def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cholesky, *, C=None,
-                   fallback=None, solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray]:
+                   fallback=None, tighten: bool = True, solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray]:
     r"""Certified shifts for new pieces with the metric D and the feedback K of ``coupling`` fixed.
 
     Parameters
@@ -901,8 +901,11 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
     C : array_like of shape (q, n), optional
         Output matrix (default identity).
     fallback : array_like of shape (p, n, n), optional
-        A gain F per piece to try when the tightened one fails its re-check (e.g. the
-        design gain of the piece's region, certified for a box that contains this one).
+        A gain F per piece to check first (e.g. the design gain of the piece's region,
+        certified for a box that contains this one).
+    tighten : bool, default True
+        Search a smaller r per piece; False only re-checks ``fallback`` (a cheap,
+        still certified, upper bound on r).
     solver : str
 
     Returns
@@ -917,7 +920,8 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
     DESIGN §5.4: D, ε and K stay those of one solve (the controller implements them);
     only F, which appears in the proof alone, is chosen per piece, by minimising r over
     the S-procedure multiplier λ (a few values and a short golden section; the fallback
-    gain is kept when its δ is already below 1e-9). Every returned r is re-checked in numpy exactly as in
+    gain is kept when its δ is already below 1e-5). Pieces that are equal up to the sign
+    of the residual box are solved once. Every returned r is re-checked in numpy exactly as in
     :func:`gridding_coupling` (invariance at every vertex of the piece's box, output and
     feedback levels).
     """
@@ -927,12 +931,21 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
     precision = coupling.info.get("output_precision")
     weights = None if precision is None else np.asarray(precision) / coupling.epsilon
     prob = _validate(A, B, residual, noise_cholesky, C, coupling.info.get("feedback"), center, weights)
-    program = _FixedMetric(coupling.D, coupling.K, coupling.epsilon, prob.chol, solver)
+    program = _FixedMetric(coupling.D, coupling.K, coupling.epsilon, prob.chol, solver) if tighten else None
     r = np.full(p, np.inf)
     F = np.zeros((p, n, n))
+    done = {}
     for i in range(p):
         piece = _one_piece(prob, i)
         vertices = piece.vertices(0)
+        # the conditions are even in β, so a box and its mirror image are the same piece
+        canon = min(tuple(map(tuple, np.round(v[np.lexsort(v.T[::-1])], 15))) for v in (vertices, -vertices))
+        key = (A[i].tobytes(), B[i].tobytes(), None if fallback is None else np.asarray(fallback[i]).tobytes(),
+               canon)
+        if key in done:
+            r[i], F[i] = r[done[key]], F[done[key]]
+            continue
+        done[key] = i
 
         def attempt(Fi):
             if Fi is None:
@@ -944,7 +957,7 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
 
         if fallback is not None:
             attempt(np.asarray(fallback[i], dtype=float))
-        if r[i] <= NEGLIGIBLE_R:
+        if program is None or r[i] <= NEGLIGIBLE_R:
             continue
         cache = {}
 
@@ -958,14 +971,14 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
         j = int(np.argmin(values))
         if np.isfinite(values[j]) and values[j] > NEGLIGIBLE_R:
             _golden(f, grid[j - 1] if j > 0 else 0.0, grid[j + 1] if j + 1 < len(grid) else 1.0,
-                    xtol=0.02, max_evals=6)
+                    xtol=0.03, max_evals=4)
     return r, F
 
 
-#: Below this whitened shift δ is under 1e-9: no piece needs a smaller one.
-NEGLIGIBLE_R = 2.5e-9
+#: Below this whitened shift δ is under 1e-5 per step: no piece needs a smaller one.
+NEGLIGIBLE_R = 2.5e-5
 #: λ values tried per piece with the metric fixed (refined by a short golden section).
-PIECE_LAMBDAS = (0.1, 0.3, 0.5, 0.7, 0.9)
+PIECE_LAMBDAS = (0.2, 0.5, 0.8)
 
 
 def _one_piece(prob: _Problem, i: int) -> _Problem:

@@ -265,7 +265,7 @@ def joint_epsilon_min(model: UncertainSystem, grid: Grid, inputs, subcells: int,
 def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, epsilon, *,
                    regions: Sequence[int] | None = None, feedback: Sequence[float] | None = None,
                    external: Sequence[int] | None = None, input_halfwidths=None, carry="auto",
-                   solver: str = "CLARABEL") -> tuple[Relation, dict]:
+                   tighten: bool = True, solver: str = "CLARABEL") -> tuple[Relation, dict]:
     r"""The relation of DESIGN §5.4 between the grid abstraction of θ̂ and every model in Θ.
 
     Parameters
@@ -296,6 +296,10 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         the abstraction's own residual fits). Per (region, input) the coupling then also
         tries paying all of it, and the transitive δ1 + δ2 at the same D and K, and keeps
         the smallest δ.
+    tighten : bool, default True
+        Search the smallest certified shift per (region, input); False keeps the design
+        gain of each region (cheaper, still sound; the design search uses it for its
+        surrogate).
     solver : str
         Conic solver.
 
@@ -355,7 +359,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     r_F, _ = certify_pieces(design, np.concatenate([b[0] for b in blocks]), np.concatenate([b[1] for b in blocks]),
                             np.concatenate([b[2] for b in blocks]), np.concatenate([b[3] for b in blocks]),
                             chol, fallback=np.concatenate([np.repeat(design.F, U, axis=0)] * n_opt),
-                            solver=solver)
+                            tighten=tighten, solver=solver)
     r_F = r_F.reshape(n_opt, p, U)
 
     noise = model.nominal.noise

@@ -23,6 +23,7 @@ from ..abstraction.abstraction import abstract, check_memory
 from ..abstraction.grid import Grid, InputSet, _level_grid
 from ..controller.refined import RefinedController
 from ..coupling.gridding import gridding_coupling, residual_halfwidths
+from ..coupling.joint import joint_relation
 from ..coupling.certificate import Certification
 from ..coupling.parametric import parametric_delta
 from ..coupling.relation import Relation
@@ -48,21 +49,34 @@ class LocalDesign:
         Cells per state axis.
     input_levels : tuple of int
         Levels per external input.
-    epsilon : float
-        Output precision ε of the gridding relation.
+    epsilon : float or tuple of float
+        Precision ε of the relation, or one per output axis (DESIGN §5.6).
     internal_levels : int or tuple of int, default 3
         Levels per internal input inside its bound C^j.
     subcells : int, default 1
     feedback : tuple of float, optional
         Share of each external input reserved for the interface feedback ``K e``.
+    coupling : {"joint", "transitive"}, default "joint"
+        The relation between the abstraction and the uncertain subsystem: one coupling
+        for grid and parameters (DESIGN §5.4), or the paper's transitive one (§5.3).
     """
 
     grid: tuple[int, ...]
     input_levels: tuple[int, ...]
-    epsilon: float
+    epsilon: float | tuple[float, ...]
     internal_levels: int | tuple[int, ...] = 3
     subcells: int = 1
     feedback: tuple[float, ...] | None = None
+    coupling: str = "joint"
+
+    def output_precision(self, output: int) -> float:
+        """The precision ε_i of one output axis (ε itself when scalar)."""
+        return _axis_precision(self.epsilon, output)
+
+
+def _axis_precision(epsilon, output: int) -> float:
+    eps = np.atleast_1d(np.asarray(epsilon, dtype=float))
+    return float(eps[0] if eps.size == 1 else eps[output])
 
 
 @dataclass
@@ -119,10 +133,11 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     design : LocalDesign
     horizon : int
         Finite horizon H of the network guarantee.
-    source_epsilon : mapping of str to float, optional
-        ε of each predecessor's relation. A predecessor's output is only known to
-        lie within ε of an abstract output inside its grid, so each internal
-        bound C is widened by its source's ε before the levels are placed.
+    source_epsilon : mapping of str to (float or tuple of float), optional
+        ε of each predecessor's relation (scalar or per output axis). A predecessor's
+        output is only known to lie within ε of an abstract output inside its grid, so
+        each internal bound C is widened by its source's ε on the wired output before
+        the levels are placed.
 
     Notes
     -----
@@ -137,7 +152,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     A, B = _affine_parts(model)
     ext, internal = list(sub.external), list(sub.internal)
     incoming = network.incoming(name)
-    widen = {i: float((source_epsilon or {}).get(w.source, 0.0)) for i, w in incoming.items()}
+    widen = {i: _axis_precision((source_epsilon or {}).get(w.source, 0.0), w.output) for i, w in incoming.items()}
     bounds = {i: (lo - widen[i], hi + widen[i]) for i, lo, hi in network.internal_bounds(name)}
     space = nominal.input_space
     for i, (lo, hi) in bounds.items():
@@ -165,23 +180,39 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
         InputSet(np.asarray(controller_points))
     grid = Grid(nominal.state_space, design.grid)
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon)
-    residual = residual_halfwidths(grid.widths, design.subcells) + np.abs(B) @ half
-    chol = np.unique(nominal.noise.cholesky, axis=0)
     t0 = time.perf_counter()
-    coupling = gridding_coupling(A, B[:, ext], residual, chol, design.epsilon, C=nominal.output_matrix,
-                                 feedback=design.feedback)
-    delta = np.array(coupling.delta_max)
-    info = {"epsilon": coupling.epsilon, "delta2": float(coupling.delta_max)}
-    if isinstance(model, UncertainSystem):
-        K_full = np.zeros((nominal.n_inputs, nominal.n_states))
-        K_full[ext] = coupling.K
-        delta1 = parametric_delta(model, grid.centers(), inputs.points, design.epsilon, coupling.D,
-                                  K=K_full, input_halfwidths=half)
-        delta = np.minimum(delta1 + delta, 1.0)
-        info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-    cert = Certification.of(nominal, grid, inputs.points, design.subcells, feedback=design.feedback,
-                            external=ext)
-    relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert)
+    if isinstance(model, UncertainSystem) and design.coupling == "joint":
+        relation, cinfo = joint_relation(model, grid, inputs.points, design.subcells, design.epsilon,
+                                         feedback=design.feedback, external=ext, input_halfwidths=half)
+        info = {"coupling": "joint", "epsilon": relation.epsilon,
+                "output_precision": None if relation.output_precision is None else relation.output_precision.tolist(),
+                "delta2": cinfo["delta2_range"][1], "delta1_range": cinfo["delta1_range"],
+                "delta_joint_range": cinfo["delta_joint_range"], "choices": cinfo["choices"],
+                "carry": cinfo["carry"]}
+        residual = cinfo["gridding"].info["residual"]
+    else:
+        if design.coupling not in ("joint", "transitive"):
+            raise ModelError(f"coupling must be 'joint' or 'transitive', got {design.coupling!r}",
+                             argument="designs")
+        residual = residual_halfwidths(grid.widths, design.subcells) + np.abs(B) @ half
+        chol = np.unique(nominal.noise.cholesky, axis=0)
+        coupling = gridding_coupling(A, B[:, ext], residual, chol, design.epsilon, C=nominal.output_matrix,
+                                     feedback=design.feedback)
+        delta = np.array(coupling.delta_max)
+        info = {"coupling": "transitive" if isinstance(model, UncertainSystem) else "gridding",
+                "epsilon": coupling.epsilon, "delta2": float(coupling.delta_max)}
+        if isinstance(model, UncertainSystem):
+            K_full = np.zeros((nominal.n_inputs, nominal.n_states))
+            K_full[ext] = coupling.K
+            delta1 = parametric_delta(model, grid.centers(), inputs.points, coupling.epsilon, coupling.D,
+                                      K=K_full, input_halfwidths=half)
+            delta = np.minimum(delta1 + delta, 1.0)
+            info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
+        cert = Certification.of(nominal, grid, inputs.points, design.subcells, feedback=design.feedback,
+                                external=ext)
+        relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert,
+                            output_precision=coupling.info.get("output_precision"))
+        residual = np.asarray(residual).tolist()
     info["coupling_s"] = time.perf_counter() - t0
     dfa = to_dfa(sub.spec, nominal.atoms)
     t0 = time.perf_counter()
@@ -193,7 +224,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     result = synthesize(ab, dfa, relation, horizon=horizon, hold=hold, progress=progress)
     info["synthesis_s"] = time.perf_counter() - t0
     info.update({"delta_max": relation.delta_max, "hold": hold, "n_cells": ab.n_cells,
-                 "n_inputs": ab.n_inputs, "n_dfa_states": dfa.n_states, "residual": residual.tolist()})
+                 "n_inputs": ab.n_inputs, "n_dfa_states": dfa.n_states, "residual": residual})
     return LocalResult(name, result, RefinedController.from_result(result), relation, info)
 
 
