@@ -24,17 +24,25 @@ from .abstraction import Grid, GridAbstraction, InputSet, RobustLabelling, Trans
 
 # Coupling: (ε, δ) relations between abstraction and model
 from .coupling import (
+    Certification,
     GriddingCoupling,
+    GrowingRelation,
     Relation,
     coupling_delta,
     feasible_epsilon_range,
     gridding_coupling,
+    growing_relation,
+    joint_relation,
     nonlinear_gridding_coupling,
     parametric_delta,
+    relation_for,
 )
 
 # Synthesis: robust value iteration over the product with the DFA
 from .synthesis import RobustValueIteration, SynthesisProblem, SynthesisResult, solve, synthesize
+
+# Design choices made for the user: ε and the feedback share
+from .design import abstract_inputs, choose_design
 
 # Controller: refinement, closed loop, Monte Carlo validation
 from .controller import MonteCarloEstimate, RefinedController, clopper_pearson, monte_carlo, simulate
@@ -71,8 +79,10 @@ __all__ = [
     "DFA", "parse", "to_dfa",
     "Grid", "InputSet", "TransitionOperator", "RobustLabelling", "GridAbstraction", "abstract",
     "GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "nonlinear_gridding_coupling",
-    "coupling_delta", "parametric_delta", "Relation",
+    "coupling_delta", "parametric_delta", "joint_relation", "growing_relation", "GrowingRelation",
+    "relation_for", "Relation", "Certification",
     "SynthesisProblem", "RobustValueIteration", "SynthesisResult", "solve", "synthesize",
+    "abstract_inputs", "choose_design",
     "RefinedController", "simulate", "monte_carlo", "MonteCarloEstimate", "clopper_pearson",
     "fit_linear_in_parameters", "fit_noise_mixture", "merge_boxes",
     "Subsystem", "Wire", "Network", "LocalDesign", "NetworkResult", "synthesize_network",

@@ -101,7 +101,7 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
 def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                   horizon: int, subcells: int = 1, regions=None, coupling: str = "joint",
                   epsilons: Sequence[float] | None = None, feedbacks: Sequence | None = None,
-                  surrogate_fraction: float = 0.2, finalists: int = 2, log=None) -> DesignSearch:
+                  surrogate_fraction: float = 0.2, finalists: int = 1, log=None) -> DesignSearch:
     r"""Pick ε and the feedback share that maximise the mean bound at ``points``.
 
     Parameters
@@ -128,8 +128,9 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
         The surrogate is the synthesis over this fraction of the horizon (at least one
         step), on the full abstraction, with the relation's per-piece shifts not tightened
         (``tighten=False``, a sound but larger δ).
-    finalists : int, default 2
-        Candidates that get the full synthesis.
+    finalists : int, default 1
+        Candidates that get the full synthesis (the winner's is the run's synthesis, so
+        with 1 the search costs only the surrogates and one more coupling).
     log : callable, optional
         Progress messages.
 
@@ -151,7 +152,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     best of them after looking at the bounds keeps each sound, because the statement is
     made for the controller of the chosen design only.
     """
-    from .pipeline import relation_for
+    from .coupling.relate import relation_for
 
     start = time.perf_counter()
     nominal = model.nominal if isinstance(model, UncertainSystem) else model

@@ -135,7 +135,10 @@ def run_network_case(
     for set_name, net, cname in runs_by_key:
         key = set_name if cname == coupling else f"{set_name}/{cname}"
         t = time.perf_counter()
-        designs = {n: dataclasses.replace(d, coupling=cname) for n, d in case.designs.items()}
+        # the comparison with the paper's construction uses its stationary relations
+        designs = {n: dataclasses.replace(d, coupling=cname, **({"relation": "stationary"} if cname == "transitive"
+                                                                 else {}))
+                   for n, d in case.designs.items()}
         nr = synthesize_network(net, designs, horizon=case.horizon, progress=progress)
         if cname == coupling:
             results[set_name] = nr

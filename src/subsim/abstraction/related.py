@@ -21,6 +21,9 @@ class RelatedCells:
         Relation metric.
     epsilon : float
         Relation radius.
+    halfwidths : ndarray of shape (n,), optional
+        A box relation ``|x_i − x̂_i| ≤ h_i`` instead of the ellipsoid (DESIGN §5.5);
+        ``D`` and ``epsilon`` are then ignored.
 
     Notes
     -----
@@ -29,11 +32,15 @@ class RelatedCells:
     the exact test is then applied to each candidate.
     """
 
-    def __init__(self, grid: Grid, D: np.ndarray, epsilon: float):
+    def __init__(self, grid: Grid, D: np.ndarray, epsilon: float, *, halfwidths=None):
         self.grid = grid
         self.D = np.asarray(D, dtype=float)
         self.epsilon = float(epsilon)
-        extent = self.epsilon * np.sqrt(np.diag(np.linalg.inv(self.D)))
+        self.halfwidths = None if halfwidths is None else np.asarray(halfwidths, dtype=float)
+        if self.halfwidths is None:
+            extent = self.epsilon * np.sqrt(np.diag(np.linalg.inv(self.D)))
+        else:
+            extent = self.halfwidths
         reach = np.ceil(extent / grid.widths).astype(int) + 1
         self.offsets = np.array(list(product(*(range(-r, r + 1) for r in reach))), dtype=np.int64)
 
@@ -50,8 +57,11 @@ class RelatedCells:
         flat = self.grid.flat_index(cand)
         centers = self.grid.box.lower + (cand + 0.5) * self.grid.widths
         e = pts[:, None, :] - centers
-        dist2 = np.einsum("kij,jl,kil->ki", e, self.D, e)
-        ok = (flat >= 0) & (dist2 <= self.epsilon**2)
+        if self.halfwidths is None:
+            inside = np.einsum("kij,jl,kil->ki", e, self.D, e) <= self.epsilon**2
+        else:
+            inside = np.all(np.abs(e) <= self.halfwidths, axis=-1)
+        ok = (flat >= 0) & inside
         return np.where(ok, flat, -1)
 
     def best(self, points, values: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:

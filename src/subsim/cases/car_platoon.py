@@ -122,10 +122,14 @@ def platoon_network(n_cars: int, sets: str = "Theta") -> Network:
     return Network(subs, wires, bounds)
 
 
+#: Growing box relations (DESIGN §5.5): the residual is carried over the 8 steps instead of
+#: being paid by the noise coupling at each step. The transitive comparison run
+#: (``compare_couplings``) uses stationary relations with ε = (0.02) and (0.05).
 CAR_PLATOON_DESIGNS = {
-    "leader": LocalDesign(grid=(2000, 40), input_levels=(8,), epsilon=0.02, feedback=(0.15,)),
+    "leader": LocalDesign(grid=(2000, 40), input_levels=(8,), epsilon=0.02, feedback=(0.15,),
+                          relation="growing"),
     "follower": LocalDesign(grid=(200, 20, 125), input_levels=(5,), epsilon=0.05, internal_levels=5,
-                            feedback=(0.15,)),
+                            feedback=(0.15,), relation="growing"),
 }
 
 CAR_PLATOON = NetworkCase(
@@ -141,4 +145,5 @@ CAR_PLATOON = NetworkCase(
     mc_runs=2000,
     true_theta={"leader": {"m": 4.0}, "follower": {"m": 3.9}},
     figure_reference={"leader": (1.5, 1.05), "follower_velocity": 1.0},
+    compare_couplings=True,
 )

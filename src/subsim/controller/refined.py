@@ -42,6 +42,9 @@ class RefinedController:
     output_matrix : ndarray of shape (p, n), optional
     K : ndarray of shape (m, n), optional
         Interface feedback (zero if omitted).
+    halfwidths : ndarray of shape (H + 1, n), optional
+        Growing box relations ``R_t = {|x − x̂| ≤ h_t}`` of a time-indexed controller
+        (DESIGN §5.5); at step t the related cells are those of ``R_t``.
 
     Notes
     -----
@@ -51,7 +54,7 @@ class RefinedController:
     """
 
     def __init__(self, grid, inputs, D, epsilon, value, policy, transitions, initial, accepting,
-                 regions, *, output_matrix=None, K=None):
+                 regions, *, output_matrix=None, K=None, halfwidths=None):
         self.grid = grid
         self.inputs = np.asarray(inputs, dtype=float)
         self.D = np.asarray(D, dtype=float)
@@ -75,7 +78,22 @@ class RefinedController:
             raise ModelError(
                 "transitions must have shape (n_dfa_states, 2**n_atoms)", argument="transitions"
             )
+        self.halfwidths = None if halfwidths is None else np.asarray(halfwidths, dtype=float)
+        if self.halfwidths is not None and (self.value.ndim != 3 or self.halfwidths.shape != (
+                self.value.shape[0], n)):
+            raise ModelError("halfwidths must have shape (H + 1, n) and come with a time-indexed value",
+                             argument="halfwidths")
         self._related = RelatedCells(grid, self.D, self.epsilon)
+        self._related_at: dict[int, RelatedCells] = {}
+
+    def _related_cells(self, t: int) -> RelatedCells:
+        """The related-cell finder of step t (the growing box R_t, or the one relation)."""
+        if self.halfwidths is None:
+            return self._related
+        t = int(np.clip(t, 0, self.halfwidths.shape[0] - 1))
+        if t not in self._related_at:
+            self._related_at[t] = RelatedCells(self.grid, self.D, self.epsilon, halfwidths=self.halfwidths[t])
+        return self._related_at[t]
 
     @classmethod
     def from_result(cls, result) -> "RefinedController":
@@ -83,7 +101,8 @@ class RefinedController:
         regions = {a: result.regions[a] for a in result.dfa.atoms}
         return cls(result.grid, result.inputs, result.D, result.epsilon, result.value, result.policy,
                    result.dfa.transitions, result.dfa.initial, result.dfa.accepting, regions,
-                   output_matrix=result.output_matrix, K=result.K)
+                   output_matrix=result.output_matrix, K=result.K,
+                   halfwidths=getattr(result, "halfwidths", None))
 
     @property
     def n_states(self) -> int:
@@ -127,7 +146,7 @@ class RefinedController:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         q = np.broadcast_to(np.asarray(q, dtype=np.int64), (x.shape[0],))
         value, policy = self._stage(t)
-        cells, _ = self._related.best(x, value, q)
+        cells, _ = self._related_cells(t).best(x, value, q)
         missing = cells < 0
         if np.any(missing):
             near = np.clip(x[missing], self.grid.box.lower, self.grid.box.upper)
@@ -149,6 +168,7 @@ class RefinedController:
         write_npz(
             path.with_suffix(".npz"), inputs=self.inputs, D=self.D, value=self.value,
             policy=self.policy, transitions=self.transitions, output_matrix=self.output_matrix, K=self.K,
+            **({} if self.halfwidths is None else {"halfwidths": self.halfwidths}),
         )
         write_json(path.with_suffix(".json"), meta)
 
@@ -162,7 +182,7 @@ class RefinedController:
         regions = {k: Region.from_dict(r) for k, r in meta["regions"].items()}
         return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"], a["value"],
                    a["policy"], a["transitions"], meta["initial"], meta["accepting"], regions,
-                   output_matrix=a["output_matrix"], K=a["K"])
+                   output_matrix=a["output_matrix"], K=a["K"], halfwidths=a.get("halfwidths"))
 
     def __repr__(self) -> str:
         return (

@@ -4,7 +4,11 @@ Gridding (ε2, δ2): :func:`gridding_coupling` (linear, LMI) and
 :func:`nonlinear_gridding_coupling` (piecewise linearisation with a rigorous remainder).
 Mixture and parameters (δ1): :func:`coupling_delta` (corrected overlap) and
 :func:`parametric_delta` (sup over Θ by vertex enumeration where exact).
-Relation: :class:`Relation` (ε, D, δ over cells and inputs; transitivity by ``compose``).
+Beyond the paper: :func:`joint_relation` (one coupling for grid and parameters, DESIGN
+§5.4) and :func:`growing_relation` (box relations that grow over a horizon, §5.5).
+Relation: :class:`Relation` (ε, D, δ over cells and inputs; transitivity by ``compose``),
+carrying the :class:`Certification` of the abstraction it holds for;
+:func:`relation_for` builds the one a model needs.
 """
 
 from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_coupling, residual_halfwidths
@@ -12,6 +16,9 @@ from .mixture import component_overlap, coupling_delta, mahalanobis_shift, robus
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
 from .certificate import Certification
+from .growing import GrowingRelation, growing_relation
+from .joint import joint_epsilon_min, joint_relation
+from .relate import relation_for
 from .relation import Relation
 
 __all__ = [
@@ -28,4 +35,9 @@ __all__ = [
     "parametric_delta",
     "Relation",
     "Certification",
+    "joint_relation",
+    "joint_epsilon_min",
+    "growing_relation",
+    "GrowingRelation",
+    "relation_for",
 ]

@@ -23,6 +23,7 @@ from ..abstraction.abstraction import abstract, check_memory
 from ..abstraction.grid import Grid, InputSet, _level_grid
 from ..controller.refined import RefinedController
 from ..coupling.gridding import gridding_coupling, residual_halfwidths
+from ..coupling.growing import growing_relation
 from ..coupling.joint import joint_relation
 from ..coupling.certificate import Certification
 from ..coupling.parametric import parametric_delta
@@ -59,6 +60,10 @@ class LocalDesign:
     coupling : {"joint", "transitive"}, default "joint"
         The relation between the abstraction and the uncertain subsystem: one coupling
         for grid and parameters (DESIGN §5.4), or the paper's transitive one (§5.3).
+    relation : {"stationary", "growing"}, default "stationary"
+        One relation for every step, or box relations that grow over the horizon and
+        carry the residual instead of paying it (DESIGN §5.5; ``epsilon`` is then unused,
+        and the coupling is the one of :func:`~subsim.coupling.growing.growing_relation`).
     """
 
     grid: tuple[int, ...]
@@ -68,6 +73,7 @@ class LocalDesign:
     subcells: int = 1
     feedback: tuple[float, ...] | None = None
     coupling: str = "joint"
+    relation: str = "stationary"
 
     def output_precision(self, output: int) -> float:
         """The precision ε_i of one output axis (ε itself when scalar)."""
@@ -104,6 +110,16 @@ def internal_levels(lower: float, upper: float, n: int) -> tuple[np.ndarray, flo
                          argument="internal_levels")
     width = (upper - lower) / n
     return lower + (np.arange(n) + 0.5) * width, width / 2
+
+
+def _narrowest(system: System) -> np.ndarray:
+    """Per axis, the narrowest labelled box (the state space's width if narrower): the scale
+    against which a growing relation's precision is weighed."""
+    widths = np.array(system.state_space.widths, dtype=float)
+    for region in system.regions.values():
+        for box in region.boxes:
+            widths = np.minimum(widths, np.maximum(box.widths, 1e-12))
+    return widths
 
 
 def _affine_parts(model: System | UncertainSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -181,7 +197,16 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     grid = Grid(nominal.state_space, design.grid)
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon)
     t0 = time.perf_counter()
-    if isinstance(model, UncertainSystem) and design.coupling == "joint":
+    if design.relation not in ("stationary", "growing"):
+        raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
+    if design.relation == "growing":
+        relation = growing_relation(model, grid, inputs.points, design.subcells, horizon, feedback=design.feedback,
+                                    external=ext, input_halfwidths=half, region_widths=_narrowest(nominal))
+        info = {"coupling": "growing", "epsilon": relation.epsilon,
+                "output_precision": relation.halfwidths.max(axis=0).tolist(),
+                "halfwidths": relation.halfwidths.tolist(), "delta2": relation.delta_max}
+        residual = relation.info["residual"]
+    elif isinstance(model, UncertainSystem) and design.coupling == "joint":
         relation, cinfo = joint_relation(model, grid, inputs.points, design.subcells, design.epsilon,
                                          feedback=design.feedback, external=ext, input_halfwidths=half)
         info = {"coupling": "joint", "epsilon": relation.epsilon,
@@ -265,7 +290,14 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     missing = [n for n in network.subsystems if n not in designs]
     if missing:
         raise ModelError(f"no LocalDesign for subsystems {missing}", argument="designs")
+    growing = [n for n in network.subsystems if designs[n].relation == "growing"]
+    if growing and network.is_cyclic:
+        raise ModelError(f"growing relations ({growing}) need a cascaded network: a predecessor's precision is "
+                         "known only after its synthesis", argument="designs")
     eps = {n: designs[n].epsilon for n in network.subsystems}
-    results = {n: local_synthesis(network, n, designs[n], horizon=horizon, source_epsilon=eps, progress=progress)
-               for n in network.order()}
+    results = {}
+    for n in network.order():
+        results[n] = local_synthesis(network, n, designs[n], horizon=horizon, source_epsilon=eps, progress=progress)
+        if designs[n].relation == "growing":  # successors see the largest precision over the horizon
+            eps[n] = tuple(results[n].info["output_precision"])
     return NetworkResult(network, results, horizon)

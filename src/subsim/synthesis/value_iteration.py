@@ -13,6 +13,7 @@ from tqdm.auto import tqdm
 from ..abstraction.abstraction import GridAbstraction
 from ..abstraction.grid import Grid
 from ..abstraction.related import RelatedCells
+from ..coupling.growing import GrowingRelation
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..geometry import Region, letters
@@ -57,7 +58,7 @@ class SynthesisProblem:
 
     abstraction: GridAbstraction
     dfa: DFA
-    relation: Relation
+    relation: Relation | GrowingRelation
     allow_uncertified: bool = False
 
     def __post_init__(self):
@@ -70,7 +71,8 @@ class SynthesisProblem:
             )
         shape = (self.abstraction.n_cells, self.abstraction.n_inputs)
         try:
-            np.broadcast_to(self.relation.delta, shape)
+            if not isinstance(self.relation, GrowingRelation):
+                np.broadcast_to(self.relation.delta, shape)
         except ValueError:
             raise ModelError(
                 f"relation.delta has shape {np.shape(self.relation.delta)}, "
@@ -171,6 +173,7 @@ class SynthesisResult:
     K: np.ndarray | None = None
     horizon: int | None = None
     output_precision: np.ndarray | None = None
+    halfwidths: np.ndarray | None = None
 
     @property
     def label_precision(self):
@@ -218,7 +221,8 @@ class SynthesisResult:
         if pts.shape[1] != self.grid.dim:
             raise ModelError(f"x0 must have {self.grid.dim} coordinates, got {pts.shape[1]}", argument="x0")
         q = self.initial_states(pts)
-        finder = RelatedCells(self.grid, self.D, self.epsilon)
+        finder = RelatedCells(self.grid, self.D, self.epsilon,
+                              halfwidths=None if self.halfwidths is None else self.halfwidths[0])
         _, best = finder.best(pts, self.final_value, q)
         return float(best[0]) if arr.ndim == 1 else best
 
@@ -244,6 +248,8 @@ class SynthesisResult:
             arrays["K"] = self.K
         if self.output_precision is not None:
             arrays["output_precision"] = self.output_precision
+        if self.halfwidths is not None:
+            arrays["halfwidths"] = self.halfwidths
         write_npz(path.with_suffix(".npz"), **arrays)
         write_json(path.with_suffix(".json"), meta)
 
@@ -267,6 +273,7 @@ class SynthesisResult:
             K=arrays.get("K"),
             horizon=meta.get("horizon"),
             output_precision=arrays.get("output_precision"),
+            halfwidths=arrays.get("halfwidths"),
         )
 
     def __repr__(self) -> str:
@@ -317,33 +324,53 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
     ab = problem.abstraction
     dfa = problem.dfa
     N, U = ab.n_cells, ab.n_inputs
-    labelling = ab.labelling(problem.relation.label_precision, dfa.atoms)
-    delta = np.asarray(problem.relation.delta, dtype=float)
-    if not (delta.ndim == 0 or delta.size == 1):
-        delta = np.ascontiguousarray(np.broadcast_to(delta, (N, U)))
-    bellman = _Bellman(ab, delta)
-    groups = {q: labelling.successor_groups(dfa.transitions, q)
-              for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)}
-    if algo.horizon is None:
-        value, policy, reports = _unbounded(bellman, dfa, groups, algo)
+    relation = problem.relation
+    growing = isinstance(relation, GrowingRelation)
+    if growing and algo.horizon != relation.horizon:
+        raise ModelError(f"the growing relation is for a horizon of {relation.horizon} steps, the synthesis for "
+                         f"{algo.horizon}", argument="relation")
+    inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
+
+    def groups_for(precision):
+        labelling = ab.labelling(precision, dfa.atoms)
+        return {q: labelling.successor_groups(dfa.transitions, q) for q in inner}
+
+    if growing:
+        # step t's successors carry the labels of R_{t+1}; identical boxes share their groups
+        by_box, steps = {}, []
+        for t in range(relation.horizon + 1):
+            key = relation.halfwidths[t].tobytes()
+            if key not in by_box:
+                by_box[key] = groups_for(relation.halfwidths[t])
+            steps.append(by_box[key])
+        bellman = _Bellman(ab, np.asarray(relation.delta[0], dtype=float))
+        value, policy, reports = _bounded(bellman, dfa, steps, algo, step_delta=relation.delta)
     else:
-        value, policy, reports = _bounded(bellman, dfa, groups, algo)
+        delta = np.asarray(relation.delta, dtype=float)
+        if not (delta.ndim == 0 or delta.size == 1):
+            delta = np.ascontiguousarray(np.broadcast_to(delta, (N, U)))
+        bellman = _Bellman(ab, delta)
+        groups = groups_for(relation.label_precision)
+        if algo.horizon is None:
+            value, policy, reports = _unbounded(bellman, dfa, groups, algo)
+        else:
+            value, policy, reports = _bounded(bellman, dfa, [groups] * (algo.horizon + 1), algo)
     system = ab.system
     return SynthesisResult(
         grid=ab.grid,
         inputs=np.array(ab.inputs.controller_points),
         dfa=dfa,
-        epsilon=problem.relation.epsilon,
-        D=np.array(problem.relation.D),
+        epsilon=relation.epsilon,
+        D=np.eye(ab.grid.dim) if growing else np.array(relation.D),
         value=value,
         policy=policy,
         reports=reports,
         regions=dict(system.regions),
         output_matrix=np.array(system.output_matrix),
-        K=None if problem.relation.K is None else np.array(problem.relation.K),
+        K=None if relation.K is None else np.array(relation.K),
         horizon=algo.horizon,
-        output_precision=None if problem.relation.output_precision is None
-        else np.array(problem.relation.output_precision),
+        output_precision=None if relation.output_precision is None else np.array(relation.output_precision),
+        halfwidths=np.array(relation.halfwidths) if growing else None,
     )
 
 
@@ -427,12 +454,14 @@ def _unbounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
     return value, policy, reports
 
 
-def _bounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
+def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, step_delta=None):
     """Finite-horizon robust dynamic programming with a time-indexed policy.
 
-    ``value[k]`` is the bound with k steps to go; each step uses only ``value[k−1]``,
-    so the time-indexed argmax policy attains the values exactly (no tie-breaking
-    issue as in the unbounded case).
+    ``value[k]`` is the bound with k steps to go, i.e. at time ``t = H − k``; each step
+    uses only ``value[k−1]``, so the time-indexed argmax policy attains the values
+    exactly (no tie-breaking issue as in the unbounded case). ``steps[t]`` holds the
+    successor groups of the labels at time t, and ``step_delta[t]`` (if given) the δ of
+    the step from t to t + 1 (growing relations, DESIGN §5.5).
     """
     H, N = algo.horizon, bellman.n_cells
     value = np.zeros((H + 1, dfa.n_states, N))
@@ -441,13 +470,17 @@ def _bounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
     start = time.perf_counter()
     bar = _progress_bar(H, f"synthesis horizon {H}", algo)
     for k in range(1, H + 1):
+        t = H - k
+        if step_delta is not None:
+            bellman.delta = float(step_delta[t])
+        groups = steps[t + 1]
         for q in groups:
             value[k, q], policy[k, q] = bellman(_successor_worst(value[k - 1], groups[q]))
         if algo.hold:
             value[k, dfa.accepting], policy[k, dfa.accepting] = bellman(value[k - 1, dfa.accepting])
         bar.update(1)
     bar.close()
-    states = sorted(groups) + ([dfa.accepting] if algo.hold else [])
+    states = sorted(steps[0]) + ([dfa.accepting] if algo.hold else [])
     return value, policy, [SCCReport(states, H, 0.0, True, time.perf_counter() - start)]
 
 

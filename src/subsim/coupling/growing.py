@@ -1,0 +1,237 @@
+r"""Relations that grow with time, for finite-horizon guarantees (DESIGN §5.5).
+
+Along a direction the interface cannot steer (an integrator), a stationary relation has
+no slack, and every residual must be paid by the noise coupling at every step, δ ≈ |β|/σ.
+Over a finite horizon the residual can be *carried* instead: the relation at step t is
+the box
+
+.. math:: R_t = \{(\hat x, x) : |x_i - \hat x_i| \le h_{t,i}\},
+
+and with the interface ``u = û + K e`` and the noise coupled with no shift (component k
+with component k, the mean difference moved into the error), the error obeys
+``e⁺ = (Â + B̂K) e + β + d_k`` exactly, so ``e ∈ R_t`` implies ``e⁺ ∈ R_{t+1}`` for
+
+.. math:: h_{t+1} = |\hat A + \hat B K|\, h_t + b + \bar d(h_t),
+
+with b the abstraction's residual (plus the internal-input levels) and ``d̄(h)`` the
+box bound of the parametric deviation over Θ and ``R_t``. The coupling loses only the
+component weights' mismatch, ``δ = 1 − Σ_k min(π_k^min, π̂_k)`` (0 when the weights are
+known). The labels at step t use ``h_t`` (exact for boxes).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .._validation import check_positive_int
+from ..abstraction.grid import Grid
+from ..errors import ModelError
+from ..models.uncertain import UncertainSystem
+from .certificate import Certification
+from .gridding import residual_halfwidths
+from .joint import deviation_hull
+from .mixture import robust_coupling_delta
+
+__all__ = ["GrowingRelation", "growing_relation"]
+
+#: Relative outward rounding of every step of the recursion.
+_OUTWARD = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class GrowingRelation:
+    """Box relations ``R_t = {|e_i| ≤ h_{t,i}}``, t = 0..H, with δ per step (DESIGN §5.5).
+
+    Attributes
+    ----------
+    halfwidths : ndarray of shape (H + 1, n)
+        ``h_t``; ``R_t`` maps into ``R_{t+1}`` on the coupled event.
+    delta : ndarray of shape (H,)
+        δ of the step from t to t + 1.
+    K : ndarray of shape (m_ext, n) or None
+        Interface feedback ``u = û + K e``.
+    certified_for : Certification
+    info : dict
+    """
+
+    halfwidths: np.ndarray
+    delta: np.ndarray
+    K: np.ndarray | None
+    certified_for: Certification | None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def horizon(self) -> int:
+        return self.halfwidths.shape[0] - 1
+
+    @property
+    def n(self) -> int:
+        return self.halfwidths.shape[1]
+
+    @property
+    def epsilon(self) -> float:
+        """The largest precision of ``R_0`` (for reports; the sets are boxes)."""
+        return float(np.max(self.halfwidths[0]))
+
+    @property
+    def delta_max(self) -> float:
+        return float(np.max(self.delta, initial=0.0))
+
+    @property
+    def output_precision(self) -> np.ndarray:
+        return self.halfwidths[0]
+
+    @property
+    def label_precision(self) -> np.ndarray:
+        return self.halfwidths[0]
+
+    def __repr__(self) -> str:
+        return (f"GrowingRelation(n={self.n}, horizon={self.horizon}, h_0={np.round(self.halfwidths[0], 5).tolist()}, "
+                f"h_H={np.round(self.halfwidths[-1], 5).tolist()}, delta_max={self.delta_max:.3g})")
+
+
+def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
+    """``h_{t+1} = |M| h_t + b + d̄(h_t)`` and the feedback sup ``|K| h_t`` per step."""
+    h = np.empty((H + 1, len(h0)))
+    h[0] = h0
+    absM = np.abs(M)
+    for t in range(H):
+        dev = dev_const + dJ @ h[t] + dB @ (K_abs_rows @ h[t])
+        h[t + 1] = (absM @ h[t] + b + dev) * (1 + _OUTWARD)
+    return h
+
+
+def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
+                     feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
+                     input_halfwidths=None, region_widths=None, initial=None) -> GrowingRelation:
+    r"""Growing box relations for an affine (uncertain) model over a horizon (DESIGN §5.5).
+
+    Parameters
+    ----------
+    model : UncertainSystem or LinearSystem
+        Dynamics affine in (x, u) at θ̂ (symbolic for an UncertainSystem), output y = x.
+    grid : Grid
+    inputs : array_like of shape (U, m)
+        Abstract input vectors (internal levels included).
+    subcells : int
+    horizon : int
+        H ≥ 1.
+    feedback : array_like of shape (m_ext,), optional
+        Bounds on ``|K e|`` per external input; K is chosen to keep the boxes small
+        within them (K = 0 without).
+    external : sequence of int, optional
+    input_halfwidths : array_like of shape (m,), optional
+        Half-spacing of the internal-input levels.
+    region_widths : array_like of shape (n,), optional
+        A length per axis against which the growth is weighed when choosing K (default:
+        the state space's widths); typically the narrowest region along each axis.
+    initial : array_like of shape (n,), optional
+        ``h_0``; default half a cell (so every state is related to the cell containing it).
+
+    Returns
+    -------
+    GrowingRelation
+
+    Raises
+    ------
+    ModelError
+        If the model is not affine, y ≠ x, or the arguments are invalid.
+
+    Notes
+    -----
+    Soundness (docs/soundness.md, "Relations that grow"): for θ ∈ Θ, ``|e| ≤ h_t``
+    and the coupled noises ``ŵ = w − μ_k(θ) + μ̂_k`` (component k with k), the error is
+    ``e⁺ = (Â + B̂K)e + (A_θ − Â)e + (B_θ − B̂)(Ke + η) + γ(x̂, û) + μ_k(θ) − μ̂_k − β`` and
+    each term is bounded per axis by the recursion (interval arithmetic, rounded
+    outward): so ``e⁺ ∈ R_{t+1}`` whenever the components are matched, which the maximal
+    coupling of the weights does with probability ``Σ_k min(π_k, π̂_k)``. K is a
+    choice of the controller (it implements it), fixed before any bound is computed;
+    the feedback bound ``Σ_j |K_ij| h_{t,j} ≤ k_i`` is checked at every step.
+    """
+    start = time.perf_counter()
+    H = check_positive_int(horizon, "horizon")
+    uncertain = isinstance(model, UncertainSystem)
+    nominal = model.nominal if uncertain else model
+    n = nominal.n_states
+    C = nominal.output_matrix
+    if C is not None and not np.array_equal(np.asarray(C, dtype=float), np.eye(n)):
+        raise ModelError("growing relations assume y = x", argument="model")
+    if uncertain:
+        form = model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal)) \
+            if hasattr(model.dynamics, "affine_form") else None
+    else:
+        form = (nominal.A, nominal.B, None) if hasattr(nominal, "A") else None
+    if form is None:
+        raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters",
+                         argument="model")
+    A, B = np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float)
+    pts = np.atleast_2d(np.asarray(inputs, dtype=float))
+    m = pts.shape[1]
+    ext = list(range(m)) if external is None else [int(i) for i in external]
+    internal = [i for i in range(m) if i not in ext]
+    h_int = np.zeros(m) if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
+    kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
+    cert = Certification.of(nominal, grid, pts, subcells, feedback=kmax, external=ext)
+    b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
+    h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.asarray(initial, dtype=float)
+    widths = np.asarray(nominal.state_space.widths if region_widths is None else region_widths, dtype=float)
+
+    # the parametric deviation: a constant part over Θ and the inputs, and parts linear in |e| and |Ke|
+    dev_const, dJ, dB = np.zeros(n), np.zeros((n, n)), np.zeros((n, len(ext)))
+    if uncertain:
+        hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
+        spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
+        lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
+        dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
+        dyn, box = model.dynamics, model.parameters
+        th0 = model.dynamics_theta(box.nominal)
+        A0, B0 = A, B
+        for theta in box.vertices([p for p in dyn.parameter_names if p in box.uncertain]) or [box.nominal]:
+            f = dyn.affine_form(model.dynamics_theta(theta))
+            if f is None:
+                raise ModelError("growing relations need dynamics affine in (x, u) at every vertex of Θ",
+                                 argument="model")
+            dJ = np.maximum(dJ, np.abs(f[0] - A0))
+            dB = np.maximum(dB, np.abs(f[1] - B0)[:, ext])
+        del th0
+    weight_min = model.noise.weight_minimum(model.parameters) if uncertain else nominal.noise.weights
+    delta_step = float(robust_coupling_delta(np.zeros(len(weight_min)), weight_min, nominal.noise.weights))
+    Bext = B[:, ext]
+
+    def evaluate(kvec):
+        K = kvec.reshape(len(ext), n)
+        h = _recursion(A + Bext @ K, b, dev_const, dJ, dB, np.abs(K), h0, H)
+        sup = h @ np.abs(K).T  # (H + 1, m_ext): the largest |K e| on each R_t
+        return K, h, sup
+
+    def cost(kvec):
+        K, h, sup = evaluate(kvec)
+        over = 0.0 if kmax is None else float(np.sum(np.maximum(sup / np.maximum(kmax, 1e-300) - 1, 0)))
+        return float(np.sum(h[1:] / widths)) + 1e3 * over
+
+    k0 = np.zeros(len(ext) * n)
+    best = k0
+    if kmax is not None and np.any(kmax > 0) and len(ext):
+        res = minimize(cost, k0, method="Nelder-Mead",
+                       options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000, "maxfev": 8000})
+        if cost(res.x) < cost(k0):
+            best = res.x
+    K, h, sup = evaluate(best)
+    if kmax is not None and np.any(sup > kmax * (1 + 1e-12)):
+        # the optimiser's K breaks the feedback bound somewhere: shrink it until it holds
+        for scale in (0.9, 0.75, 0.5, 0.25, 0.0):
+            K, h, sup = evaluate(best * scale)
+            if np.all(sup <= kmax * (1 + 1e-12)):
+                break
+    if kmax is None:
+        K = np.zeros((len(ext), n))
+    info = {"coupling": "growing", "why": "DESIGN §5.5: the residual is carried in boxes that grow over the "
+            "horizon instead of being paid by the noise coupling", "residual": b.tolist(),
+            "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
+            "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
+    return GrowingRelation(h, np.full(H, delta_step), K if np.any(K) else None, cert, info)

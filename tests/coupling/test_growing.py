@@ -1,0 +1,97 @@
+"""Growing box relations (DESIGN §5.5): the recursion contains every coupled error, and the bounds hold."""
+
+import numpy as np
+import pytest
+
+from subsim import Box, ParameterBox, SymbolicDynamics, UncertainSystem, abstract, to_dfa
+from subsim.abstraction import Grid
+from subsim.abstraction.grid import InputSet
+from subsim.controller import RefinedController
+from subsim.controller.simulate import monte_carlo
+from subsim.coupling.growing import growing_relation
+from subsim.errors import ModelError
+from subsim.models.uncertain import ParametricMixture
+from subsim.pipeline import abstract_inputs
+from subsim.synthesis import synthesize
+
+
+def integrator(spread=0.1):
+    """s⁺ = s + 0.5 v, v⁺ = 0.9 v + m·0.125 u: s integrates v (no slack along s)."""
+    dyn = SymbolicDynamics(["s + 0.5*v", "0.9*v + 0.125*m*u"], ["s", "v"], ["u"], ["m"])
+    noise = ParametricMixture([0.3, 0.7], [["a", 0.0], [0.0, 0.0]], np.diag([0.05, 0.03]) ** 2)
+    box = ParameterBox({"m": (1 - spread, 1 + spread), "a": (-0.01, 0.01)}, {"m": 1.0, "a": 0.0})
+    return UncertainSystem(dyn, noise, Box([0, 0.8], [4, 1.2]), Box([0.2], [1.0]),
+                           box, regions={"goal": Box([2.5, 0.8], [3.5, 1.2]), "safe": Box([0.5, 0.85], [3.5, 1.15])})
+
+
+@pytest.fixture(scope="module")
+def setting():
+    model = integrator()
+    grid = Grid(model.state_space, (200, 40))
+    share = (0.1,)
+    inputs = abstract_inputs(model.nominal, (6,), share)
+    rel = growing_relation(model, grid, inputs, 1, 6, feedback=share)
+    return model, grid, inputs, share, rel
+
+
+def test_the_recursion_contains_every_coupled_error(setting):
+    model, grid, inputs, _, rel = setting
+    rng = np.random.default_rng(4)
+    K = np.zeros((1, 2)) if rel.K is None else rel.K
+    dyn, box = model.dynamics, model.parameters
+    nominal = box.nominal
+    centers = grid.centers()
+    for t in range(rel.horizon):
+        h, h_next = rel.halfwidths[t], rel.halfwidths[t + 1]
+        worst = 0.0
+        for _ in range(400):
+            xh = centers[rng.integers(len(centers))]
+            uh = inputs[rng.integers(len(inputs))]
+            e = rng.uniform(-1, 1, size=2) * h
+            theta = {n: rng.choice([box.lower[n], box.upper[n], rng.uniform(box.lower[n], box.upper[n])])
+                     for n in box.names}
+            k = rng.integers(2)
+            x_next_mean = dyn((xh + e)[None], (uh + K @ e)[None], model.dynamics_theta(theta))[0]
+            xh_next_mean = dyn(xh[None], uh[None], model.dynamics_theta(nominal))[0]
+            # coupled noises: same standard part, the component means moved into the error
+            shift = model.noise.means_at(theta)[k] - model.noise.means_at(nominal)[k]
+            v = rng.normal(size=2) * np.array([0.05, 0.03])
+            x_next = x_next_mean + shift + v
+            # the abstraction snaps the mean to its cell centre (s = 1), then projects
+            if not np.all((xh_next_mean >= grid.box.lower) & (xh_next_mean <= grid.box.upper)):
+                continue
+            raw = centers[grid.locate(xh_next_mean[None])[0]] + v
+            inside = np.all((raw >= grid.box.lower) & (raw <= grid.box.upper))
+            if not inside:
+                continue
+            xh_next = centers[grid.locate(raw[None])[0]]
+            worst = max(worst, float(np.max(np.abs(x_next - xh_next) / h_next)))
+        assert worst <= 1.0, (t, worst)
+    assert np.all(np.diff(rel.halfwidths[:, 0]) > 0)  # s is carried: its box grows
+    assert rel.delta_max == 0.0  # known weights: nothing is paid
+
+
+def test_bounds_hold_at_the_vertices(setting):
+    model, grid, inputs, _, rel = setting
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon)
+    dfa = to_dfa("safe U goal", model.atoms)
+    res = synthesize(ab, dfa, rel, horizon=rel.horizon, progress=False)
+    ctl = RefinedController.from_result(res)
+    x0 = np.array([1.2, 1.0])
+    bound = float(res.lower_bound(x0))
+    assert bound > 0.5
+    rng = np.random.default_rng(1)
+    for theta in model.parameters.vertices():
+        est = monte_carlo(model.at(theta), ctl, x0, runs=300, horizon=rel.horizon, rng=rng)
+        assert bound <= est.ci95[1], theta
+
+
+def test_horizon_mismatch_and_non_affine_models_are_refused(setting):
+    model, grid, inputs, _, rel = setting
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs))
+    with pytest.raises(ModelError, match="horizon"):
+        synthesize(ab, to_dfa("F goal", model.atoms), rel, horizon=rel.horizon + 1, progress=False)
+    dyn = SymbolicDynamics(["s + 0.5*sin(v)", "0.9*v + 0.125*m*u"], ["s", "v"], ["u"], ["m"])
+    bad = UncertainSystem(dyn, model.noise, model.state_space, model.input_space, model.parameters)
+    with pytest.raises(ModelError, match="affine"):
+        growing_relation(bad, grid, inputs, 1, 4)
