@@ -41,11 +41,14 @@ def main() -> None:
             design = leader if name == "leader" else follower
             t = time.perf_counter()
             r = local_synthesis(net, name, design, horizon=PLATOON_HORIZON, source_epsilon=eps)
+            if design.relation == "growing":  # successors see its largest precision over the horizon
+                eps[name] = tuple(r.info["output_precision"])
             dt = time.perf_counter() - t
             total += dt
             cells.append(r.info["n_cells"])
             print(f"  {name:10s} {r.info['n_cells']:8d} cells x {r.info['n_inputs']:3d} inputs  {dt:6.1f} s  "
-                  f"delta2 {r.info['delta2']:.3g}  hold={r.info['hold']}  peak RSS so far {peak_rss_mb():.0f} MiB")
+                  f"delta max {r.info['delta_max']:.3g} ({r.info['coupling']})  hold={r.info['hold']}  "
+                  f"peak RSS so far {peak_rss_mb():.0f} MiB")
         mono = float(np.prod(np.array(cells, dtype=float)))
         print(f"  total {total:.1f} s; a monolithic abstraction would have {mono:.3g} states")
 

@@ -31,7 +31,7 @@ __all__ = ["Design", "DesignSearch", "choose_design", "abstract_inputs"]
 #: Multiples of the smallest feasible ε tried for each feedback share.
 EPSILON_FACTORS = (1.1, 1.4)
 #: Feedback shares tried (fraction of each input's range reserved for K e).
-FEEDBACK_SHARES = (0.05, 0.08, 0.12)
+FEEDBACK_SHARES = (0.05, 0.1)
 
 
 def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:

@@ -95,3 +95,23 @@ def test_horizon_mismatch_and_non_affine_models_are_refused(setting):
     bad = UncertainSystem(dyn, model.noise, model.state_space, model.input_space, model.parameters)
     with pytest.raises(ModelError, match="affine"):
         growing_relation(bad, grid, inputs, 1, 4)
+
+
+def test_box_search_matches_the_exhaustive_one():
+    from subsim.abstraction.related import RelatedCells
+
+    grid = Grid(Box([0, 0, -1], [3, 1, 1]), (30, 10, 8))
+    rng = np.random.default_rng(2)
+    values = rng.uniform(size=(2, grid.n_cells))
+    finder = RelatedCells(grid, np.eye(3), 1.0, halfwidths=np.array([0.25, 0.1, 0.3]))
+    pts = rng.uniform(grid.box.lower - 0.2, grid.box.upper + 0.2, size=(200, 3))
+    rows = rng.integers(2, size=200)
+    cells, best = finder.best(pts, values, rows)
+    exhaustive = finder(pts)  # candidate offsets with the exact box test
+    for i in range(200):
+        related = exhaustive[i][exhaustive[i] >= 0]
+        if related.size == 0:
+            assert cells[i] == -1
+        else:
+            assert best[i] == pytest.approx(values[rows[i], related].max())
+            assert cells[i] in related

@@ -83,6 +83,8 @@ class RelatedCells:
         best_values : ndarray, shape (k,)
             Its value (0 where no cell is related).
         """
+        if self.halfwidths is not None:
+            return self._best_in_boxes(np.atleast_2d(np.asarray(points, dtype=float)), values, rows)
         cells = self(points)
         k = cells.shape[0]
         safe = np.where(cells >= 0, cells, 0)
@@ -96,3 +98,35 @@ class RelatedCells:
         best_cell = cells[idx, j]
         best_val = np.where(best_cell >= 0, vals[idx, j], 0.0)
         return best_cell, best_val
+
+    def _index_ranges(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point and axis, the first and last cell whose centre is within h (exact test)."""
+        g, lo, h = self.grid.widths, self.grid.box.lower, self.halfwidths
+        counts = np.asarray(self.grid.counts)
+
+        def centre(j):
+            return lo + (j + 0.5) * g
+
+        first = np.floor((pts - h - lo) / g - 0.5).astype(np.int64)
+        last = np.ceil((pts + h - lo) / g - 0.5).astype(np.int64)
+        for _ in range(3):  # the floor/ceil guesses are within two cells of the exact ends
+            first = np.where(pts - centre(first) > h, first + 1, first)
+            last = np.where(centre(last) - pts > h, last - 1, last)
+        return np.maximum(first, 0), np.minimum(last, counts - 1)
+
+    def _best_in_boxes(self, pts: np.ndarray, values: np.ndarray, rows) -> tuple[np.ndarray, np.ndarray]:
+        """Box relations: the related cells of a point form an index box, searched as one slice."""
+        first, last = self._index_ranges(pts)
+        counts = tuple(self.grid.counts)
+        table = values.reshape((1,) + counts) if values.ndim == 1 else values.reshape((values.shape[0],) + counts)
+        rows = np.zeros(len(pts), dtype=np.int64) if values.ndim == 1 else np.asarray(rows)
+        cells = np.full(len(pts), -1, dtype=np.int64)
+        best = np.zeros(len(pts))
+        for i in range(len(pts)):
+            if np.any(first[i] > last[i]):
+                continue
+            block = table[(rows[i],) + tuple(slice(a, b + 1) for a, b in zip(first[i], last[i]))]
+            j = np.unravel_index(int(np.argmax(block)), block.shape)
+            cells[i] = np.ravel_multi_index(tuple(first[i] + np.asarray(j)), counts)
+            best[i] = block[j]
+        return cells, best

@@ -43,5 +43,5 @@ PACKAGE_DELIVERY_LTI = Case(
     epsilon=0.075,
     subcells=1,
     x0=[(-4.0, 4.0), (0.0, 0.0), (3.0, 3.0), (5.5, 0.0), (-3.0, -3.5), (2.0, -4.0)],
-    horizon=100,
+    horizon=60,
 )

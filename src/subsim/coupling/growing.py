@@ -34,7 +34,7 @@ from ..errors import ModelError
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
 from .gridding import residual_halfwidths
-from .joint import deviation_hull
+from .joint import deviation_hull, split_inputs
 from .mixture import robust_coupling_delta
 
 __all__ = ["GrowingRelation", "growing_relation"]
@@ -170,12 +170,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters",
                          argument="model")
     A, B = np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float)
-    pts = np.atleast_2d(np.asarray(inputs, dtype=float))
-    m = pts.shape[1]
-    ext = list(range(m)) if external is None else [int(i) for i in external]
-    internal = [i for i in range(m) if i not in ext]
-    h_int = np.zeros(m) if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
-    kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
+    pts, m, ext, internal, h_int, kmax = split_inputs(inputs, external, input_halfwidths, feedback)
     cert = Certification.of(nominal, grid, pts, subcells, feedback=kmax, external=ext)
     b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
     h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.asarray(initial, dtype=float)
@@ -189,7 +184,6 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
         dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
         dyn, box = model.dynamics, model.parameters
-        th0 = model.dynamics_theta(box.nominal)
         A0, B0 = A, B
         for theta in box.vertices([p for p in dyn.parameter_names if p in box.uncertain]) or [box.nominal]:
             f = dyn.affine_form(model.dynamics_theta(theta))
@@ -198,7 +192,6 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                                  argument="model")
             dJ = np.maximum(dJ, np.abs(f[0] - A0))
             dB = np.maximum(dB, np.abs(f[1] - B0)[:, ext])
-        del th0
     weight_min = model.noise.weight_minimum(model.parameters) if uncertain else nominal.noise.weights
     delta_step = float(robust_coupling_delta(np.zeros(len(weight_min)), weight_min, nominal.noise.weights))
     Bext = B[:, ext]

@@ -123,6 +123,17 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
     return lower, upper
 
 
+def split_inputs(inputs, external, input_halfwidths, feedback):
+    """``(points, m, external, internal, internal half-spacings, feedback bounds)`` as arrays."""
+    pts = np.atleast_2d(np.asarray(inputs, dtype=float))
+    m = pts.shape[1]
+    ext = list(range(m)) if external is None else [int(i) for i in external]
+    internal = [i for i in range(m) if i not in ext]
+    h = np.zeros(m) if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
+    kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
+    return pts, m, ext, internal, h, kmax
+
+
 def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: np.ndarray, regions,
                  internal: list, half_internal: np.ndarray, feedback: bool):
     """Nominal linear pieces: A, B (full input), base residual, region hulls, piece of each cell."""
@@ -171,12 +182,7 @@ def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, 
     if error_box.shape != (n,):
         raise ModelError(f"epsilon needs one precision per output axis ({n}), got {error_box.size}",
                          argument="epsilon")
-    pts = np.atleast_2d(np.asarray(inputs, dtype=float))
-    m = pts.shape[1]
-    ext = list(range(m)) if external is None else [int(i) for i in external]
-    internal = [i for i in range(m) if i not in ext]
-    h = np.zeros(m) if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
-    kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
+    pts, m, ext, internal, h, kmax = split_inputs(inputs, external, input_halfwidths, feedback)
     spread = h.copy()
     if kmax is not None:
         spread[ext] += kmax
