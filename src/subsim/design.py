@@ -90,12 +90,15 @@ class DesignSearch:
 
 
 def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
+    base = float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
     if coupling == "joint" and isinstance(model, UncertainSystem):
         try:
-            return joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share)
+            floor = joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share)
         except ModelError:
-            pass
-    return float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
+            return base
+        # a deviation too large to carry at any ε: the candidates then pay it (carry="auto")
+        return floor if np.isfinite(floor) else base
+    return base
 
 
 def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,

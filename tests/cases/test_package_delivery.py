@@ -67,3 +67,21 @@ def test_theta_override_and_unknown_name(tmp_path):
     # θ̄ = 1.04 lies in Θ but outside the tight Θ̄: the summary says so
     assert {p["set"]: p["mc"]["theta_in_set"] for p in s["points"]} == {"Theta": True, "Theta_tight": False}
     assert "Theta_tight" in s["warnings"][0]
+
+
+@pytest.mark.parametrize("kwargs, exc, match", [
+    ({"epsilon": 0.01}, "InfeasibleCouplingError", "radius above"),
+    ({"epsilon": 0.01, "coupling": "transitive"}, "InfeasibleCouplingError", "must exceed 0.28"),
+    ({"feedback": 1.0}, "ModelError", "feedback share"),
+    ({"horizon": 0}, "ModelError", "--horizon"),
+    ({"epsilon": -1.0}, "ModelError", "--epsilon"),
+    ({"coupling": "direct"}, "ModelError", "--coupling"),
+])
+def test_bad_settings_fail_before_any_long_step(tmp_path, kwargs, exc, match):
+    import subsim.errors as errors
+
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(5.5, 0.0)])
+    settings = {"grid": (60, 60), "epsilon": 0.4, "feedback": 0.1, "mc_runs": 10, **kwargs}
+    with pytest.raises(getattr(errors, exc), match=match):
+        run_case(case, tmp_path / "bad", progress=False, **settings)
+    assert not (tmp_path / "bad").exists()

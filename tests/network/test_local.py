@@ -114,3 +114,28 @@ def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
         mc = monte_carlo_network(net, nr.controllers, x0, runs=600, horizon=10, theta=th, rng=rng)
         assert bound <= mc.ci95[1], th
     assert all(r.info["delta1_range"][1] > 0 for r in nr.locals.values())
+
+
+def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
+    import dataclasses
+
+    from subsim.cases.car_platoon import CAR_PLATOON
+    from subsim.network_pipeline import run_network_case
+
+    designs = {"leader": dataclasses.replace(CAR_PLATOON.designs["leader"], grid=(1000, 20)),
+               "follower": dataclasses.replace(CAR_PLATOON.designs["follower"], grid=(100, 20, 60),
+                                               internal_levels=3, epsilon=0.15)}
+    case = dataclasses.replace(CAR_PLATOON, designs=designs, x0=CAR_PLATOON.x0[:1], mc_runs=400)
+    s = run_network_case(case, tmp_path / "p", vertex_runs=150, progress=False)
+    assert {p["coupling"] for p in s["points"]} == {"joint", "transitive"}
+    by = {(p["set"], p["coupling"]): p for p in s["points"]}
+    for p in s["points"]:
+        assert p["lower_bound"] <= p["mc"]["ci95"][1]
+        for v in p["mc_vertices"]:
+            assert p["lower_bound"] <= v["ci95"][1], (p["set"], p["coupling"], v["theta"])
+    for name in ("Theta", "Theta_tight"):
+        assert by[(name, "joint")]["lower_bound"] >= by[(name, "transitive")]["lower_bound"]
+    assert by[("Theta_tight", "joint")]["lower_bound"] > 0.1
+    growing = s["sets"]["Theta_tight"]["subsystems"]["follower"]
+    assert growing["coupling"] == "growing" and growing["delta_max"] == 0.0
+    assert s["sets"]["Theta_tight/transitive"]["subsystems"]["follower"]["delta_max"] > 0.1
