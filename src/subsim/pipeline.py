@@ -176,17 +176,18 @@ def run_case(
         theta_inside = m.parameters.contains(true_theta) if uncertain else True
         if not theta_inside:
             log(f"{name}: WARNING the true parameters lie outside this set; its bound does not cover them")
+        ab = None if search is None else search.abstraction  # one abstraction serves both couplings
         for cname in couplings:
             t = time.perf_counter()
             if search is not None and cname == coupling:
-                relation, info, ab = search.relation, search.info, search.abstraction
+                relation, info = search.relation, search.info
+            elif cname == coupling:
+                relation, info = pre
             else:
-                if cname == coupling:
-                    relation, info = pre
-                else:
-                    relation, info = relation_for(m, grid_obj, inputs, s, e_set, regions=case.coupling_regions,
-                                                  feedback=k_set, coupling=cname)
-                    timings["coupling"] += time.perf_counter() - t
+                relation, info = relation_for(m, grid_obj, inputs, s, e_set, regions=case.coupling_regions,
+                                              feedback=k_set, coupling=cname)
+                timings["coupling"] += time.perf_counter() - t
+            if ab is None:
                 t = time.perf_counter()
                 ab = abstract(nominal, counts, inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
                 timings["abstraction"] += time.perf_counter() - t
@@ -194,7 +195,7 @@ def run_case(
             log(f"{name}/{cname}: {info.get('coupling', cname)} coupling, epsilon={e_set:g}, {ranges}")
             t = time.perf_counter()
             if search is not None and cname == coupling:
-                result = search.result
+                result, search.result, search.abstraction = search.result, None, None
             else:
                 result = synthesize(ab, dfa, relation, horizon=T, progress=progress)
                 timings["synthesis"] += time.perf_counter() - t
@@ -238,7 +239,11 @@ def run_case(
             }
             if search is not None and cname == coupling:
                 set_rows[key]["design_search"] = search.to_dict()
-            maps[(name, cname)] = (ab, result, bounds, controller)
+            # keep only what the figures need: the per-cell map, and the first controller for
+            # the trajectories (each time-indexed result holds H + 1 value arrays)
+            value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms))
+            maps[(name, cname)] = (ab.grid, value_map, bounds, controller if not maps else None)
+            del result, controller
 
     figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, coupling)
     timings["total"] = time.perf_counter() - t_start
@@ -281,21 +286,20 @@ def figures(out: Path, case: Case, base: System, maps: dict, points, point_rows,
     if base.n_states != 2:
         return
     panels = []
-    for (name, cname), (ab, result, bounds, _) in maps.items():
-        labelling = ab.labelling(result.label_precision, result.dfa.atoms)
+    for (name, cname), (grid, value_map, bounds, _) in maps.items():
         title = f"{case.name}: lower bound over {T} steps" + (f" ({name}, {cname})" if name != "known" else "")
         estimates = [r["mc"]["estimate"] for r in point_rows
                      if r.get("set", "known") == name and r.get("coupling", cname) == cname and "mc" in r]
-        panel = dict(values=result.value_map(labelling), point_values=bounds, point_estimates=estimates,
+        panel = dict(values=value_map, point_values=bounds, point_estimates=estimates,
                      title=title + ("\nmarks: bound / Monte Carlo estimate" if estimates else ""))
         panels.append(panel)
         if cname == coupling:
             suffix = f"_{name}" if name != "known" else ""
-            plot_value_maps(out / f"value{suffix}.png", ab.grid, [panel], base.regions, points=points)
+            plot_value_maps(out / f"value{suffix}.png", grid, [panel], base.regions, points=points)
     n_couplings = len({c for _, c in maps})
     if n_couplings > 1:
         order = sorted(range(len(panels)), key=lambda i: list(maps)[i][0])
-        plot_value_maps(out / "couplings.png", next(iter(maps.values()))[0].grid, [panels[i] for i in order],
+        plot_value_maps(out / "couplings.png", next(iter(maps.values()))[0], [panels[i] for i in order],
                         base.regions, points=points, ncols=n_couplings)
     if any("mc" in r for r in point_rows):
         plot_bound_comparison(out / "bounds.png", point_rows, title=f"{case.name}: guaranteed bound vs Monte Carlo")

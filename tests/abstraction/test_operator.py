@@ -111,3 +111,23 @@ def test_operator_bad_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ModelError, match=match):
         TransitionOperator(args.pop("grid"), args.pop("means"), args.pop("noise"), **args)
+
+
+def test_chunked_means_give_the_same_int32_gather_index(monkeypatch):
+    import subsim.abstraction.operator as op
+    from subsim import Box, GaussianMixture, LinearSystem, abstract
+
+    system = LinearSystem(0.9 * np.eye(2), np.eye(2), GaussianMixture([0.6, 0.4], [[0.1, 0], [-0.1, 0.2]],
+                                                                     0.04 * np.eye(2)),
+                          Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]))
+    monkeypatch.setattr(op, "MEANS_CHUNK_BYTES", 2000)  # many small chunks
+    ab = abstract(system, (30, 25), 3, subcells=2)
+    centers = ab.grid.centers()
+    x = np.repeat(centers, ab.n_inputs, axis=0)
+    u = np.tile(ab.inputs.points, (len(centers), 1))
+    means = system.mean(x, u).reshape(len(centers), ab.n_inputs, 2)
+    whole = op.TransitionOperator(ab.grid, means, system.noise, subcells=2)
+    assert ab.operator.gather_index.dtype == np.int32
+    np.testing.assert_array_equal(ab.operator.gather_index, whole.gather_index)
+    W = np.random.default_rng(0).uniform(size=ab.n_cells)
+    np.testing.assert_array_equal(ab.operator.expectation(W), whole.expectation(W))

@@ -13,7 +13,7 @@ from ..errors import GridTooLargeError, ModelError
 from ..models.system import System
 from .grid import Grid, InputSet
 from .labels import RobustLabelling
-from .operator import TransitionOperator, kernel_bandwidth
+from .operator import MEANS_CHUNK_BYTES, TransitionOperator, kernel_bandwidth
 
 __all__ = ["GridAbstraction", "abstract", "estimate_memory", "check_memory", "available_memory"]
 
@@ -45,8 +45,8 @@ def estimate_memory(
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
-    Counts the successor means and their snapping temporaries, the gather index,
-    the kernel spectra, the FFT work arrays, and the synthesis arrays
+    Counts one chunk of successor means and their snapping temporaries, the int32
+    gather index, the kernel spectra, the FFT work arrays, and the synthesis arrays
     (expectation, δ, values and policy per DFA state, per step for a finite horizon).
     """
     counts = np.asarray(counts, dtype=np.int64)
@@ -58,13 +58,14 @@ def estimate_memory(
     fft_cells = int(np.prod([fft.next_fast_len(int(p), real=True) for p in padded]))
     combos = subcells**n
     pairs = N * n_inputs
-    # x, u and f(x, u) per pair, then the snapping temporaries (rel, idx, sub, snapped, positions)
-    means = 9 * pairs * n * 8 + pairs * system.n_inputs * 8
-    gather = pairs * 8
+    # one chunk of x, u and f(x, u) per pair with its snapping temporaries (rel, idx, sub, positions)
+    chunk_pairs = min(pairs, max(n_inputs, MEANS_CHUNK_BYTES // (8 * n)))
+    means = 9 * chunk_pairs * n * 8 + chunk_pairs * system.n_inputs * 8
+    gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
     spectra = combos * fft_cells * 8
     fft_work = combos * int(np.prod(padded)) * 8 + 4 * fft_cells * 8
     stages = 1 if horizon is None else horizon + 1
-    synthesis = 4 * pairs * 8 + stages * n_dfa_states * N * 12
+    synthesis = 4 * pairs * 8 + stages * n_dfa_states * N * 9
     return int(means + gather + spectra + fft_work + synthesis)
 
 
@@ -223,10 +224,13 @@ def abstract(
     check_memory(system, the_grid.counts, len(input_set), subcells=subcells, tail_tolerance=tail_tolerance,
                  n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit)
     centers = the_grid.centers()
-    N, U = the_grid.n_cells, len(input_set)
-    x = np.repeat(centers, U, axis=0)
-    u = np.tile(input_set.points, (N, 1))
-    means = system.mean(x, u).reshape(N, U, system.n_states)
+    U = len(input_set)
+
+    def means(cells: slice) -> np.ndarray:
+        x = np.repeat(centers[cells], U, axis=0)
+        u = np.tile(input_set.points, (x.shape[0] // U, 1))
+        return system.mean(x, u).reshape(-1, U, system.n_states)
+
     operator = TransitionOperator(
         the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance
     )

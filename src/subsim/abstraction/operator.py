@@ -31,6 +31,8 @@ from .grid import Grid
 __all__ = ["TransitionOperator", "interval_probability", "kernel_bandwidth"]
 
 _UNIT_ROUNDOFF = np.finfo(float).eps / 2
+#: Working-set bound for the successor means computed per chunk of cells.
+MEANS_CHUNK_BYTES = 32 * 2**20
 #: Bound, in units of the unit round-off, on the error of one 1-D kernel entry
 #: ``Φ(hi) − Φ(lo)`` (two ndtr evaluations of a few ulps each, and the difference);
 #: generous on purpose.
@@ -69,8 +71,11 @@ class TransitionOperator:
     ----------
     grid : Grid
         The state grid.
-    means : ndarray of shape (n_cells, n_inputs, n)
-        Nominal successor means ``f(x̂, û)`` for every cell centre and input.
+    means : ndarray of shape (n_cells, n_inputs, n), or callable
+        Nominal successor means ``f(x̂, û)`` for every cell centre and input, or a
+        function mapping a slice of cells to theirs (shape (len, n_inputs, n)), which
+        is evaluated chunk by chunk so that only the integer gather index is stored
+        (DESIGN §4.1).
     noise : GaussianMixture
         Nominal noise; covariances must be diagonal in grid coordinates.
     subcells : int
@@ -102,19 +107,20 @@ class TransitionOperator:
             )
         if noise.dim != grid.dim:
             raise ModelError("noise and grid dimensions differ", argument="noise")
-        means = np.asarray(means, dtype=float)
-        if means.ndim != 3 or means.shape[0] != grid.n_cells or means.shape[2] != grid.dim:
-            raise ModelError(
-                f"means must have shape ({grid.n_cells}, n_inputs, {grid.dim}), found {means.shape}",
-                argument="means",
-            )
+        chunked = callable(means)
+        if not chunked:
+            means = np.asarray(means, dtype=float)
+            if means.ndim != 3 or means.shape[0] != grid.n_cells or means.shape[2] != grid.dim:
+                raise ModelError(
+                    f"means must have shape ({grid.n_cells}, n_inputs, {grid.dim}), found {means.shape}",
+                    argument="means",
+                )
         if not 0 < tail_tolerance < 1:
             raise ModelError("tail_tolerance must lie in (0, 1)", argument="tail_tolerance")
         self.grid = grid
         self.noise = noise
         self.subcells = int(subcells)
         self.tail_tolerance = float(tail_tolerance)
-        self.n_inputs = means.shape[1]
         n = grid.dim
         g = grid.widths
         s = self.subcells
@@ -123,23 +129,62 @@ class TransitionOperator:
         self.padded_shape = tuple(c + 2 * b for c, b in zip(grid.counts, self.bandwidth))
         self.fft_shape = tuple(fft.next_fast_len(p, real=True) for p in self.padded_shape)
         self.offsets = ((np.arange(s) + 0.5) / s - 0.5)[None, :] * g[:, None]  # (n, s)
+        block = int(np.prod(self.padded_shape))
+        self._n_combos = s**n
+        self._sentinel = self._n_combos * block
+        # the smallest index type that holds the sentinel (DESIGN §4.1: stored arrays stay O(cells))
+        dtype = np.int32 if self._sentinel < np.iinfo(np.int32).max else np.int64
+        if chunked:
+            first = np.asarray(means(slice(0, 1)), dtype=float)
+            self.n_inputs = first.shape[1]
+            self.gather_index = np.empty((grid.n_cells, self.n_inputs), dtype=dtype)
+            step = max(1, MEANS_CHUNK_BYTES // (8 * n * self.n_inputs))
+            for start in range(0, grid.n_cells, step):
+                cells = slice(start, min(start + step, grid.n_cells))
+                chunk = np.asarray(means(cells), dtype=float)
+                self.gather_index[cells] = self._successor_index(chunk, block)
+        else:
+            self.n_inputs = means.shape[1]
+            self.gather_index = self._successor_index(means, block).astype(dtype)
+        self._block = block
+        self._spectra, self._kernel_norm = self._build_spectra()
 
-        rel = (means - grid.box.lower) / g
+    def _successor_index(self, means: np.ndarray, block: int) -> np.ndarray:
+        """Flat position in the correlation output of each snapped mean (the sentinel if outside)."""
+        grid, s, n = self.grid, self.subcells, self.grid.dim
+        rel = (means - grid.box.lower) / grid.widths
         idx = np.floor(rel).astype(np.int64)
         sub = np.minimum(np.floor((rel - idx) * s).astype(np.int64), s - 1)
-        self.snapped_means = grid.box.lower + (idx + (sub + 0.5) / s) * g
         band = np.array(self.bandwidth)
         valid = np.all((idx >= -band) & (idx < np.array(grid.counts) + band), axis=-1)
         combo = np.ravel_multi_index(tuple(np.moveaxis(sub, -1, 0)), (s,) * n)
         pos = np.ravel_multi_index(
             tuple(np.moveaxis(np.where(valid[..., None], idx + band, 0), -1, 0)), self.padded_shape
         )
-        block = int(np.prod(self.padded_shape))
-        self._n_combos = s**n
-        self._sentinel = self._n_combos * block
-        self.gather_index = np.where(valid, combo * block + pos, self._sentinel)
-        self._block = block
-        self._spectra, self._kernel_norm = self._build_spectra()
+        return np.where(valid, combo * block + pos, self._sentinel)
+
+    def _snapped_cells(self, input_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Decode the gather index of one input: cell index, sub-cell and validity of each snapped mean."""
+        gi = self.gather_index[:, input_index].astype(np.int64)
+        valid = gi != self._sentinel
+        combo, pos = np.divmod(np.where(valid, gi, 0), self._block)
+        idx = np.stack(np.unravel_index(pos, self.padded_shape), axis=-1) - np.array(self.bandwidth)
+        sub = np.stack(np.unravel_index(combo, (self.subcells,) * self.grid.dim), axis=-1)
+        return idx, sub, valid
+
+    @property
+    def snapped_means(self) -> np.ndarray:
+        """The snapped successor means, shape (n_cells, n_inputs, n), decoded from the gather index.
+
+        NaN where the mean lies beyond the kernel's reach of the grid (all its mass is
+        lost). Built on demand, O(cells × inputs × n): for small grids and tests.
+        """
+        out = np.empty((self.grid.n_cells, self.n_inputs, self.grid.dim))
+        for u in range(self.n_inputs):
+            idx, sub, valid = self._snapped_cells(u)
+            mean = self.grid.box.lower + (idx + (sub + 0.5) / self.subcells) * self.grid.widths
+            out[:, u] = np.where(valid[:, None], mean, np.nan)
+        return out
 
     def axis_kernels(self, d: int) -> np.ndarray:
         """1-D kernels along axis ``d``: array (K, s, 2b+1), entry [k, j, Δ+b].
@@ -248,12 +293,12 @@ class TransitionOperator:
         kernels = [self.axis_kernels(d) for d in range(n)]
         counts = np.array(self.grid.counts)
         band = np.array(self.bandwidth)
-        rel = (self.snapped_means[:, input_index] - self.grid.box.lower) / self.grid.widths
-        idx = np.floor(rel).astype(np.int64)
-        sub = np.minimum(np.floor((rel - idx) * self.subcells).astype(np.int64), self.subcells - 1)
+        idx, sub, valid = self._snapped_cells(input_index)
         rows, cols, vals = [], [], []
         local = np.array(list(product(*(range(-b, b + 1) for b in self.bandwidth))))
         for i in range(N):
+            if not valid[i]:  # the mean is beyond the kernel's reach: all its mass leaves the grid
+                continue
             target = idx[i] + local
             inside = np.all((target >= 0) & (target < counts), axis=1)
             if not np.any(inside):
