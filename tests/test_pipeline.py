@@ -33,3 +33,21 @@ def test_nonlinear_coupling_refuses_a_non_identity_output_map():
     grid = Grid(m.state_space, (40, 40))
     with pytest.raises(ModelError, match="C"):
         relation_for(m, grid, abstract_inputs(m.nominal, (3, 3)), 1, 0.5)
+
+
+def test_growing_relation_for_a_monolithic_case(tmp_path):
+    import dataclasses
+
+    from subsim.cases import CASES
+    from subsim.pipeline import run_case
+
+    case = dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0), (3.0, -1.0)])
+    settings = dict(grid=(120, 120), mc_runs=400, horizon=30, progress=False)
+    grown = run_case(case, tmp_path / "g", relation="growing", feedback="auto", **settings)
+    fixed = run_case(case, tmp_path / "s", epsilon=0.3, feedback=0.1, **settings)
+    assert grown["coupling"] == "growing" and grown["delta_max"] == 0.0
+    assert len(grown["sets"]["known"]["feedback_candidates"]) == 2
+    for g, f in zip(grown["points"], fixed["points"]):
+        assert g["lower_bound"] <= g["mc"]["ci95"][1]
+        assert g["lower_bound"] >= f["lower_bound"]
+    assert min(p["lower_bound"] for p in grown["points"]) > 0.8

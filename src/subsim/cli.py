@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
                           "(per input; 0 turns it off; 'auto' searches; default: the case's)")
     run.add_argument("--coupling", choices=("joint", "transitive"), default="joint",
                      help="joint: one coupling for grid and parameters (default); transitive: the paper's")
+    run.add_argument("--relation", choices=("stationary", "growing"), default=None,
+                     help="one relation for every step, or boxes that grow over the horizon (affine models; "
+                          "default: the case's)")
     run.add_argument("--compare", action=argparse.BooleanOptionalAction, default=None,
                      help="also run the other coupling at the same (epsilon, K) (default: the case's)")
     run.add_argument("--horizon", type=int, help="horizon of the guarantee and of the Monte Carlo runs, in steps")
@@ -93,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(case, NetworkCase):
             unused = [flag for flag, v in (("--grid", args.grid), ("--epsilon", args.epsilon),
                                            ("--subcells", args.subcells), ("--horizon", args.horizon),
-                                           ("--feedback", args.feedback)) if v is not None]
+                                           ("--feedback", args.feedback),
+                                           ("--relation", args.relation)) if v is not None]
             if unused:
                 raise SubsimError(f"{', '.join(unused)} do not apply to the network case {case.name!r}; "
                                   "its local designs are fixed in the case")
@@ -111,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,
                 epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon, seed=args.seed,
                 theta=dict(args.theta), vertex_runs=args.vertex_runs, feedback=args.feedback,
-                coupling=args.coupling, compare=args.compare, progress=not args.quiet,
+                coupling=args.coupling, compare=args.compare, relation=args.relation, progress=not args.quiet,
             )
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)

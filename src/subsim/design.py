@@ -26,7 +26,7 @@ from .models.uncertain import UncertainSystem
 from .spec.dfa import DFA
 from .synthesis.value_iteration import SynthesisResult, synthesize
 
-__all__ = ["Design", "DesignSearch", "choose_design", "abstract_inputs"]
+__all__ = ["Design", "DesignSearch", "choose_design", "choose_growing", "abstract_inputs"]
 
 #: Multiples of the smallest feasible ε tried for each feedback share.
 EPSILON_FACTORS = (1.1, 1.4)
@@ -214,3 +214,38 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
                "total": time.perf_counter() - start}
     cand, rel, info, ab, res = best
     return DesignSearch(cand, rel, info, ab, res, candidates, seconds)
+
+
+def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_levels, *, horizon: int,
+                   subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None):
+    """The feedback share whose growing relation (DESIGN §5.5) grows least over the horizon.
+
+    The growth ``Σ_t Σ_i h_{t,i} / w_i`` (w the narrowest labelled box per axis) is the
+    surrogate: a growing relation pays nothing in δ, so its bound is set by how much the
+    labels shrink. No synthesis is needed to rank the candidates.
+
+    Returns
+    -------
+    share : tuple of float or None
+    relation : GrowingRelation
+    rows : list of dict
+        Per candidate: ``feedback``, ``growth`` and the final half-widths ``hH``.
+    """
+    from .coupling.growing import growing_relation
+    from .network.local import _narrowest
+
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    grid_obj = Grid(nominal.state_space, grid)
+    widths = _narrowest(nominal) if region_widths is None else np.asarray(region_widths, dtype=float)
+    m = nominal.n_inputs
+    rows, best = [], None
+    for share in FEEDBACK_SHARES if feedbacks is None else feedbacks:
+        share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
+        inputs = abstract_inputs(nominal, input_levels, share)
+        rel = growing_relation(model, grid_obj, inputs, subcells, horizon, feedback=share, region_widths=widths)
+        growth = float(np.sum(rel.halfwidths[1:] / widths))
+        rows.append({"feedback": None if share is None else list(share), "growth": growth,
+                     "hH": rel.halfwidths[-1].tolist()})
+        if best is None or growth < best[0]:
+            best = (growth, share, rel)
+    return best[1], best[2], rows

@@ -15,7 +15,7 @@ from .cases.base import Case
 from .controller.refined import RefinedController
 from .controller.simulate import monte_carlo, simulate
 from .coupling.relate import COUPLINGS, relation_for
-from .design import abstract_inputs, choose_design
+from .design import abstract_inputs, choose_design, choose_growing
 from .errors import ModelError
 from .io import write_json
 from .models.system import System
@@ -70,6 +70,7 @@ def run_case(
     feedback: float | None = None,
     coupling: str = "joint",
     compare: bool | None = None,
+    relation: str | None = None,
     seed: int = 0,
     progress: bool = True,
     n_trajectories: int = 8,
@@ -87,7 +88,9 @@ def run_case(
     and the summary lists the candidates and the cost of the search. ``coupling`` is
     ``"joint"`` (DESIGN §5.4) or ``"transitive"`` (the paper's); ``compare`` (default:
     the case's ``compare_couplings``) also runs the other one at the same (ε, K) for the
-    side-by-side figure.
+    side-by-side figure. ``relation="growing"`` (default: the case's) uses box relations
+    that grow over the horizon (DESIGN §5.5, affine models; the feedback share is then
+    chosen by :func:`~subsim.design.choose_growing` when "auto", and ε is not used).
 
     Writes ``summary.json`` (DESIGN §8 fields; uncertain cases add ``"set"`` and
     ``"coupling"`` to each point and a ``"sets"`` block with ε, the feedback, the δ
@@ -99,6 +102,9 @@ def run_case(
     t_start = time.perf_counter()
     if coupling not in COUPLINGS:
         raise ModelError(f"--coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
+    relation_kind = case.relation if relation is None else relation
+    if relation_kind not in ("stationary", "growing"):
+        raise ModelError(f"--relation must be 'stationary' or 'growing', got {relation_kind!r}", argument="relation")
     model = case.build_system()
     uncertain = isinstance(model, UncertainSystem)
     base = model.nominal if uncertain else model
@@ -132,7 +138,11 @@ def run_case(
         sets = {"known": model}
         true_theta = {}
         compare = False
-    couplings = [coupling] + ([c for c in COUPLINGS if c != coupling] if compare else [])
+    growing = relation_kind == "growing"
+    chosen = "growing" if growing else coupling
+    if growing and compare and eps == "auto":
+        compare = False  # the stationary comparison needs an epsilon
+    couplings = [chosen] + ([c for c in COUPLINGS if c != chosen] if compare else [])
     out = Path(out)
     dfa = to_dfa(case.spec, base.atoms)
     grid_obj = Grid(base.state_space, counts)
@@ -146,7 +156,16 @@ def run_case(
     timings = {"design_search": 0.0, "coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}
     designs = {}
     for name, m in sets.items():
-        if eps == "auto" or share == "auto":
+        if growing:
+            t = time.perf_counter()
+            k_set, grel, rows = choose_growing(m, counts, case.input_levels, horizon=T, subcells=s,
+                                               feedbacks=None if share == "auto" else [share])
+            timings["coupling"] += time.perf_counter() - t
+            log(f"{name}: growing relation, feedback {k_set}, h_0 {np.round(grel.halfwidths[0], 4).tolist()} -> "
+                f"h_{T} {np.round(grel.halfwidths[-1], 4).tolist()}")
+            designs[name] = (eps, k_set, None, (grel, {**grel.info, "candidates": rows,
+                                                       "delta_range": [grel.delta_max, grel.delta_max]}))
+        elif eps == "auto" or share == "auto":
             log(f"{name}: choosing the design (coupling {coupling})")
             search = choose_design(
                 m, dfa, counts, case.input_levels, points, horizon=T, subcells=s, regions=case.coupling_regions,
@@ -179,9 +198,9 @@ def run_case(
         ab = None if search is None else search.abstraction  # one abstraction serves both couplings
         for cname in couplings:
             t = time.perf_counter()
-            if search is not None and cname == coupling:
+            if search is not None and cname == chosen:
                 relation, info = search.relation, search.info
-            elif cname == coupling:
+            elif cname == chosen:
                 relation, info = pre
             else:
                 relation, info = relation_for(m, grid_obj, inputs, s, e_set, regions=case.coupling_regions,
@@ -192,16 +211,16 @@ def run_case(
                 ab = abstract(nominal, counts, inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
                 timings["abstraction"] += time.perf_counter() - t
             ranges = ", ".join(f"{k} {v[0]:.4g}..{v[1]:.4g}" for k, v in info.items() if k.endswith("range"))
-            log(f"{name}/{cname}: {info.get('coupling', cname)} coupling, epsilon={e_set:g}, {ranges}")
+            log(f"{name}/{cname}: {info.get('coupling', cname)} coupling, epsilon={relation.epsilon:g}, {ranges}")
             t = time.perf_counter()
-            if search is not None and cname == coupling:
+            if search is not None and cname == chosen:
                 result, search.result, search.abstraction = search.result, None, None
             else:
                 result = synthesize(ab, dfa, relation, horizon=T, progress=progress)
                 timings["synthesis"] += time.perf_counter() - t
             log(f"{name}/{cname}: synthesis over {T} steps in {time.perf_counter() - t:.2f} s")
             controller = RefinedController.from_result(result)
-            suffix = (f"_{name}" if uncertain else "") + ("" if cname == coupling else f"_{cname}")
+            suffix = (f"_{name}" if uncertain else "") + ("" if cname == chosen else f"_{cname}")
             result.save(out / f"synthesis{suffix}")
             controller.save(out / f"controller{suffix}")
             bounds = result.lower_bound(points)
@@ -223,21 +242,23 @@ def run_case(
                         worst = min(c["ci95"][1] for c in checks)
                         log(f"{name}/{cname}:   {len(checks)} vertices of the set: lowest upper CI end {worst:.4f}")
                 point_rows.append(row)
-            key = name if cname == coupling else f"{name}/{cname}"
+            key = name if cname == chosen else f"{name}/{cname}"
             set_rows[key] = {
                 "coupling": info.get("coupling", cname),
                 "why": info.get("why", ""),
-                "epsilon": e_set,
+                "epsilon": relation.epsilon,
                 "output_precision": None if relation.output_precision is None else relation.output_precision.tolist(),
                 "feedback": None if k_set is None else list(k_set),
                 "delta_max": relation.delta_max,
                 **{k: v for k, v in info.items() if k.endswith("range")},
                 **({"choices": info["choices"]} if "choices" in info else {}),
                 "horizon": T,
+                **({"halfwidths": relation.halfwidths.tolist(), "feedback_candidates": info.get("candidates")}
+                   if cname == "growing" else {}),
                 "converged": result.converged,
                 "iterations": result.iterations,
             }
-            if search is not None and cname == coupling:
+            if search is not None and cname == chosen:
                 set_rows[key]["design_search"] = search.to_dict()
             # keep only what the figures need: the per-cell map, and the first controller for
             # the trajectories (each time-indexed result holds H + 1 value arrays)
@@ -245,22 +266,22 @@ def run_case(
             maps[(name, cname)] = (ab.grid, value_map, bounds, controller if not maps else None)
             del result, controller
 
-    figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, coupling)
+    figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, chosen)
     timings["total"] = time.perf_counter() - t_start
     first = next(iter(set_rows.values()))
-    chosen = {k: v for k, v in set_rows.items() if "/" not in k}
+    chosen_rows = {k: v for k, v in set_rows.items() if "/" not in k}
     summary = {
         "case": case.name,
         "spec": case.spec,
         "guarantee": f"P(spec satisfied within {T} steps) >= lower_bound, for every parameter in the set",
         "horizon": T,
-        "coupling": coupling,
+        "coupling": chosen,
         "grid": list(counts),
         "n_abstract_states": grid_obj.n_cells,
         "n_inputs": int(np.prod(case.input_levels)),
         "n_dfa_states": dfa.n_states,
         "epsilon": first["epsilon"],
-        "delta_max": max(r["delta_max"] for r in chosen.values()),
+        "delta_max": max(r["delta_max"] for r in chosen_rows.values()),
         "feedback": first["feedback"],
         "timings_s": timings,
         "peak_rss_mb": peak_rss_mb(),
@@ -268,9 +289,9 @@ def run_case(
         "iterations": sum(r["iterations"] for r in set_rows.values()),
         "points": point_rows,
     }
+    summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict() if uncertain
+                             else None} for key, row in set_rows.items()}
     if uncertain:
-        summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict()}
-                           for key, row in set_rows.items()}
         summary["true_theta"] = true_theta
         outside = [n for n, m in sets.items() if not m.parameters.contains(true_theta)]
         if outside:

@@ -55,6 +55,9 @@ class Case:
     compare_couplings : bool, default False
         Also run the other coupling (joint or transitive) at the chosen (ε, K), for the
         side-by-side figure ``couplings.png``.
+    relation : {"stationary", "growing"}, default "stationary"
+        One relation for every step, or box relations growing over the horizon
+        (DESIGN §5.5; affine models).
     """
 
     name: str
@@ -73,6 +76,7 @@ class Case:
     coupling_regions: tuple[int, ...] | None = None
     feedback: tuple[float, ...] | str | None = None
     compare_couplings: bool = False
+    relation: str = "stationary"
 
 
 @dataclass(frozen=True)
