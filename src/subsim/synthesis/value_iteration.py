@@ -19,6 +19,7 @@ from ..errors import ModelError
 from ..geometry import Region, letters
 from ..io import write_json, write_npz
 from ..spec.dfa import DFA
+from .bellman import robust_step
 
 __all__ = [
     "SynthesisProblem",
@@ -383,15 +384,9 @@ class _Bellman:
         self.n_cells = abstraction.n_cells
         self.adversarial = abstraction.inputs.adversarial
         self.n_choices = abstraction.n_inputs // self.adversarial
-        self.rows = np.arange(self.n_cells)
 
     def __call__(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        E = self.op.expectation(W)
-        E -= self.delta
-        if self.adversarial > 1:
-            E = E.reshape(self.n_cells, -1, self.adversarial).min(axis=2)
-        best = np.argmax(E, axis=1)
-        return np.clip(E[self.rows, best], 0.0, 1.0), best
+        return robust_step(self.op.correlate(W), self.op.gather_index, self.delta, self.adversarial)
 
 
 def _policy_dtype(n_choices: int):

@@ -1,0 +1,67 @@
+"""The robust Bellman step as one compiled pass over the cells (DESIGN §4.1, §6).
+
+``V⁺(x̂) = clip(max_û min_v̂ (E[W | x̂, û, v̂] − δ(x̂, û, v̂)), 0, 1)`` reads, per cell and
+input, one entry of the correlation ``W ⋆ κ`` through the gather index. In numpy this is
+a gather into a (cells × inputs) array, a subtraction, a reshaped min, an argmax and a
+clip, each a full pass over cells × inputs; here it is one pass that stores nothing of
+that size. The arithmetic is the same operation by operation (one subtraction, then
+comparisons), so the values and the first-maximum choice are identical.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["robust_step"]
+
+
+@numba.njit(parallel=True, cache=True)
+def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover - compiled
+    n_cells, n_inputs = gather.shape
+    n_choices = n_inputs // adversarial
+    for i in numba.prange(n_cells):
+        best = -np.inf
+        arg = 0
+        for c in range(n_choices):
+            worst = np.inf
+            for a in range(adversarial):
+                j = c * adversarial + a
+                v = corr[gather[i, j]] - delta[i, j]
+                if v < worst:
+                    worst = v
+            if worst > best:
+                best = worst
+                arg = c
+        value[i] = min(max(best, 0.0), 1.0)
+        choice[i] = arg
+
+
+def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int) -> tuple[np.ndarray, np.ndarray]:
+    """One robust Bellman step from the correlation output.
+
+    Parameters
+    ----------
+    corr : ndarray of shape (M,)
+        ``W ⋆ κ`` flattened, with the trailing 0 the gather index points to for means
+        beyond the kernel's reach (:meth:`TransitionOperator.correlate`).
+    gather : ndarray of int of shape (N, U)
+        The operator's gather index.
+    delta : float or array_like broadcastable to (N, U)
+        δ of each (cell, input).
+    adversarial : int
+        Adversary levels per controller choice (inputs ordered controller-major).
+
+    Returns
+    -------
+    value : ndarray of shape (N,)
+        The clipped robust value.
+    choice : ndarray of int64 of shape (N,)
+        The controller choice attaining it (the first maximum, unclipped).
+    """
+    N = gather.shape[0]
+    d = np.broadcast_to(np.asarray(delta, dtype=np.float64), gather.shape)
+    value = np.empty(N)
+    choice = np.empty(N, dtype=np.int64)
+    _step(corr, gather, d, int(adversarial), value, choice)
+    return value, choice
