@@ -939,7 +939,7 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
         piece = _one_piece(prob, i)
         vertices = piece.vertices(0)
         # the conditions are even in β, so a box and its mirror image are the same piece
-        canon = min(tuple(map(tuple, np.round(v[np.lexsort(v.T[::-1])], 15))) for v in (vertices, -vertices))
+        canon = min(np.ascontiguousarray(v[np.lexsort(v.T[::-1])]).tobytes() for v in (vertices, -vertices))
         key = (A[i].tobytes(), B[i].tobytes(), None if fallback is None else np.asarray(fallback[i]).tobytes(),
                canon)
         if key in done:
