@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--compare", action=argparse.BooleanOptionalAction, default=None,
                      help="also run the other coupling at the same (epsilon, K) (default: the case's)")
     run.add_argument("--horizon", type=int, help="horizon of the guarantee and of the Monte Carlo runs, in steps")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="Dask scheduler (e.g. tcp://host:8786) for the local syntheses of a network case; "
+                          "needs pip install 'subsim[distributed]'")
     run.add_argument("--theta", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                      help="true parameter value for the Monte Carlo check (repeatable; names in the case's docs)")
     run.add_argument("--vertex-runs", type=int, help="Monte Carlo runs per vertex of Θ (default mc-runs/10, min 100)")
@@ -109,8 +112,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 theta.setdefault(sub, {})[par] = value
             summary = run_network_case(case, out, mc_runs=args.mc_runs, x0=args.x0, theta=theta,
                                        vertex_runs=args.vertex_runs, coupling=args.coupling, compare=args.compare,
-                                       seed=args.seed, progress=not args.quiet)
+                                       client=args.scheduler, seed=args.seed, progress=not args.quiet)
         else:
+            if args.scheduler is not None:
+                raise SubsimError("--scheduler applies to network cases (their local syntheses are the "
+                                  "independent tasks)")
             summary = run_case(
                 case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,
                 epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon, seed=args.seed,

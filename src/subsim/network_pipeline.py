@@ -13,6 +13,7 @@ import numpy as np
 from .cases.base import NetworkCase
 from .errors import ModelError
 from .io import write_json
+from .parallel import as_client
 from .models.uncertain import UncertainSystem
 from .network.closed_loop import monte_carlo_network
 from .network.local import NetworkResult, synthesize_network
@@ -85,11 +86,14 @@ def run_network_case(
     vertex_runs: int | None = None,
     coupling: str = "joint",
     compare: bool | None = None,
+    client=None,
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
     """Run a network case: synthesise per set, bound, validate by Monte Carlo, write results.
 
+    ``client`` (a ``dask.distributed.Client`` or a scheduler address) runs the local
+    syntheses as parallel tasks (:func:`~subsim.network.local.synthesize_network`).
     ``coupling`` ("joint", DESIGN §5.4, or "transitive", the paper's) is used by every
     subsystem; ``compare`` (default: the case's ``compare_couplings``) also runs the
     other one, reported under ``"SET/transitive"`` (or ``"SET/joint"``).
@@ -101,6 +105,7 @@ def run_network_case(
     (``mc_vertices``).
     """
     t_start = time.perf_counter()
+    client = as_client(client)  # an unreachable scheduler is reported before any work
     if coupling not in ("joint", "transitive"):
         raise ModelError(f"--coupling must be 'joint' or 'transitive', got {coupling!r}", argument="coupling")
     compare = case.compare_couplings if compare is None else bool(compare)
@@ -139,7 +144,7 @@ def run_network_case(
         designs = {n: dataclasses.replace(d, coupling=cname, **({"relation": "stationary"} if cname == "transitive"
                                                                  else {}))
                    for n, d in case.designs.items()}
-        nr = synthesize_network(net, designs, horizon=case.horizon, progress=progress)
+        nr = synthesize_network(net, designs, horizon=case.horizon, progress=progress, client=client)
         if cname == coupling:
             results[set_name] = nr
         for n, loc in nr.locals.items():

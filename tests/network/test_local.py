@@ -139,3 +139,44 @@ def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
     growing = s["sets"]["Theta_tight"]["subsystems"]["follower"]
     assert growing["coupling"] == "growing" and growing["delta_max"] == 0.0
     assert s["sets"]["Theta_tight/transitive"]["subsystems"]["follower"]["delta_max"] > 0.1
+
+
+def test_dask_cluster_gives_the_serial_results():
+    distributed = pytest.importorskip("distributed")
+    net = cascade()
+    designs = {n: DESIGN for n in net.subsystems}
+    serial = synthesize_network(net, designs, horizon=6)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        parallel = synthesize_network(net, designs, horizon=6, client=client)
+    for n in net.subsystems:
+        np.testing.assert_array_equal(serial.locals[n].result.value, parallel.locals[n].result.value)
+        np.testing.assert_array_equal(serial.locals[n].result.policy, parallel.locals[n].result.policy)
+
+
+def test_cluster_errors_name_the_fix(monkeypatch):
+    import builtins
+
+    from subsim.errors import SubsimError
+    from subsim.parallel import as_client
+
+    real_import = builtins.__import__
+
+    def no_dask(name, *args, **kwargs):
+        if name.startswith("distributed"):
+            raise ImportError("no dask here")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_dask)
+    with pytest.raises(SubsimError, match="subsim\\[distributed\\]"):
+        as_client("tcp://127.0.0.1:1")
+
+
+def test_unreachable_scheduler_is_a_clear_error(monkeypatch):
+    pytest.importorskip("distributed")
+    from subsim.errors import SubsimError
+    from subsim.parallel import as_client
+
+    monkeypatch.setattr("subsim.parallel.CONNECT_TIMEOUT_S", 1)
+    with pytest.raises(SubsimError, match="no Dask scheduler answers"):
+        as_client("tcp://127.0.0.1:1")

@@ -29,6 +29,7 @@ from ..coupling.certificate import Certification
 from ..coupling.parametric import parametric_delta
 from ..coupling.relation import Relation
 from ..errors import ModelError
+from ..parallel import as_client, run_tasks
 from ..geometry import Box
 from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
@@ -253,6 +254,10 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     return LocalResult(name, result, RefinedController.from_result(result), relation, info)
 
 
+def _local_task(network, name, design, horizon, source_epsilon, progress):
+    return local_synthesis(network, name, design, horizon=horizon, source_epsilon=source_epsilon, progress=progress)
+
+
 @dataclass
 class NetworkResult:
     """Local results of every subsystem and the global guarantee (Thms 1–3)."""
@@ -285,8 +290,21 @@ class NetworkResult:
 
 
 def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, horizon: int,
-                       progress: bool = False) -> NetworkResult:
-    """Synthesise every subsystem's local controller (cost grows with the number of subsystems)."""
+                       progress: bool = False, client=None) -> NetworkResult:
+    """Synthesise every subsystem's local controller (cost grows with the number of subsystems).
+
+    Parameters
+    ----------
+    network : Network
+    designs : mapping of str to LocalDesign
+    horizon : int
+    progress : bool, default False
+    client : dask.distributed.Client or str, optional
+        A Dask client or scheduler address: the local syntheses that are ready (every
+        predecessor with a growing relation done, since its precision widens the
+        successor's bounds) run as parallel tasks, wave by wave. Without one they run in
+        this process, with identical results (``pip install 'subsim[distributed]'``).
+    """
     missing = [n for n in network.subsystems if n not in designs]
     if missing:
         raise ModelError(f"no LocalDesign for subsystems {missing}", argument="designs")
@@ -294,10 +312,18 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     if growing and network.is_cyclic:
         raise ModelError(f"growing relations ({growing}) need a cascaded network: a predecessor's precision is "
                          "known only after its synthesis", argument="designs")
+    client = as_client(client)
     eps = {n: designs[n].epsilon for n in network.subsystems}
-    results = {}
-    for n in network.order():
-        results[n] = local_synthesis(network, n, designs[n], horizon=horizon, source_epsilon=eps, progress=progress)
-        if designs[n].relation == "growing":  # successors see the largest precision over the horizon
-            eps[n] = tuple(results[n].info["output_precision"])
+    results: dict[str, LocalResult] = {}
+    remaining = list(network.order())
+    while remaining:
+        ready = [n for n in remaining
+                 if all(p in results or designs[p].relation != "growing" for p in network.predecessors(n))]
+        done = run_tasks(client, _local_task, [(network, n, designs[n], horizon, dict(eps), progress) for n in ready])
+        for n, result in zip(ready, done):
+            results[n] = result
+            if designs[n].relation == "growing":  # successors see the largest precision over the horizon
+                eps[n] = tuple(result.info["output_precision"])
+        remaining = [n for n in remaining if n not in results]
+    results = {n: results[n] for n in network.order()}
     return NetworkResult(network, results, horizon)

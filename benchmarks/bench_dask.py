@@ -1,0 +1,55 @@
+"""Local syntheses of a platoon serially and on a Dask LocalCluster: same values, and the speed-up.
+
+Usage: python benchmarks/bench_dask.py [--cars 8] [--workers 2] [--scheduler ADDRESS]
+
+Needs ``pip install 'subsim[distributed]'``. The leader uses a growing relation, so it runs
+first; the followers (stationary relations, coarse grids) are then independent tasks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+from subsim.cases.car_platoon import CAR_PLATOON_DESIGNS, PLATOON_HORIZON, platoon_network
+from subsim.network.local import synthesize_network
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--cars", type=int, default=8)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--scheduler", help="an existing scheduler instead of a LocalCluster")
+    args = p.parse_args()
+    from distributed import Client, LocalCluster
+
+    leader = dataclasses.replace(CAR_PLATOON_DESIGNS["leader"], grid=(1000, 20))
+    follower = dataclasses.replace(CAR_PLATOON_DESIGNS["follower"], grid=(100, 20, 60), internal_levels=3,
+                                   relation="stationary", epsilon=0.15)
+    net = platoon_network(args.cars, "Theta_tight")
+    designs = {n: leader if n == "leader" else follower for n in net.subsystems}
+    t = time.perf_counter()
+    serial = synthesize_network(net, designs, horizon=PLATOON_HORIZON)
+    t_serial = time.perf_counter() - t
+    if args.scheduler:
+        client = Client(args.scheduler)
+    else:
+        # one thread per worker process: the compiled Bellman step would otherwise oversubscribe the cores
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None,
+                               env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+        client = Client(cluster)
+    with client:
+        t = time.perf_counter()
+        parallel = synthesize_network(net, designs, horizon=PLATOON_HORIZON, client=client)
+        t_parallel = time.perf_counter() - t
+    same = all(np.array_equal(serial.locals[n].result.value, parallel.locals[n].result.value)
+               for n in net.subsystems)
+    print(f"{args.cars} cars: serial {t_serial:.1f} s, Dask ({args.workers} workers) {t_parallel:.1f} s, "
+          f"speed-up {t_serial / t_parallel:.2f}x; identical values: {same}")
+
+
+if __name__ == "__main__":
+    main()
