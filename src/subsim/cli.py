@@ -126,8 +126,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
+    estimate = summary.get("memory_estimate_mb")
     print(f"wrote {out}/summary.json (total {summary['timings_s']['total']:.1f} s, "
-          f"peak {summary['peak_rss_mb']:.0f} MiB)")
+          f"peak {summary['peak_rss_mb']:.0f} MiB"
+          + ("" if estimate is None else f", estimated {estimate:.0f} MiB for one abstraction and synthesis") + ")")
     return 0
 
 

@@ -146,8 +146,8 @@ def run_case(
     out = Path(out)
     dfa = to_dfa(case.spec, base.atoms)
     grid_obj = Grid(base.state_space, counts)
-    check_memory(base, counts, int(np.prod(case.input_levels)), subcells=s, n_dfa_states=dfa.n_states,
-                 horizon=T)
+    estimate = check_memory(base, counts, int(np.prod(case.input_levels)), subcells=s, n_dfa_states=dfa.n_states,
+                            horizon=T)
 
     def log(msg: str) -> None:
         if progress:
@@ -285,6 +285,7 @@ def run_case(
         "feedback": first["feedback"],
         "timings_s": timings,
         "peak_rss_mb": peak_rss_mb(),
+        "memory_estimate_mb": estimate / 2**20,
         "converged": all(r["converged"] for r in set_rows.values()),
         "iterations": sum(r["iterations"] for r in set_rows.values()),
         "points": point_rows,
