@@ -176,7 +176,9 @@ def run_network_case(
         for p in points:
             local = nr.local_bounds(p)
             bound = nr.lower_bound(p)
-            row = {"set": set_name, "coupling": cname, "x0": [float(v) for n in net.subsystems for v in p[n]],
+            row = {"set": set_name, "coupling": cname,
+                   "relations": {n: loc.info["coupling"] for n, loc in nr.locals.items()},
+                   "x0": [float(v) for n in net.subsystems for v in p[n]],
                    "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
                    "lower_bound": bound, "local_bounds": local}
             if runs > 0:
