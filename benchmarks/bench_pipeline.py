@@ -67,7 +67,7 @@ def main() -> None:
         t1 = time.perf_counter()
         ab = abstract(nominal, grid, inputs, subcells=case.subcells, horizon=horizon)
         t2 = time.perf_counter()
-        res = synthesize(ab, dfa, rel, horizon=horizon, progress=False)
+        synthesize(ab, dfa, rel, horizon=horizon, progress=False)
         t3 = time.perf_counter()
         if args.search:
             search = choose_design(m, dfa, grid, case.input_levels, case.x0, horizon=horizon,
