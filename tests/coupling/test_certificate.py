@@ -67,8 +67,13 @@ def test_feedback_gain_cannot_be_dropped_and_inputs_must_leave_room():
     ab = abstract(system, (40, 40), inputs)
     dfa = to_dfa("F goal", system.atoms)
     dropped = Relation(relation.epsilon, relation.D, relation.delta, certified_for=relation.certified_for)
-    with pytest.raises(ModelError, match="carries no gain K"):
+    with pytest.raises(ModelError, match="gain K differs"):
         synthesize(ab, dfa, dropped, progress=False)
+    changed = Relation(relation.epsilon, relation.D, relation.delta, K=0.5 * relation.K,
+                       certified_for=relation.certified_for)
+    with pytest.raises(ModelError, match="gain K differs"):
+        synthesize(ab, dfa, changed, progress=False)
+    assert synthesize(ab, dfa, relation, progress=False).K is not None
     with pytest.raises(ModelError, match="leave the input space"):
         relation_for(system, Grid(system.state_space, (40, 40)), abstract_inputs(system, (3, 3)), 1, 0.1,
                      feedback=share)

@@ -63,6 +63,8 @@ class Certification:
         The bounds on ``|K e|`` per external input the coupling was solved with.
     external : tuple of int
         Components of the input vector the controller sets.
+    gain : ndarray of shape (m_ext, n) or None
+        The certified interface gain K (zeros for none); None if it was not recorded.
     """
 
     lower: np.ndarray
@@ -73,6 +75,14 @@ class Certification:
     fingerprint: np.ndarray
     feedback: np.ndarray | None = None
     external: tuple = ()
+    gain: np.ndarray | None = None
+
+    def with_gain(self, K, n: int) -> Certification:
+        """The same certification with the interface gain the coupling certified (None: K = 0)."""
+        from dataclasses import replace
+
+        gain = np.zeros((len(self.external), n)) if K is None else np.array(K, dtype=float)
+        return replace(self, gain=gain)
 
     @classmethod
     def of(cls, system, grid, inputs, subcells: int, feedback=None, external=None) -> Certification:
@@ -131,6 +141,13 @@ class Certification:
                            rtol=_RTOL, atol=_ATOL):
             raise ModelError("the relation was certified for another nominal model (its dynamics, noise "
                              "or output map differ from the abstraction's system)", argument="relation")
+        if self.gain is not None:
+            given = np.zeros(self.gain.shape) if K is None else np.asarray(K, dtype=float)
+            if given.shape != self.gain.shape or not np.allclose(given, self.gain, rtol=_RTOL, atol=_ATOL):
+                raise ModelError("the relation's feedback gain K differs from the one its coupling certified "
+                                 "(a relation built by hand that drops or changes K?); build it with "
+                                 "coupling.to_relation(...) or subsim.relation_for", argument="relation")
+            return
         has_K = K is not None and np.any(np.asarray(K) != 0)
         if has_K and self.feedback is None:
             raise ModelError("the relation carries a feedback gain K but was certified without feedback",
@@ -145,7 +162,8 @@ class Certification:
                 "subcells": self.subcells, "inputs": self.inputs.tolist(),
                 "fingerprint": self.fingerprint.tolist(),
                 "feedback": None if self.feedback is None else self.feedback.tolist(),
-                "external": list(self.external)}
+                "external": list(self.external),
+                "gain": None if self.gain is None else self.gain.tolist()}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
@@ -155,7 +173,8 @@ class Certification:
                        inputs=np.atleast_2d(np.asarray(data["inputs"], float)),
                        fingerprint=np.asarray(data["fingerprint"], float),
                        feedback=None if data.get("feedback") is None else np.asarray(data["feedback"], float),
-                       external=tuple(data.get("external", ())))
+                       external=tuple(data.get("external", ())),
+                       gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)))
         except KeyError as exc:
             raise ModelError(f"certification dictionary lacks the key {exc}", argument="data") from exc
 

@@ -164,7 +164,8 @@ class GriddingCoupling:
         cert = None
         if abstraction is not None:
             cert = self._certification(abstraction)
-        return Relation(self.epsilon, self.D, delta, K=K, info=info, certified_for=cert,
+        return Relation(self.epsilon, self.D, delta, K=K, info=info,
+                        certified_for=None if cert is None else cert.with_gain(K, self.n),
                         output_precision=self.info.get("output_precision"))
 
     def _certification(self, abstraction) -> Certification:

@@ -227,4 +227,5 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
             "horizon instead of being paid by the noise coupling", "residual": b.tolist(),
             "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
             "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
-    return GrowingRelation(h, np.full(H, delta_step), K if np.any(K) else None, cert, info)
+    K_rel = K if np.any(K) else None
+    return GrowingRelation(h, np.full(H, delta_step), K_rel, cert.with_gain(K_rel, n), info)

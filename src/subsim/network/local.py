@@ -236,7 +236,8 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
             info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
         cert = Certification.of(nominal, grid, inputs.points, design.subcells, feedback=design.feedback,
                                 external=ext)
-        relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K, certified_for=cert,
+        relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
+                            certified_for=cert.with_gain(coupling.K, nominal.n_states),
                             output_precision=coupling.info.get("output_precision"))
         residual = np.asarray(residual).tolist()
     info["coupling_s"] = time.perf_counter() - t0
