@@ -262,7 +262,9 @@ def run_case(
                 set_rows[key]["design_search"] = search.to_dict()
             # keep only what the figures need: the per-cell map, and the first controller for
             # the trajectories (each time-indexed result holds H + 1 value arrays)
-            value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms))
+            value_map = None
+            if base.n_states == 2:  # only 2-D cases draw the maps
+                value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms))
             maps[(name, cname)] = (ab.grid, value_map, bounds, controller if not maps else None)
             del result, controller
 

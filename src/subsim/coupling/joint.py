@@ -375,9 +375,8 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     for o, c in enumerate(options):
         pay = _box_vertices((1 - c) * dlo, (1 - c) * dhi)  # (p, U, K, 2ⁿ, n)
         pay_r = np.linalg.norm(_whitened_norms(Linv, pay), axis=-1).max(axis=-1)  # (p, U, K)
-        r = r_F[o][:, :, None] + pay_r
-        d = robust_coupling_delta(np.where(np.isfinite(r), r, np.inf), weight_min, noise.weights)
-        deltas.append(np.where(np.isfinite(r_F[o]), d, 1.0))
+        # an uncertified piece has r = inf, whose overlap is 0: δ = 1
+        deltas.append(robust_coupling_delta(r_F[o][:, :, None] + pay_r, weight_min, noise.weights))
     deltas = np.array(deltas)  # (options, p, U)
     best = np.argmin(deltas, axis=0)
     joint = np.min(deltas, axis=0)
