@@ -29,3 +29,17 @@ def test_identical_to_the_numpy_step(adversarial, delta_shape, dtype):
     ref_value, ref_choice = reference(corr, gather, delta, adversarial)
     np.testing.assert_array_equal(value, ref_value)
     np.testing.assert_array_equal(choice, ref_choice)
+
+
+def test_successor_worst_matches_the_grouped_minimum():
+    from subsim.synthesis.bellman import successor_worst
+
+    rng = np.random.default_rng(5)
+    values = rng.uniform(0, 1, (4, 300))
+    groups = [(0,), (1, 3), (0, 2, 3)]
+    group = rng.integers(0, 3, 300).astype(np.int32)
+    table = np.full((3, 3), -1, dtype=np.int64)
+    for g, succ in enumerate(groups):
+        table[g, :len(succ)] = succ
+    expected = np.array([values[list(groups[group[i]]), i].min() for i in range(300)])
+    np.testing.assert_array_equal(successor_worst(values, group, table), expected)

@@ -188,3 +188,26 @@ def test_finite_horizon_with_adversary_matches_dense(hold):
     # more steps can only help without hold
     if not hold:
         assert np.all(np.diff(res.value[:, 0], axis=0) >= -1e-12)
+
+
+def test_float32_values_stay_below_float64_within_the_rounding_budget(tmp_path):
+    system = delivery_system()
+    ab = abstract(system, (12, 12), 3)
+    dfa = to_dfa("F(p1 & (!p2 U p3))", system.atoms)
+    H = 15
+    rel = Relation(0.1, np.eye(2), 0.002)
+    runs = {dtype: synthesize(ab, dfa, rel, horizon=H, progress=False, allow_uncertified=True,
+                              value_storage=dtype) for dtype in ("float64", "float32")}
+    v64, v32 = np.asarray(runs["float64"].value), np.asarray(runs["float32"].value)
+    assert runs["float32"].value.data.dtype == np.float32
+    # only the states whose rows vary are stored
+    assert runs["float32"].value.data.shape[1] == dfa.n_states - 1 - (dfa.rejecting is not None)
+    assert np.all(v32 <= v64 + 1e-12)
+    assert np.max(v64 - v32) <= H * 2.0**-24
+    assert np.max(v64 - v32) > 0
+    runs["float32"].save(tmp_path / "r")
+    back = SynthesisResult.load(tmp_path / "r")
+    np.testing.assert_array_equal(np.asarray(back.value), v32)
+    np.testing.assert_array_equal(np.asarray(back.policy), np.asarray(runs["float32"].policy))
+    with pytest.raises(ModelError, match="value_storage"):
+        RobustValueIteration(value_storage="float16")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from itertools import product
 
+import numba
 import numpy as np
 from scipy import fft, sparse, special
 
@@ -62,6 +63,28 @@ def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float) -> t
     z = -special.ndtri(tail_tolerance / (2 * noise.dim))
     reach = np.max(np.abs(noise.means) + z * noise.stds, axis=0)
     return tuple(int(b) for b in np.ceil(reach / widths))
+
+
+@numba.njit(parallel=True, cache=True)
+def _snap(means, lower, widths, counts, band, padded, s, block, sentinel, out):  # pragma: no cover - compiled
+    # per mean: its cell idx = ⌊(m − lo)/g⌋, its sub-cell ⌊((m − lo)/g − idx)·s⌋ (at most s − 1), and
+    # the flat position combo·block + ravel(idx + b) in the padded grid, or the sentinel when
+    # the cell lies beyond the kernel's reach of the grid on some axis
+    n = means.shape[1]
+    for p in numba.prange(means.shape[0]):
+        combo = 0
+        pos = 0
+        valid = True
+        for d in range(n):
+            rel = (means[p, d] - lower[d]) / widths[d]
+            idx = np.floor(rel)
+            sub = min(np.int64(np.floor((rel - idx) * s)), s - 1)
+            i = np.int64(idx)
+            if not (-band[d] <= i < counts[d] + band[d]):
+                valid = False
+            combo = combo * s + sub
+            pos = pos * padded[d] + (i + band[d])
+        out[p] = combo * block + pos if valid else sentinel
 
 
 class TransitionOperator:
@@ -151,17 +174,13 @@ class TransitionOperator:
 
     def _successor_index(self, means: np.ndarray, block: int) -> np.ndarray:
         """Flat position in the correlation output of each snapped mean (the sentinel if outside)."""
-        grid, s, n = self.grid, self.subcells, self.grid.dim
-        rel = (means - grid.box.lower) / grid.widths
-        idx = np.floor(rel).astype(np.int64)
-        sub = np.minimum(np.floor((rel - idx) * s).astype(np.int64), s - 1)
-        band = np.array(self.bandwidth)
-        valid = np.all((idx >= -band) & (idx < np.array(grid.counts) + band), axis=-1)
-        combo = np.ravel_multi_index(tuple(np.moveaxis(sub, -1, 0)), (s,) * n)
-        pos = np.ravel_multi_index(
-            tuple(np.moveaxis(np.where(valid[..., None], idx + band, 0), -1, 0)), self.padded_shape
-        )
-        return np.where(valid, combo * block + pos, self._sentinel)
+        grid = self.grid
+        flat = np.ascontiguousarray(means, dtype=np.float64).reshape(-1, grid.dim)
+        out = np.empty(flat.shape[0], dtype=np.int64)
+        _snap(flat, np.asarray(grid.box.lower, dtype=np.float64), np.asarray(grid.widths, dtype=np.float64),
+              np.asarray(grid.counts, dtype=np.int64), np.asarray(self.bandwidth, dtype=np.int64),
+              np.asarray(self.padded_shape, dtype=np.int64), self.subcells, block, self._sentinel, out)
+        return out.reshape(means.shape[:-1])
 
     def _snapped_cells(self, input_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Decode the gather index of one input: cell index, sub-cell and validity of each snapped mean."""
@@ -241,16 +260,32 @@ class TransitionOperator:
         entry is at most the exact correlation.
         """
         W = np.asarray(W, dtype=float).reshape(self.grid.counts)
-        spec = fft.rfftn(W, s=self.fft_shape)
+        spec = self._forward(W)
         out = np.empty(self._sentinel + 1)
-        crop = tuple(slice(0, p) for p in self.padded_shape)
         guard = self._roundoff_guard(W)
         for c in range(self._n_combos):
-            full = fft.irfftn(spec * self._spectra[c], s=self.fft_shape)
-            out[c * self._block : (c + 1) * self._block] = full[crop].ravel()
-        out[: self._sentinel] -= guard
+            full = self._inverse(spec * self._spectra[c])
+            np.subtract(full, guard, out=out[c * self._block : (c + 1) * self._block].reshape(self.padded_shape))
         out[self._sentinel] = 0.0
         return out
+
+    # The n-D transforms axis by axis: the forward pass pads an axis only when it is
+    # transformed, and the inverse crops each axis to the padded grid right after its
+    # transform, so no 1-D transform runs over rows that are all padding or all cropped
+    # (about 30 % less work than rfftn/irfftn on the padded box for the 400x400 case).
+    # One thread: on the 2-core machine workers=-1 measured slower (docs/benchmarks.md).
+    def _forward(self, W: np.ndarray) -> np.ndarray:
+        n = W.ndim
+        X = fft.rfft(W, n=self.fft_shape[-1], axis=n - 1)
+        for d in range(n - 2, -1, -1):
+            X = fft.fft(X, n=self.fft_shape[d], axis=d, overwrite_x=True)
+        return X
+
+    def _inverse(self, X: np.ndarray) -> np.ndarray:
+        n = X.ndim
+        for d in range(n - 1):
+            X = fft.ifft(X, axis=d, overwrite_x=True)[(slice(None),) * d + (slice(0, self.padded_shape[d]),)]
+        return fft.irfft(X, n=self.fft_shape[-1], axis=n - 1)[..., : self.padded_shape[-1]]
 
     def _roundoff_guard(self, W: np.ndarray) -> float:
         # A normwise bound on the error of an FFT convolution (forward transforms,

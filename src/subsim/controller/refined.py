@@ -12,6 +12,7 @@ from ..abstraction.related import RelatedCells
 from ..errors import ModelError
 from ..geometry import Region, letters
 from ..io import write_json, write_npz
+from ..synthesis.staged import StagedArray, npz_fields
 
 __all__ = ["RefinedController"]
 
@@ -59,8 +60,8 @@ class RefinedController:
         self.inputs = np.asarray(inputs, dtype=float)
         self.D = np.asarray(D, dtype=float)
         self.epsilon = float(epsilon)
-        self.value = np.asarray(value, dtype=float)
-        self.policy = np.asarray(policy)
+        self.value = value if isinstance(value, StagedArray) else np.asarray(value, dtype=float)
+        self.policy = policy if isinstance(policy, StagedArray) else np.asarray(policy)
         if not np.issubdtype(self.policy.dtype, np.integer):
             raise ModelError("policy must hold integer input indices", argument="policy")
         self.transitions = np.asarray(transitions, dtype=np.int64)
@@ -85,6 +86,7 @@ class RefinedController:
                              argument="halfwidths")
         self._related = RelatedCells(grid, self.D, self.epsilon)
         self._related_at: dict[int, RelatedCells] = {}
+        self._cached_stage: tuple = (None, None, None)
 
     def _related_cells(self, t: int) -> RelatedCells:
         """The related-cell finder of step t (the growing box R_t, or the one relation)."""
@@ -117,7 +119,10 @@ class RefinedController:
         if self.value.ndim == 2:
             return self.value, self.policy
         k = int(np.clip(self.horizon - t, 1, self.horizon))
-        return self.value[k], self.policy[k]
+        # a simulation asks for the same stage for every state of a batch: build it once
+        if self._cached_stage[0] != k:
+            self._cached_stage = (k, self.value[k], self.policy[k])
+        return self._cached_stage[1], self._cached_stage[2]
 
     def letters(self, x: np.ndarray) -> np.ndarray:
         """Exact letter (bitmask over the DFA atoms) of the output of each state."""
@@ -166,8 +171,8 @@ class RefinedController:
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
         }
         write_npz(
-            path.with_suffix(".npz"), inputs=self.inputs, D=self.D, value=self.value,
-            policy=self.policy, transitions=self.transitions, output_matrix=self.output_matrix, K=self.K,
+            path.with_suffix(".npz"), inputs=self.inputs, D=self.D, **npz_fields("value", self.value),
+            **npz_fields("policy", self.policy), transitions=self.transitions, output_matrix=self.output_matrix, K=self.K,
             **({} if self.halfwidths is None else {"halfwidths": self.halfwidths}),
         )
         write_json(path.with_suffix(".json"), meta)
@@ -180,8 +185,8 @@ class RefinedController:
         with np.load(path.with_suffix(".npz")) as data:
             a = {k: data[k] for k in data.files}
         regions = {k: Region.from_dict(r) for k, r in meta["regions"].items()}
-        return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"], a["value"],
-                   a["policy"], a["transitions"], meta["initial"], meta["accepting"], regions,
+        return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"],
+                   StagedArray.from_arrays(a, "value"), StagedArray.from_arrays(a, "policy"), a["transitions"], meta["initial"], meta["accepting"], regions,
                    output_matrix=a["output_matrix"], K=a["K"], halfwidths=a.get("halfwidths"))
 
     def __repr__(self) -> str:

@@ -1,5 +1,6 @@
 """Robust synthesis: value iteration over the abstraction × DFA product."""
 
+from .staged import StagedArray
 from .value_iteration import (
     RobustValueIteration,
     SCCReport,
@@ -9,4 +10,5 @@ from .value_iteration import (
     synthesize,
 )
 
-__all__ = ["SynthesisProblem", "RobustValueIteration", "SCCReport", "SynthesisResult", "solve", "synthesize"]
+__all__ = ["SynthesisProblem", "RobustValueIteration", "SCCReport", "SynthesisResult", "StagedArray", "solve",
+           "synthesize"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["robust_step"]
+__all__ = ["robust_step", "successor_worst"]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -65,3 +65,37 @@ def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int) -
     choice = np.empty(N, dtype=np.int64)
     _step(corr, gather, d, int(adversarial), value, choice)
     return value, choice
+
+
+@numba.njit(parallel=True, cache=True)
+def _worst(values, group, table, out):  # pragma: no cover - compiled
+    for i in numba.prange(values.shape[1]):
+        w = np.inf
+        for j in range(table.shape[1]):
+            q = table[group[i], j]
+            if q < 0:
+                break
+            v = values[q, i]
+            if v < w:
+                w = v
+        out[i] = w
+
+
+def successor_worst(values: np.ndarray, group: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``W(x̂) = min_{q' ∈ table[group[x̂]]} values[q', x̂]``: the worst DFA successor of each cell.
+
+    Parameters
+    ----------
+    values : ndarray of shape (n_dfa_states, N)
+    group : ndarray of int of shape (N,)
+        Each cell's successor set (a row of ``table``).
+    table : ndarray of int64 of shape (n_groups, max_successors)
+        The DFA successor states of each group, padded with -1.
+
+    Returns
+    -------
+    ndarray of shape (N,)
+    """
+    out = np.empty(values.shape[1])
+    _worst(np.ascontiguousarray(values, dtype=np.float64), group, table, out)
+    return out

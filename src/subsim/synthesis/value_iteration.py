@@ -19,9 +19,14 @@ from ..errors import ModelError
 from ..geometry import Region, letters
 from ..io import write_json, write_npz
 from ..spec.dfa import DFA
-from .bellman import robust_step
+from .bellman import robust_step, successor_worst
+from .staged import StagedArray, npz_fields
+
+#: Above this many bytes of float64 per-stage values, "auto" stores them in float32.
+AUTO_FLOAT32_BYTES = 128 * 2**20
 
 __all__ = [
+    "AUTO_FLOAT32_BYTES",
     "SynthesisProblem",
     "RobustValueIteration",
     "SCCReport",
@@ -115,6 +120,14 @@ class RobustValueIteration:
         horizon ends (a network predecessor keeping the bound its successors rely
         on, DESIGN §7). The accepting state's value is then the probability of
         staying in X for the remaining steps instead of 1.
+    value_storage : {"auto", "float64", "float32"}, default "auto"
+        Storage of the per-stage values of a finite horizon (the refined controller
+        needs them all). float32 values are rounded down and each stage is computed
+        from the stored previous one, so they stay a sound lower bound, at most
+        ``H · 2⁻²⁴`` (6e-8 per step) below the float64 values (docs/soundness.md,
+        "Stored values in float32"). "auto" stores float32 once float64 storage would
+        exceed ``AUTO_FLOAT32_BYTES`` (128 MiB). Only the DFA states whose rows vary
+        are stored either way.
     """
 
     tolerance: float = 1e-6
@@ -123,8 +136,12 @@ class RobustValueIteration:
     progress: bool = True
     horizon: int | None = None
     hold: bool = False
+    value_storage: str = "auto"
 
     def __post_init__(self):
+        if self.value_storage not in ("auto", "float64", "float32"):
+            raise ModelError(f"value_storage must be 'auto', 'float64' or 'float32', got {self.value_storage!r}",
+                             argument="value_storage")
         if self.horizon is not None and (not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1):
             raise ModelError(f"horizon must be a positive integer, got {self.horizon!r}", argument="horizon")
         if self.hold and self.horizon is None:
@@ -149,11 +166,13 @@ class SynthesisResult:
 
     Attributes
     ----------
-    value : ndarray of shape (n_dfa_states, n_cells), or (H + 1, n_dfa_states, n_cells)
+    value : ndarray of shape (n_dfa_states, n_cells), or StagedArray of shape (H + 1, n_dfa_states, n_cells)
         ``V(q, x̂)``: lower bound on the probability of satisfying the spec from a
         concrete state related to ``x̂`` whose DFA state (after reading its own
-        label) is ``q``. With a finite horizon H, ``value[k]`` has k steps to go.
-    policy : ndarray of int, same shape as ``value``
+        label) is ``q``. With a finite horizon H, ``value[k]`` (a full
+        ``(n_dfa_states, n_cells)`` array) has k steps to go; ``np.asarray(value)``
+        gives all stages.
+    policy : ndarray of int, or StagedArray, same shape as ``value``
         Index of the controller's abstract input (a row of ``inputs``).
     inputs : ndarray of shape (n_choices, m_ext)
         The controller's input choices (external components only).
@@ -242,7 +261,8 @@ class SynthesisResult:
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
             "reports": [asdict(r) for r in self.reports],
         }
-        arrays = {"value": self.value, "policy": self.policy, "inputs": self.inputs, "D": self.D}
+        arrays = {"inputs": self.inputs, "D": self.D, **npz_fields("value", self.value),
+                  **npz_fields("policy", self.policy)}
         if self.output_matrix is not None:
             arrays["output_matrix"] = self.output_matrix
         if self.K is not None:
@@ -266,8 +286,8 @@ class SynthesisResult:
             dfa=DFA.from_dict(meta["dfa"]),
             epsilon=meta["epsilon"],
             D=arrays["D"],
-            value=arrays["value"],
-            policy=arrays["policy"],
+            value=StagedArray.from_arrays(arrays, "value"),
+            policy=StagedArray.from_arrays(arrays, "policy"),
             reports=[SCCReport(**r) for r in meta["reports"]],
             regions={k: Region.from_dict(r) for k, r in meta["regions"].items()},
             output_matrix=arrays.get("output_matrix"),
@@ -334,7 +354,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
 
     def groups_for(precision):
         labelling = ab.labelling(precision, dfa.atoms)
-        return {q: labelling.successor_groups(dfa.transitions, q) for q in inner}
+        return {q: _successor_table(labelling.successor_groups(dfa.transitions, q), N) for q in inner}
 
     if growing:
         # step t's successors carry the labels of R_{t+1}; identical boxes share their groups
@@ -397,11 +417,21 @@ def _policy_dtype(n_choices: int):
     return np.int64
 
 
-def _successor_worst(value: np.ndarray, groups) -> np.ndarray:
-    W = np.empty(value.shape[1])
-    for cells, succ in groups:
-        W[cells] = value[list(succ)][:, cells].min(axis=0)
-    return W
+def _successor_table(groups, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """The successor groups of one DFA state as (group of each cell, padded successor table)."""
+    group = np.empty(n_cells, dtype=np.int32)
+    table = np.full((len(groups), max(len(succ) for _, succ in groups)), -1, dtype=np.int64)
+    for g, (cells, succ) in enumerate(groups):
+        group[cells] = g
+        table[g, :len(succ)] = succ
+    return group, table
+
+
+def _value_storage(option: str, n_stages: int, n_rows: int, n_cells: int):
+    """The storage type of the per-stage values: float32 under "auto" once float64 would pass the threshold."""
+    if option == "auto":
+        return np.float32 if n_stages * n_rows * n_cells * 8 > AUTO_FLOAT32_BYTES else np.float64
+    return np.dtype(option).type
 
 
 def _progress_bar(total: int, desc: str, algo: RobustValueIteration):
@@ -428,7 +458,7 @@ def _unbounded(bellman: _Bellman, dfa: DFA, groups, algo: RobustValueIteration):
             it += 1
             change = 0.0
             for q in states:
-                new, best = bellman(_successor_worst(value, groups[q]))
+                new, best = bellman(successor_worst(value, *groups[q]))
                 gain = new - value[q]
                 improve = gain > algo.improvement_tolerance
                 if np.any(improve):
@@ -459,9 +489,15 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     the step from t to t + 1 (growing relations, DESIGN §5.5).
     """
     H, N = algo.horizon, bellman.n_cells
-    value = np.zeros((H + 1, dfa.n_states, N))
-    value[:, dfa.accepting] = 1.0
-    policy = np.zeros((H + 1, dfa.n_states, N), dtype=_policy_dtype(bellman.n_choices))
+    stored = sorted(steps[0]) + ([dfa.accepting] if algo.hold else [])
+    fill = np.zeros(dfa.n_states)
+    fill[dfa.accepting] = 1.0
+    value = StagedArray(H + 1, dfa.n_states, N, stored, fill,
+                        _value_storage(algo.value_storage, H + 1, len(stored), N))
+    policy = StagedArray(H + 1, dfa.n_states, N, stored, np.zeros(dfa.n_states, dtype=np.int8),
+                         _policy_dtype(bellman.n_choices))
+    for q in stored:
+        value.set_row(0, q, fill[q] * np.ones(N))
     start = time.perf_counter()
     bar = _progress_bar(H, f"synthesis horizon {H}", algo)
     for k in range(1, H + 1):
@@ -469,14 +505,20 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
         if step_delta is not None:
             bellman.delta = float(step_delta[t])
         groups = steps[t + 1]
+        # the previous stage as stored (rounded down if float32): the new stage is computed
+        # from exactly the values the controller will compare, so it stays a sub-solution
+        previous = value.stage(k - 1)
         for q in groups:
-            value[k, q], policy[k, q] = bellman(_successor_worst(value[k - 1], groups[q]))
+            new, best = bellman(successor_worst(previous, *groups[q]))
+            value.set_row(k, q, new)
+            policy.set_row(k, q, best)
         if algo.hold:
-            value[k, dfa.accepting], policy[k, dfa.accepting] = bellman(value[k - 1, dfa.accepting])
+            new, best = bellman(previous[dfa.accepting])
+            value.set_row(k, dfa.accepting, new)
+            policy.set_row(k, dfa.accepting, best)
         bar.update(1)
     bar.close()
-    states = sorted(steps[0]) + ([dfa.accepting] if algo.hold else [])
-    return value, policy, [SCCReport(states, H, 0.0, True, time.perf_counter() - start)]
+    return value, policy, [SCCReport(stored, H, 0.0, True, time.perf_counter() - start)]
 
 
 def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,

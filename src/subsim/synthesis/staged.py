@@ -1,0 +1,151 @@
+"""Per-stage arrays over (DFA state, cell) that store only the rows that vary (DESIGN §4.1).
+
+A finite-horizon synthesis keeps ``V_k(q, x̂)`` and the policy for every stage k, because
+the refined controller needs them. The accepting and rejecting DFA states have constant
+rows (1 and 0, and any input), so only the other states are stored; values may be stored
+in float32, rounded down, which keeps them a sub-solution of the robust Bellman operator
+(see :func:`round_down` and docs/soundness.md, "Stored values in float32").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+
+from ..errors import ModelError
+
+__all__ = ["StagedArray", "npz_fields", "round_down"]
+
+
+def round_down(values: np.ndarray, dtype) -> np.ndarray:
+    """``values`` in ``dtype``, each entry the largest representable number not above it.
+
+    A plain cast rounds to nearest, up as often as down; stepping the entries that came
+    out above their float64 original one ulp towards −∞ makes every stored value a lower
+    bound of the one computed.
+    """
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    out = np.empty(values.shape, dtype=dtype)
+    _round_down(values.ravel(), out.ravel())
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _round_down(values, out):  # pragma: no cover - compiled
+    low = out.dtype.type(-np.inf)
+    for i in numba.prange(values.size):
+        r = out.dtype.type(values[i])
+        if r > values[i]:
+            r = np.nextafter(r, low)
+        out[i] = r
+
+
+class StagedArray:
+    """``A[k, q, x̂]`` for stages k = 0..H, stored only for the DFA states in ``rows``.
+
+    Parameters
+    ----------
+    n_stages, n_states, n_cells : int
+        Logical shape ``(n_stages, n_states, n_cells)``.
+    rows : sequence of int
+        DFA states whose rows are stored (the others are constant).
+    fill : sequence of float or int, length ``n_states``
+        The constant of every row that is not stored (ignored for stored rows).
+    dtype : numpy dtype
+        Storage type of the stored rows.
+    data : ndarray of shape (n_stages, len(rows), n_cells), optional
+        Initial storage (from a saved file); zeros if omitted.
+
+    Notes
+    -----
+    Indexing with one integer gives that stage as a full ``(n_states, n_cells)`` array
+    (float64 for floating storage); any other index, and ``np.asarray``, materialise the
+    whole logical array, which is what small grids and tests want.
+    """
+
+    def __init__(self, n_stages: int, n_states: int, n_cells: int, rows: Sequence[int], fill, dtype,
+                 data: np.ndarray | None = None):
+        self.rows = np.asarray(sorted(int(r) for r in rows), dtype=np.int64)
+        self.fill = np.asarray(fill)
+        if self.fill.shape != (n_states,):
+            raise ModelError(f"fill must have one entry per DFA state ({n_states}), got shape {self.fill.shape}",
+                             argument="fill")
+        if self.rows.size and (self.rows.min() < 0 or self.rows.max() >= n_states):
+            raise ModelError(f"rows must be DFA states in [0, {n_states}), got {self.rows.tolist()}",
+                             argument="rows")
+        self.shape = (int(n_stages), int(n_states), int(n_cells))
+        self.row_of = np.full(n_states, -1, dtype=np.int64)
+        self.row_of[self.rows] = np.arange(self.rows.size)
+        storage = (self.shape[0], self.rows.size, self.shape[2])
+        if data is None:
+            data = np.zeros(storage, dtype=dtype)
+        elif data.shape != storage:
+            raise ModelError(f"data must have shape {storage}, got {data.shape}", argument="data")
+        self.data = data
+
+    ndim = 3
+
+    @property
+    def dtype(self) -> np.dtype:
+        """The type stages come out in (float64 for floating storage)."""
+        return np.dtype(np.float64) if np.issubdtype(self.data.dtype, np.floating) else self.data.dtype
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.data.nbytes)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def stage(self, k: int) -> np.ndarray:
+        """Stage k as a full ``(n_states, n_cells)`` array."""
+        out = np.empty(self.shape[1:], dtype=self.dtype)
+        out[:] = self.fill[:, None]
+        out[self.rows] = self.data[k]
+        return out
+
+    def set_row(self, k: int, q: int, row: np.ndarray) -> None:
+        """Store state q's row of stage k, rounded down to the storage type."""
+        j = self.row_of[q]
+        if j < 0:
+            raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
+        row = np.asarray(row)
+        lossy = np.issubdtype(self.data.dtype, np.floating) and self.data.dtype != row.dtype
+        self.data[k, j] = round_down(row, self.data.dtype.type) if lossy else row
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            return self.stage(int(key) % self.shape[0])
+        return np.asarray(self)[key]
+
+    def __array__(self, dtype=None, copy=None):
+        full = np.stack([self.stage(k) for k in range(self.shape[0])])
+        return full if dtype is None else full.astype(dtype)
+
+    def to_arrays(self, name: str) -> dict[str, np.ndarray]:
+        """The arrays that :meth:`from_arrays` reads back, under keys prefixed by ``name``."""
+        return {f"{name}_data": self.data, f"{name}_rows": self.rows, f"{name}_fill": self.fill,
+                f"{name}_shape": np.asarray(self.shape)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, name: str) -> "StagedArray | np.ndarray | None":
+        """Rebuild from :meth:`to_arrays` output; a plain array stored under ``name`` is returned as is."""
+        if name in arrays:
+            return arrays[name]
+        if f"{name}_data" not in arrays:
+            return None
+        data = arrays[f"{name}_data"]
+        n_stages, n_states, n_cells = (int(v) for v in arrays[f"{name}_shape"])
+        return cls(n_stages, n_states, n_cells, arrays[f"{name}_rows"], arrays[f"{name}_fill"], data.dtype,
+                   data=data)
+
+    def __repr__(self) -> str:
+        return (f"StagedArray(shape={self.shape}, stored rows={self.rows.tolist()}, "
+                f"storage={self.data.dtype}, {self.nbytes / 2**20:.1f} MiB)")
+
+
+def npz_fields(name: str, array) -> dict[str, np.ndarray]:
+    """The npz fields of a value or policy array: itself, or a StagedArray in its compact form."""
+    return array.to_arrays(name) if isinstance(array, StagedArray) else {name: np.asarray(array)}

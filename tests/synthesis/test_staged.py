@@ -1,0 +1,41 @@
+"""Per-stage arrays with constant rows, and rounding down to float32."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from subsim.errors import ModelError
+from subsim.synthesis.staged import StagedArray, npz_fields, round_down
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, 50, elements=st.floats(0, 1, allow_subnormal=True)))
+def test_round_down_is_below_and_within_one_ulp(v):
+    r = round_down(v, np.float32)
+    assert r.dtype == np.float32
+    assert np.all(r.astype(np.float64) <= v)
+    assert np.all(np.nextafter(r, np.float32(np.inf)).astype(np.float64) >= v)
+
+
+def test_staged_array_rows_fill_and_round_trip(tmp_path):
+    a = StagedArray(3, 4, 5, rows=[2, 0], fill=[0.0, 0.0, 0.0, 1.0], dtype=np.float32)
+    assert a.shape == (3, 4, 5) and a.data.shape == (3, 2, 5)
+    a.set_row(1, 2, np.full(5, 0.1))
+    stage = a[1]
+    assert stage.dtype == np.float64 and stage.shape == (4, 5)
+    assert np.all(stage[3] == 1.0) and np.all(stage[1] == 0.0)
+    assert np.all(stage[2] <= 0.1) and np.all(stage[2] > 0.1 - 1e-8)
+    full = np.asarray(a)
+    assert full.shape == (3, 4, 5)
+    np.testing.assert_array_equal(full[1], stage)
+    np.testing.assert_array_equal(a[:, 2], full[:, 2])
+    np.savez(tmp_path / "a.npz", **npz_fields("v", a))
+    with np.load(tmp_path / "a.npz") as f:
+        b = StagedArray.from_arrays(dict(f), "v")
+    np.testing.assert_array_equal(np.asarray(b), full)
+    with pytest.raises(ModelError, match="constant row"):
+        a.set_row(0, 3, np.zeros(5))
+    with pytest.raises(ModelError, match="fill"):
+        StagedArray(3, 4, 5, rows=[0], fill=[0.0], dtype=np.float32)
