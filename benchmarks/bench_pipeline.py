@@ -2,6 +2,7 @@
 
 Usage: python benchmarks/bench_pipeline.py [CASE] [--grid N1 N2] [--epsilon E] [--feedback SHARE]
                                            [--coupling joint|transitive] [--horizon H] [--search]
+                                           [--repeat R]
 
 Synthesis over the case's horizon (time-indexed, as the case runs do). ``--search`` also times
 the ε/feedback search (subsim.design.choose_design) and prints its cost next to one synthesis.
@@ -22,7 +23,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from subsim.abstraction import Grid, abstract
+from subsim.abstraction import Grid, abstract, estimate_memory
 from subsim.cases import CASES
 from subsim.coupling import relation_for
 from subsim.design import abstract_inputs, choose_design
@@ -44,6 +45,9 @@ def main() -> None:
     p.add_argument("--coupling", default="joint", choices=("joint", "transitive"))
     p.add_argument("--horizon", type=int)
     p.add_argument("--search", action="store_true", help="also time the epsilon/feedback search")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run the stages this many times in one process (later runs: numba already started); "
+                        "the totals are the last run's")
     args = p.parse_args()
     case = CASES[args.case]
     model = case.build_system()
@@ -56,19 +60,26 @@ def main() -> None:
     grid = tuple(args.grid or case.grid)
     rss0 = peak_rss_mb()
     total = {"coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}
+    estimate = 0.0
     for name, m in sets.items():
         nominal = m.nominal if uncertain else m
         dfa = to_dfa(case.spec, nominal.atoms)
         inputs = abstract_inputs(nominal, case.input_levels, share)
         eps = args.epsilon or (AUTO_EPSILON[name] if case.epsilon == "auto" else case.epsilon)
-        t0 = time.perf_counter()
-        rel, info = relation_for(m, Grid(nominal.state_space, grid), inputs, case.subcells, eps,
-                                 regions=case.coupling_regions, feedback=share, coupling=args.coupling)
-        t1 = time.perf_counter()
-        ab = abstract(nominal, grid, inputs, subcells=case.subcells, horizon=horizon)
-        t2 = time.perf_counter()
-        synthesize(ab, dfa, rel, horizon=horizon, progress=False)
-        t3 = time.perf_counter()
+        estimate += estimate_memory(nominal, grid, len(inputs), subcells=case.subcells,
+                                    n_dfa_states=dfa.n_states, horizon=horizon) / 2**20
+        for run in range(args.repeat):
+            t0 = time.perf_counter()
+            rel, info = relation_for(m, Grid(nominal.state_space, grid), inputs, case.subcells, eps,
+                                     regions=case.coupling_regions, feedback=share, coupling=args.coupling)
+            t1 = time.perf_counter()
+            ab = abstract(nominal, grid, inputs, subcells=case.subcells, horizon=horizon,
+                          n_dfa_states=dfa.n_states)
+            t2 = time.perf_counter()
+            synthesize(ab, dfa, rel, horizon=horizon, progress=False)
+            t3 = time.perf_counter()
+            if args.repeat > 1:
+                print(f"  run {run + 1}: {t1 - t0:.2f} + {t2 - t1:.2f} + {t3 - t2:.2f} = {t3 - t0:.2f} s")
         if args.search:
             search = choose_design(m, dfa, grid, case.input_levels, case.x0, horizon=horizon,
                                    subcells=case.subcells, regions=case.coupling_regions, coupling=args.coupling)
@@ -87,7 +98,8 @@ def main() -> None:
         print(f"  synthesis   {t3 - t2:7.2f} s   ({horizon} steps)")
     print(f"total: coupling {total['coupling']:.2f} s + abstraction {total['abstraction']:.2f} s + "
           f"synthesis {total['synthesis']:.2f} s = {sum(total.values()):.2f} s")
-    print(f"peak RSS {peak_rss_mb():.0f} MiB (interpreter and imports: {rss0:.0f} MiB)")
+    print(f"peak RSS {peak_rss_mb():.0f} MiB (interpreter and imports: {rss0:.0f} MiB); "
+          f"estimate {estimate:.0f} MiB + interpreter = {estimate + rss0:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Cost of the compositional synthesis for platoons of 2 and 4 cars: time and memory per subsystem.
 
-Usage: python benchmarks/bench_platoon.py [--cars 2 4] [--full]
+Usage: python benchmarks/bench_platoon.py [--cars 2 4] [--full] [--follower-grid NS NV ND] [--only-follower]
 
 The cost grows with the number of subsystems (one local abstraction each), not with the
 product of their state spaces: a monolithic 4-car abstraction at the same resolution would
@@ -25,12 +25,17 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--cars", type=int, nargs="+", default=[2, 4])
     p.add_argument("--full", action="store_true", help="use the car-platoon case's grids")
+    p.add_argument("--follower-grid", type=int, nargs=3, help="follower grid (s, v, d), e.g. 800 40 625")
+    p.add_argument("--only-follower", action="store_true",
+                   help="synthesise the leader on its (cheap) grid but time and report the follower only")
     args = p.parse_args()
     leader = CAR_PLATOON_DESIGNS["leader"]
     follower = CAR_PLATOON_DESIGNS["follower"]
     if not args.full:
         leader = dataclasses.replace(leader, grid=(1000, 20))
         follower = dataclasses.replace(follower, grid=(100, 20, 60), internal_levels=3, epsilon=0.15)
+    if args.follower_grid:
+        follower = dataclasses.replace(follower, grid=tuple(args.follower_grid))
     for n in args.cars:
         net = platoon_network(n, "Theta_tight")
         eps = {name: (leader if name == "leader" else follower).epsilon for name in net.subsystems}
@@ -46,9 +51,13 @@ def main() -> None:
             dt = time.perf_counter() - t
             total += dt
             cells.append(r.info["n_cells"])
-            print(f"  {name:10s} {r.info['n_cells']:8d} cells x {r.info['n_inputs']:3d} inputs  {dt:6.1f} s  "
-                  f"delta max {r.info['delta_max']:.3g} ({r.info['coupling']})  hold={r.info['hold']}  "
-                  f"peak RSS so far {peak_rss_mb():.0f} MiB")
+            print(f"  {name:10s} {r.info['n_cells']:8d} cells x {r.info['n_inputs']:3d} inputs  {dt:6.1f} s "
+                  f"(coupling {r.info['coupling_s']:.1f} + abstraction {r.info['abstraction_s']:.1f} + synthesis "
+                  f"{r.info['synthesis_s']:.1f})  delta max {r.info['delta_max']:.3g} ({r.info['coupling']})  "
+                  f"hold={r.info['hold']}  peak RSS so far {peak_rss_mb():.0f} MiB")
+            if design.relation == "growing":
+                print(f"             h_0 {np.round(r.info['halfwidths'][0], 4).tolist()} -> "
+                      f"h_{PLATOON_HORIZON} {np.round(r.info['halfwidths'][-1], 4).tolist()}")
         mono = float(np.prod(np.array(cells, dtype=float)))
         print(f"  total {total:.1f} s; a monolithic abstraction would have {mono:.3g} states")
 

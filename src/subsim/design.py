@@ -23,6 +23,7 @@ from .coupling.relation import Relation
 from .errors import InfeasibleCouplingError, ModelError
 from .models.system import System
 from .models.uncertain import UncertainSystem
+from .parallel import run_tasks
 from .spec.dfa import DFA
 from .synthesis.value_iteration import SynthesisResult, synthesize
 
@@ -101,10 +102,24 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
     return base
 
 
+def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: str, short: int, points,
+               ab: GridAbstraction, eps: float, share):
+    """One candidate's surrogate: (mean bound over ``short`` steps, δ max, coupling), or why it is infeasible."""
+    from .coupling.relate import relation_for
+
+    try:
+        rel, info = relation_for(model, grid, ab.inputs.points, subcells, eps, regions=regions, feedback=share,
+                                 coupling=coupling, tighten=False)
+    except InfeasibleCouplingError as exc:
+        return str(exc).split(";")[0]
+    res = synthesize(ab, dfa, rel, horizon=short, progress=False)
+    return float(np.mean(res.lower_bound(points))), rel.delta_max, info.get("coupling", "")
+
+
 def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                   horizon: int, subcells: int = 1, regions=None, coupling: str = "joint",
                   epsilons: Sequence[float] | None = None, feedbacks: Sequence | None = None,
-                  surrogate_fraction: float = 0.2, finalists: int = 1, log=None) -> DesignSearch:
+                  surrogate_fraction: float = 0.2, finalists: int = 1, log=None, client=None) -> DesignSearch:
     r"""Pick ε and the feedback share that maximise the mean bound at ``points``.
 
     Parameters
@@ -136,6 +151,9 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
         with 1 the search costs only the surrogates and one more coupling).
     log : callable, optional
         Progress messages.
+    client : dask.distributed.Client or str, optional
+        Run the candidates' surrogates as tasks on this cluster (or scheduler address);
+        the outcome is that of the serial search.
 
     Returns
     -------
@@ -166,7 +184,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     shares = [None if s is None else tuple(np.broadcast_to(np.asarray(s, dtype=float), (m,)).tolist())
               for s in shares]
     short = max(1, int(round(horizon * surrogate_fraction)))
-    candidates, kept = [], []
+    candidates, tasks, abstractions = [], [], {}
     for share in shares:
         inputs = abstract_inputs(nominal, input_levels, share)
         if epsilons is None:
@@ -174,26 +192,26 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             eps_list = [float(f * floor) for f in EPSILON_FACTORS] if np.isfinite(floor) else []
         else:
             eps_list = [float(e) for e in epsilons]
-        ab = None
+        if eps_list:
+            abstractions[share] = (inputs, abstract(nominal, grid, inputs, subcells=subcells,
+                                                    n_dfa_states=dfa.n_states, horizon=horizon))
         for eps in eps_list:
-            cand = Design(eps, share)
-            candidates.append(cand)
-            try:
-                rel, info = relation_for(model, grid_obj, inputs, subcells, eps, regions=regions,
-                                         feedback=share, coupling=coupling, tighten=False)
-            except InfeasibleCouplingError as exc:
-                cand.error = str(exc).split(";")[0]
-                continue
-            if ab is None:
-                ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states,
-                              horizon=horizon)
-            res = synthesize(ab, dfa, rel, horizon=short, progress=False)
-            cand.surrogate = float(np.mean(res.lower_bound(pts)))
-            cand.delta_max, cand.coupling = rel.delta_max, info.get("coupling", "")
-            kept.append((cand, inputs, ab))
-            if log:
-                log(f"  design eps={eps:.4g} feedback={share}: delta_max {rel.delta_max:.3g}, "
-                    f"{short}-step surrogate {cand.surrogate:.4f}")
+            candidates.append(Design(eps, share))
+            tasks.append((abstractions[share][1], eps, share))
+    # the candidates are independent: on a cluster each is one task
+    outcomes = run_tasks(client, _surrogate, tasks, shared=(model, dfa, grid_obj, subcells, regions, coupling,
+                                                            short, pts))
+    kept = []
+    for cand, outcome in zip(candidates, outcomes):
+        if isinstance(outcome, str):
+            cand.error = outcome
+            continue
+        cand.surrogate, cand.delta_max, cand.coupling = outcome
+        inputs, ab = abstractions[cand.feedback]
+        kept.append((cand, inputs, ab))
+        if log:
+            log(f"  design eps={cand.epsilon:.4g} feedback={cand.feedback}: delta_max {cand.delta_max:.3g}, "
+                f"{short}-step surrogate {cand.surrogate:.4f}")
     t_surrogate = time.perf_counter() - start
     if not kept:
         raise ModelError("no design candidate is feasible: " + "; ".join(

@@ -45,10 +45,15 @@ def as_client(client):
                       f"{type(client).__name__}")
 
 
-def run_tasks(client, function: Callable, arguments: Sequence[tuple]) -> list:
-    """``[function(*args) for args in arguments]``, on the cluster's workers when a client is given."""
+def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tuple = ()) -> list:
+    """``[function(*shared, *args) for args in arguments]``, on the cluster's workers when a client is given.
+
+    ``shared`` holds arguments common to every task (a controller, a model): on a cluster
+    they are sent to the workers once, not once per task.
+    """
     client = as_client(client)
     if client is None:
-        return [function(*args) for args in arguments]
-    futures = [client.submit(function, *args, pure=False) for args in arguments]
+        return [function(*shared, *args) for args in arguments]
+    common = client.scatter(list(shared), broadcast=True) if shared else []
+    futures = [client.submit(function, *common, *args, pure=False) for args in arguments]
     return client.gather(futures)

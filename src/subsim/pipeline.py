@@ -20,6 +20,7 @@ from .errors import ModelError
 from .io import write_json
 from .models.system import System
 from .models.uncertain import UncertainSystem
+from .parallel import as_client, run_tasks
 from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
 from .spec.dfa import to_dfa
 from .synthesis.value_iteration import synthesize
@@ -74,6 +75,7 @@ def run_case(
     seed: int = 0,
     progress: bool = True,
     n_trajectories: int = 8,
+    client=None,
 ) -> dict:
     """Run a built-in case end to end and write its results to ``out``.
 
@@ -98,6 +100,10 @@ def run_case(
     (``synthesis[_SET].npz/.json``), the refined controller
     (``controller[_SET].npz/.json``) and PNG figures. Every argument is checked
     before the long computations start, and every file is written atomically.
+
+    ``client`` (a ``dask.distributed.Client`` or a scheduler address) runs the design
+    search's candidates and the Monte Carlo checks (true system and each vertex) as tasks
+    on the cluster; the results are those of the serial run (each task has its own seed).
     """
     t_start = time.perf_counter()
     if coupling not in COUPLINGS:
@@ -148,6 +154,7 @@ def run_case(
     grid_obj = Grid(base.state_space, counts)
     estimate = check_memory(base, counts, int(np.prod(case.input_levels)), subcells=s, n_dfa_states=dfa.n_states,
                             horizon=T)
+    client = as_client(client)  # an unreachable scheduler is reported before any work
 
     def log(msg: str) -> None:
         if progress:
@@ -170,7 +177,7 @@ def run_case(
             search = choose_design(
                 m, dfa, counts, case.input_levels, points, horizon=T, subcells=s, regions=case.coupling_regions,
                 coupling=coupling, epsilons=None if eps == "auto" else [eps],
-                feedbacks=None if share == "auto" else [share], log=log)
+                feedbacks=None if share == "auto" else [share], log=log, client=client)
             timings["design_search"] += search.seconds["total"]
             designs[name] = (search.best.epsilon, search.best.feedback, search, None)
             log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
@@ -229,14 +236,16 @@ def run_case(
                 if uncertain:
                     row = {"set": name, "coupling": cname, **row}
                 if runs > 0:
-                    est = monte_carlo(true_system, controller, p, runs=runs, horizon=T, rng=rng)
+                    # one task per system, each with its own seed: the same numbers serially or on a cluster
+                    systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in vertices]
+                    seeds = rng.integers(2**63, size=len(systems))
+                    ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
+                                                                 zip(systems, seeds)], shared=(controller, T))
+                    est = ests[0]
                     row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
                     log(f"{name}/{cname}: x0={p.tolist()}: bound {b:.4f}, MC {est.estimate:.4f} "
                         f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
-                    checks = []
-                    for vtx in vertices:
-                        v = monte_carlo(model.at(vtx), controller, p, runs=n_vertex_runs, horizon=T, rng=rng)
-                        checks.append({"theta": vtx, **v.to_dict()})
+                    checks = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(vertices, ests[1:])]
                     if checks:
                         row["mc_vertices"] = checks
                         worst = min(c["ci95"][1] for c in checks)
@@ -302,6 +311,10 @@ def run_case(
                                    "not cover the true system, so their Monte Carlo checks are not soundness checks"]
     write_json(out / "summary.json", summary)
     return summary
+
+
+def _monte_carlo_task(controller, horizon: int, system, x0, runs: int, seed: int):
+    return monte_carlo(system, controller, x0, runs=runs, horizon=horizon, rng=np.random.default_rng(seed))
 
 
 def figures(out: Path, case: Case, base: System, maps: dict, points, point_rows, true_system, T, rng,

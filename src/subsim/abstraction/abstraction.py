@@ -42,12 +42,15 @@ def estimate_memory(
     tail_tolerance: float = 1e-9,
     n_dfa_states: int = 4,
     horizon: int | None = None,
+    pair_delta: bool = True,
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
     Counts one chunk of successor means and their snapping temporaries, the int32
-    gather index, the kernel spectra, the FFT work arrays, and the synthesis arrays
-    (expectation, δ, values and policy per DFA state, per step for a finite horizon).
+    gather index, the kernel spectra, the FFT work arrays, and the synthesis arrays:
+    δ per (cell, input), one stage of working rows, and the stored values and int8
+    policy of the varying DFA rows per step for a finite horizon (float32 where the
+    synthesis's ``value_storage="auto"`` would choose it).
     """
     counts = np.asarray(counts, dtype=np.int64)
     N = int(np.prod(counts))
@@ -64,8 +67,17 @@ def estimate_memory(
     gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
     spectra = combos * fft_cells * 8
     fft_work = combos * int(np.prod(padded)) * 8 + 4 * fft_cells * 8
-    stages = 1 if horizon is None else horizon + 1
-    synthesis = 4 * pairs * 8 + stages * n_dfa_states * N * 9
+    # δ per (cell, input), the previous stage, W, the new row
+    synthesis = pairs * 8 * bool(pair_delta) + (n_dfa_states + 4) * N * 8
+    if horizon is None:
+        synthesis += n_dfa_states * N * 9
+    else:
+        from ..synthesis.value_iteration import AUTO_FLOAT32_BYTES
+
+        # stored stages (DESIGN §4.1): the varying rows only (at least the accepting one is constant)
+        rows = max(n_dfa_states - 1, 1)
+        value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
+        synthesis += (horizon + 1) * rows * N * (value_bytes + 1)
     return int(means + gather + spectra + fft_work + synthesis)
 
 
@@ -79,6 +91,7 @@ def check_memory(
     n_dfa_states: int = 4,
     horizon: int | None = None,
     memory_limit: int | None = None,
+    pair_delta: bool = True,
 ) -> int:
     """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
 
@@ -90,7 +103,7 @@ def check_memory(
     """
     limit = int(0.8 * available_memory()) if memory_limit is None else int(memory_limit)
     need = estimate_memory(system, counts, n_inputs, subcells=subcells, tail_tolerance=tail_tolerance,
-                           n_dfa_states=n_dfa_states, horizon=horizon)
+                           n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta)
     if need > limit:
         raise GridTooLargeError(
             f"grid {tuple(counts)} with {n_inputs} inputs and s={subcells} is too large",
@@ -167,6 +180,7 @@ def abstract(
     memory_limit: int | None = None,
     n_dfa_states: int = 4,
     horizon: int | None = None,
+    pair_delta: bool = True,
 ) -> GridAbstraction:
     """Grid a system's state space and build the transition operator.
 
@@ -188,6 +202,9 @@ def abstract(
         DFA size used for the memory estimate.
     horizon : int, optional
         Finite horizon of the synthesis to come, for the memory estimate.
+    pair_delta : bool, default True
+        Whether the relation to come has a δ per (cell, input), for the memory estimate
+        (False for a growing relation's scalar δ per step).
 
     Returns
     -------
@@ -222,7 +239,7 @@ def abstract(
         raise ModelError("some abstract inputs lie outside the input space", argument="inputs")
     the_grid = Grid(system.state_space, grid)
     check_memory(system, the_grid.counts, len(input_set), subcells=subcells, tail_tolerance=tail_tolerance,
-                 n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit)
+                 n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta)
     centers = the_grid.centers()
     U = len(input_set)
 

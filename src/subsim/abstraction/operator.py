@@ -253,18 +253,28 @@ class TransitionOperator:
     def n_cells(self) -> int:
         return self.grid.n_cells
 
-    def correlate(self, W: np.ndarray) -> np.ndarray:
+    @property
+    def correlation_size(self) -> int:
+        """Length of :meth:`correlate`'s output (every sub-cell block and the trailing 0)."""
+        return self._sentinel + 1
+
+    def correlate(self, W: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``W ⋆ κ_sub`` for every sub-cell offset, flattened, with a trailing 0.
 
         The result is shifted down by a bound on the FFT round-off, so every
-        entry is at most the exact correlation.
+        entry is at most the exact correlation. ``out`` (float64, ``len =
+        sentinel + 1``) is filled instead of a new array: a synthesis reuses one.
         """
         W = np.asarray(W, dtype=float).reshape(self.grid.counts)
         spec = self._forward(W)
-        out = np.empty(self._sentinel + 1)
+        if out is None:
+            out = np.empty(self._sentinel + 1)
         guard = self._roundoff_guard(W)
+        last = self._n_combos - 1
         for c in range(self._n_combos):
-            full = self._inverse(spec * self._spectra[c])
+            # the last product may overwrite the spectrum of W: one grid-sized array fewer
+            prod = np.multiply(spec, self._spectra[c], out=spec if c == last else None)
+            full = self._inverse(prod)
             np.subtract(full, guard, out=out[c * self._block : (c + 1) * self._block].reshape(self.padded_shape))
         out[self._sentinel] = 0.0
         return out

@@ -196,7 +196,10 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
     grid = Grid(nominal.state_space, design.grid)
-    check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon)
+    dfa = to_dfa(sub.spec, nominal.atoms)
+    pair_delta = design.relation != "growing"
+    check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
+                 n_dfa_states=dfa.n_states, pair_delta=pair_delta)
     t0 = time.perf_counter()
     if design.relation not in ("stationary", "growing"):
         raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
@@ -241,10 +244,9 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
                             output_precision=coupling.info.get("output_precision"))
         residual = np.asarray(residual).tolist()
     info["coupling_s"] = time.perf_counter() - t0
-    dfa = to_dfa(sub.spec, nominal.atoms)
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,
-                  horizon=horizon)
+                  horizon=horizon, pair_delta=pair_delta)
     info["abstraction_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))

@@ -37,7 +37,8 @@ def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover 
         choice[i] = arg
 
 
-def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int) -> tuple[np.ndarray, np.ndarray]:
+def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int,
+                choice: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One robust Bellman step from the correlation output.
 
     Parameters
@@ -51,51 +52,67 @@ def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int) -
         δ of each (cell, input).
     adversarial : int
         Adversary levels per controller choice (inputs ordered controller-major).
+    choice : ndarray of int of shape (N,), optional
+        Where to write the choices (e.g. a row of the stored policy, in its small
+        integer type); a new int64 array if omitted.
 
     Returns
     -------
     value : ndarray of shape (N,)
         The clipped robust value.
-    choice : ndarray of int64 of shape (N,)
+    choice : ndarray of int of shape (N,)
         The controller choice attaining it (the first maximum, unclipped).
     """
     N = gather.shape[0]
     d = np.broadcast_to(np.asarray(delta, dtype=np.float64), gather.shape)
     value = np.empty(N)
-    choice = np.empty(N, dtype=np.int64)
+    if choice is None:
+        choice = np.empty(N, dtype=np.int64)
     _step(corr, gather, d, int(adversarial), value, choice)
     return value, choice
 
 
 @numba.njit(parallel=True, cache=True)
-def _worst(values, group, table, out):  # pragma: no cover - compiled
-    for i in numba.prange(values.shape[1]):
+def _worst(rows, row_of, fill, group, table, out):  # pragma: no cover - compiled
+    for i in numba.prange(out.shape[0]):
         w = np.inf
         for j in range(table.shape[1]):
             q = table[group[i], j]
             if q < 0:
                 break
-            v = values[q, i]
+            r = row_of[q]
+            v = fill[q] if r < 0 else np.float64(rows[r, i])
             if v < w:
                 w = v
         out[i] = w
 
 
-def successor_worst(values: np.ndarray, group: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """``W(x̂) = min_{q' ∈ table[group[x̂]]} values[q', x̂]``: the worst DFA successor of each cell.
+def successor_worst(values: np.ndarray, group: np.ndarray, table: np.ndarray, row_of: np.ndarray | None = None,
+                    fill: np.ndarray | None = None) -> np.ndarray:
+    """``W(x̂) = min_{q' ∈ table[group[x̂]]} V(q', x̂)``: the worst DFA successor of each cell.
 
     Parameters
     ----------
-    values : ndarray of shape (n_dfa_states, N)
+    values : ndarray of shape (n_rows, N)
+        ``V`` of the stored DFA states (float64 or float32); with ``row_of`` omitted,
+        one row per DFA state.
     group : ndarray of int of shape (N,)
         Each cell's successor set (a row of ``table``).
     table : ndarray of int64 of shape (n_groups, max_successors)
         The DFA successor states of each group, padded with -1.
+    row_of : ndarray of int64 of shape (n_dfa_states,), optional
+        Row of ``values`` holding each DFA state, -1 for a state whose value is the
+        constant ``fill[q]`` (a :class:`~subsim.synthesis.staged.StagedArray` stage read
+        in place, without building the full stage).
+    fill : ndarray of float64 of shape (n_dfa_states,), optional
 
     Returns
     -------
-    ndarray of shape (N,)
+    ndarray of float64 of shape (N,)
     """
+    if row_of is None:
+        row_of = np.arange(values.shape[0], dtype=np.int64)
+        fill = np.zeros(values.shape[0])
     out = np.empty(values.shape[1])
-    _worst(np.ascontiguousarray(values, dtype=np.float64), group, table, out)
+    _worst(values, row_of, np.asarray(fill, dtype=np.float64), group, table, out)
     return out

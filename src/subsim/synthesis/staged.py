@@ -106,6 +106,13 @@ class StagedArray:
         out[self.rows] = self.data[k]
         return out
 
+    def row(self, k: int, q: int) -> np.ndarray:
+        """The stored row of state q at stage k (a view into the storage)."""
+        j = self.row_of[q]
+        if j < 0:
+            raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
+        return self.data[k, j]
+
     def set_row(self, k: int, q: int, row: np.ndarray) -> None:
         """Store state q's row of stage k, rounded down to the storage type."""
         j = self.row_of[q]

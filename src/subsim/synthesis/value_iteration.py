@@ -404,9 +404,13 @@ class _Bellman:
         self.n_cells = abstraction.n_cells
         self.adversarial = abstraction.inputs.adversarial
         self.n_choices = abstraction.n_inputs // self.adversarial
+        self._corr = None
 
-    def __call__(self, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return robust_step(self.op.correlate(W), self.op.gather_index, self.delta, self.adversarial)
+    def __call__(self, W: np.ndarray, choice: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if self._corr is None:  # one correlation buffer for the whole synthesis
+            self._corr = np.empty(self.op.correlation_size)
+        corr = self.op.correlate(W, out=self._corr)
+        return robust_step(corr, self.op.gather_index, self.delta, self.adversarial, choice=choice)
 
 
 def _policy_dtype(n_choices: int):
@@ -505,17 +509,17 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
         if step_delta is not None:
             bellman.delta = float(step_delta[t])
         groups = steps[t + 1]
-        # the previous stage as stored (rounded down if float32): the new stage is computed
-        # from exactly the values the controller will compare, so it stays a sub-solution
-        previous = value.stage(k - 1)
+        # the previous stage as stored (rounded down if float32), read in place: the new stage
+        # is computed from exactly the values the controller will compare, so it stays a
+        # sub-solution
+        previous = value.data[k - 1]
         for q in groups:
-            new, best = bellman(successor_worst(previous, *groups[q]))
+            new, _ = bellman(successor_worst(previous, *groups[q], value.row_of, value.fill),
+                             choice=policy.row(k, q))
             value.set_row(k, q, new)
-            policy.set_row(k, q, best)
         if algo.hold:
-            new, best = bellman(previous[dfa.accepting])
+            new, _ = bellman(value.row(k - 1, dfa.accepting).astype(np.float64), choice=policy.row(k, dfa.accepting))
             value.set_row(k, dfa.accepting, new)
-            policy.set_row(k, dfa.accepting, best)
         bar.update(1)
     bar.close()
     return value, policy, [SCCReport(stored, H, 0.0, True, time.perf_counter() - start)]
