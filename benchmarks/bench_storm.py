@@ -1,12 +1,16 @@
 """Storm side by side: the same product MDP solved by Storm's value iteration and by subsim.
 
-Usage: python benchmarks/bench_storm.py [--sizes 20 30 40] [--one N]
+Usage: python benchmarks/bench_storm.py [--sizes 20 30 40] [--horizon H] [--one N]
 
 For each grid size N×N of package-delivery-lti (9 inputs, 3 DFA states), the ε = 0, δ = 0
 product of the abstraction with the DFA is exported to DRN (the export subsim's tests
-cross-check against Storm), Storm builds it and computes ``Pmax=? [F "accept"]`` by value
-iteration to an absolute precision of 1e-6, and subsim solves the same problem with its grid operator
-(unbounded value iteration to 1e-8). Each size runs in its own process, so its peak RSS is
+cross-check against Storm) and Storm builds it. With ``--horizon H`` (what subsim's runs
+guarantee) Storm computes ``Pmax=? [F<=H "accept"]``, H products of its sparse matrix, and
+subsim the same H-step synthesis: both are exact iterations, so the values must agree to
+round-off. Without it, Storm computes ``Pmax=? [F "accept"]`` by value iteration to an
+absolute precision of 1e-6, and subsim solves the same problem with its grid operator
+(unbounded value iteration to 1e-8); neither stopping rule bounds the distance to the fixed
+point. Each size runs in its own process, so its peak RSS is
 its own. Reports time per stage, peak memory, the transitions Storm stores, and the largest
 difference of the values at the initial states.
 
@@ -27,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 
-def one(n: int) -> dict:
+def one(n: int, horizon: int | None) -> dict:
     import stormpy
 
     from subsim.abstraction import abstract
@@ -51,7 +55,8 @@ def one(n: int) -> dict:
         model = stormpy.build_model_from_drn(str(path))
         row["storm_build_s"] = time.perf_counter() - t
     row.update(states=model.nr_states, choices=model.nr_choices, transitions=model.nr_transitions)
-    prop = stormpy.parse_properties('Pmax=? [F "accept"]')[0]
+    bound = "" if horizon is None else f"<={horizon}"
+    prop = stormpy.parse_properties(f'Pmax=? [F{bound} "accept"]')[0]
     # plain value iteration to an absolute 1e-6 (stormpy 2's default, optimistic value
     # iteration, stalls on this model: 16 s for 194 states)
     from stormpy import environments as env_module
@@ -67,11 +72,12 @@ def one(n: int) -> dict:
     storm = np.array(result.get_value_vector() if hasattr(result, "get_value_vector") else result.get_values())
     rss_storm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t = time.perf_counter()
-    res = synthesize(ab, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-8, progress=False, allow_uncertified=True)
+    res = synthesize(ab, dfa, Relation(0.0, np.eye(2), 0.0), tolerance=1e-8, progress=False, allow_uncertified=True,
+                     horizon=horizon, value_storage="float64")
     row["subsim_s"] = time.perf_counter() - t
     letters = system.letters(ab.outputs)
     q_first = dfa.transitions[dfa.initial, letters]
-    ours = res.value[q_first, np.arange(ab.n_cells)]
+    ours = res.final_value[q_first, np.arange(ab.n_cells)]
     row["max_difference"] = float(np.abs(storm[info["initial"]] - ours).max())
     row["peak_rss_mb"] = rss_storm
     return row
@@ -80,6 +86,7 @@ def one(n: int) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--sizes", type=int, nargs="+", default=[20, 30, 40])
+    p.add_argument("--horizon", type=int, help="bounded reachability within H steps (default: unbounded)")
     p.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = p.parse_args()
     try:
@@ -88,11 +95,12 @@ def main() -> None:
         print("bench_storm: stormpy is not installed; pip install 'subsim[storm]' (stormpy is GPL)", file=sys.stderr)
         raise SystemExit(2) from None
     if args.one is not None:
-        print(json.dumps(one(args.one)))
+        print(json.dumps(one(args.one, args.horizon)))
         return
     print("grid  cells  product states  transitions  export  Storm build  Storm check  subsim  max |diff|  peak RSS")
     for n in args.sizes:
-        out = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True)
+        extra = [] if args.horizon is None else ["--horizon", str(args.horizon)]
+        out = subprocess.run([sys.executable, __file__, "--one", str(n), *extra], capture_output=True, text=True)
         if out.returncode:
             print(f"{n}: failed: {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
             continue

@@ -51,3 +51,26 @@ def test_growing_relation_for_a_monolithic_case(tmp_path):
         assert g["lower_bound"] <= g["mc"]["ci95"][1]
         assert g["lower_bound"] >= f["lower_bound"]
     assert min(p["lower_bound"] for p in grown["points"]) > 0.8
+
+
+def test_a_failing_validation_keeps_the_synthesis_summary(tmp_path, monkeypatch):
+    import dataclasses
+    import json
+
+    from subsim import pipeline
+    from subsim.cases import CASES
+    from subsim.errors import DynamicsError
+
+    def broken(*args, **kwargs):
+        raise DynamicsError("simulated failure", argument="dynamics")
+
+    monkeypatch.setattr(pipeline, "monte_carlo", broken)
+    case = dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0)])
+    with pytest.raises(DynamicsError, match="simulated failure"):
+        pipeline.run_case(case, tmp_path / "r", grid=(60, 60), mc_runs=20, horizon=10, epsilon=0.3, feedback=0.1,
+                          progress=False)
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["validation"]["status"] == "failed" and "simulated failure" in summary["validation"]["error"]
+    assert summary["points"][0]["lower_bound"] >= 0 and "mc" not in summary["points"][0]
+    assert (tmp_path / "r" / "synthesis.npz").exists()
+    assert not list((tmp_path / "r").glob(".*.tmp"))

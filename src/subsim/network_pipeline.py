@@ -135,7 +135,7 @@ def run_network_case(
             print(f"[subsim {case.name}] {msg}", flush=True)
 
     rng = np.random.default_rng(seed)
-    rows, set_rows, results = [], {}, {}
+    rows, set_rows, results, pending = [], {}, {}, []
     runs_by_key = [(set_name, net, c) for set_name, net in networks.items() for c in couplings]
     for set_name, net, cname in runs_by_key:
         key = set_name if cname == coupling else f"{set_name}/{cname}"
@@ -172,31 +172,17 @@ def run_network_case(
                            for n, loc in nr.locals.items()},
             "seconds": time.perf_counter() - t,
         }
-        checks = validation_thetas(net, rng) if runs > 0 else []
+        thetas = validation_thetas(net, rng) if runs > 0 else []
+        set_points = []
         for p in points:
             local = nr.local_bounds(p)
-            bound = nr.lower_bound(p)
-            row = {"set": set_name, "coupling": cname,
-                   "relations": {n: loc.info["coupling"] for n, loc in nr.locals.items()},
-                   "x0": [float(v) for n in net.subsystems for v in p[n]],
-                   "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
-                   "lower_bound": bound, "local_bounds": local}
-            if runs > 0:
-                est = monte_carlo_network(net, nr.controllers, p, runs=runs, horizon=case.horizon,
-                                          theta=true_theta, rng=rng)
-                row["mc"] = {"theta": true_theta, **est.to_dict()}
-                vs = [{"theta": th, **monte_carlo_network(net, nr.controllers, p, runs=n_vertex_runs,
-                                                          horizon=case.horizon, theta=th, rng=rng).to_dict()}
-                      for th in checks]
-                row["mc_vertices"] = vs
-                log(f"{key}: x0={row['x0']}: global bound {bound:.4f} (local "
-                    f"{', '.join(f'{k} {v:.3f}' for k, v in local.items())}), MC {est.estimate:.4f} "
-                    f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]"
-                    + (f"; lowest upper CI over {len(vs)} θ: {min(v['ci95'][1] for v in vs):.4f}" if vs else ""))
-            rows.append(row)
-    from .plotting_network import platoon_figures
-
-    platoon_figures(out, case, results)
+            set_points.append({"set": set_name, "coupling": cname,
+                               "relations": {n: loc.info["coupling"] for n, loc in nr.locals.items()},
+                               "x0": [float(v) for n in net.subsystems for v in p[n]],
+                               "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
+                               "lower_bound": nr.lower_bound(p), "local_bounds": local})
+        rows.extend(set_points)
+        pending.append((key, net, nr, thetas, set_points))
     summary = {
         "case": case.name,
         "guarantee": f"P(every local spec satisfied within {case.horizon} steps) >= lower_bound, for every "
@@ -213,6 +199,39 @@ def run_network_case(
         "sets": set_rows,
         "true_theta": true_theta,
         "points": rows,
+        "validation": {"status": "running" if runs > 0 else "skipped"},
     }
+    # the synthesis results are on disk before validation starts: a failure there keeps them
+    write_json(out / "summary.json", summary)
+    t = time.perf_counter()
+    try:
+        for key, net, nr, thetas, set_points in pending:
+            if runs == 0:
+                break
+            for p, row in zip(points, set_points):
+                est = monte_carlo_network(net, nr.controllers, p, runs=runs, horizon=case.horizon,
+                                          theta=true_theta, rng=rng)
+                row["mc"] = {"theta": true_theta, **est.to_dict()}
+                vs = [{"theta": th, **monte_carlo_network(net, nr.controllers, p, runs=n_vertex_runs,
+                                                          horizon=case.horizon, theta=th, rng=rng).to_dict()}
+                      for th in thetas]
+                row["mc_vertices"] = vs
+                local = row["local_bounds"]
+                log(f"{key}: x0={row['x0']}: global bound {row['lower_bound']:.4f} (local "
+                    f"{', '.join(f'{k} {v:.3f}' for k, v in local.items())}), MC {est.estimate:.4f} "
+                    f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]"
+                    + (f"; lowest upper CI over {len(vs)} θ: {min(v['ci95'][1] for v in vs):.4f}" if vs else ""))
+        pending.clear()
+        from .plotting_network import platoon_figures
+
+        platoon_figures(out, case, results)
+    except Exception as exc:
+        summary["validation"] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+        write_json(out / "summary.json", summary)
+        raise
+    summary["timings_s"]["validation"] = time.perf_counter() - t
+    summary["timings_s"]["total"] = time.perf_counter() - t_start
+    summary["peak_rss_mb"] = peak_rss_mb()
+    summary["validation"] = {"status": "done" if runs > 0 else "skipped"}
     write_json(out / "summary.json", summary)
     return summary

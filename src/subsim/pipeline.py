@@ -192,7 +192,7 @@ def run_case(
             designs[name] = (eps, share, None, pre)
 
     rng = np.random.default_rng(seed)
-    point_rows, set_rows, maps = [], {}, {}
+    point_rows, set_rows, maps, checks = [], {}, {}, []
     true_system = model.at(true_theta) if uncertain else model
     for name, m in sets.items():
         nominal = m.nominal if uncertain else m
@@ -231,26 +231,12 @@ def run_case(
             result.save(out / f"synthesis{suffix}")
             controller.save(out / f"controller{suffix}")
             bounds = result.lower_bound(points)
+            rows = []
             for p, b in zip(points, bounds):
                 row = {"x0": p.tolist(), "lower_bound": float(b)}
-                if uncertain:
-                    row = {"set": name, "coupling": cname, **row}
-                if runs > 0:
-                    # one task per system, each with its own seed: the same numbers serially or on a cluster
-                    systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in vertices]
-                    seeds = rng.integers(2**63, size=len(systems))
-                    ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
-                                                                 zip(systems, seeds)], shared=(controller, T))
-                    est = ests[0]
-                    row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
-                    log(f"{name}/{cname}: x0={p.tolist()}: bound {b:.4f}, MC {est.estimate:.4f} "
-                        f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
-                    checks = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(vertices, ests[1:])]
-                    if checks:
-                        row["mc_vertices"] = checks
-                        worst = min(c["ci95"][1] for c in checks)
-                        log(f"{name}/{cname}:   {len(checks)} vertices of the set: lowest upper CI end {worst:.4f}")
-                point_rows.append(row)
+                rows.append({"set": name, "coupling": cname, **row} if uncertain else row)
+            point_rows.extend(rows)
+            checks.append((name, cname, controller, vertices, theta_inside, rows))
             key = name if cname == chosen else f"{name}/{cname}"
             set_rows[key] = {
                 "coupling": info.get("coupling", cname),
@@ -275,10 +261,10 @@ def run_case(
             if base.n_states == 2:  # only 2-D cases draw the maps
                 value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms))
             maps[(name, cname)] = (ab.grid, value_map, bounds, controller if not maps else None)
-            del result, controller
+            del result
 
-    figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, chosen)
     timings["total"] = time.perf_counter() - t_start
+    timings["validation"] = 0.0
     first = next(iter(set_rows.values()))
     chosen_rows = {k: v for k, v in set_rows.items() if "/" not in k}
     summary = {
@@ -309,6 +295,39 @@ def run_case(
         if outside:
             summary["warnings"] = [f"the true parameters lie outside {outside}: the bounds of those sets do "
                                    "not cover the true system, so their Monte Carlo checks are not soundness checks"]
+    # the synthesis results are on disk before validation starts: a failure there keeps them
+    summary["validation"] = {"status": "running" if runs > 0 else "skipped"}
+    write_json(out / "summary.json", summary)
+    t = time.perf_counter()
+    try:
+        for name, cname, controller, vertices, theta_inside, rows in checks:
+            if runs == 0:
+                break
+            for row, p in zip(rows, points):
+                # one task per system, each with its own seed: the same numbers serially or on a cluster
+                systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in vertices]
+                seeds = rng.integers(2**63, size=len(systems))
+                ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
+                                                             zip(systems, seeds)], shared=(controller, T))
+                est = ests[0]
+                row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
+                log(f"{name}/{cname}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC {est.estimate:.4f} "
+                    f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
+                vertex_rows = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(vertices, ests[1:])]
+                if vertex_rows:
+                    row["mc_vertices"] = vertex_rows
+                    worst = min(c["ci95"][1] for c in vertex_rows)
+                    log(f"{name}/{cname}:   {len(vertex_rows)} vertices of the set: lowest upper CI end {worst:.4f}")
+        checks.clear()
+        figures(out, case, base, maps, points, point_rows, true_system, T, rng, n_trajectories, chosen)
+    except Exception as exc:
+        summary["validation"] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+        write_json(out / "summary.json", summary)
+        raise
+    timings["validation"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    summary["peak_rss_mb"] = peak_rss_mb()
+    summary["validation"] = {"status": "done" if runs > 0 else "skipped"}
     write_json(out / "summary.json", summary)
     return summary
 

@@ -83,3 +83,21 @@ def test_clopper_pearson_matches_scipy(k, n):
     ref = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
     lo, hi = clopper_pearson(k, n)
     assert lo == pytest.approx(ref.low, abs=1e-12) and hi == pytest.approx(ref.high, abs=1e-12)
+
+
+def test_diverging_runs_stop_and_count_as_failures(small_case):
+    from subsim import System
+    from subsim.controller.simulate import FAR_MARGIN
+
+    system, _, ctl = small_case
+    # cubic blow-up away from the origin: overflows to inf within a few steps of leaving X
+    wild = System(lambda x, u: 0.5 * x + 0.2 * x**3 + u, system.noise, system.state_space, system.input_space,
+                  regions=system.regions)
+    traj = simulate(wild, ctl, [2.9, 2.9], 30, runs=40, rng=1)
+    stopped = traj.stopped_at >= 0
+    assert stopped.any() and not traj.satisfied[stopped].any()
+    assert np.all(np.isfinite(traj.states))
+    far = FAR_MARGIN * system.state_space.widths
+    assert np.all(np.abs(traj.states) <= system.state_space.upper + far)
+    est = monte_carlo(wild, ctl, [2.9, 2.9], runs=40, horizon=30, rng=1)
+    assert est.stopped == int(stopped.sum()) and est.successes == int(traj.satisfied.sum())

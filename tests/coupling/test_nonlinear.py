@@ -221,3 +221,13 @@ def test_unbounded_jacobian():
     grid = Grid(Box([-1, -1], [1, 1]), (10, 10))
     with pytest.raises(ModelError, match="unbounded"):
         nonlinear_gridding_coupling(f, {}, grid, 1, [], [], np.eye(2), 0.5)
+
+
+def test_no_feasible_epsilon_is_said_as_such():
+    # x2 ↦ 3 x2³ over [-3, 3]: the Jacobian spread over one region outgrows every ε
+    dyn = SymbolicDynamics(["x1", "3*x2**3 + u1"], ["x1", "x2"], ["u1"], [])
+    grid = Grid(Box([-3, -3], [3, 3]), (30, 30))
+    assert nonlinear_epsilon_min(dyn, {}, grid, 1, [-1], [1]) == np.inf
+    with pytest.raises(InfeasibleCouplingError, match="no epsilon is feasible with these coupling regions") as err:
+        nonlinear_gridding_coupling(dyn, {}, grid, 1, [-1], [1], 0.3 * np.eye(2), 0.5, regions=(1, 1))
+    assert "inf" not in str(err.value).split("regions:")[0]

@@ -243,10 +243,19 @@ def abstract(
     centers = the_grid.centers()
     U = len(input_set)
 
-    def means(cells: slice) -> np.ndarray:
-        x = np.repeat(centers[cells], U, axis=0)
-        u = np.tile(input_set.points, (x.shape[0] // U, 1))
-        return system.mean(x, u).reshape(-1, U, system.n_states)
+    form = system.affine_form()
+    if form is not None:
+        A, B, c = form
+        shift = input_set.points @ np.asarray(B).T + np.asarray(c)  # (U, n): B û + c for every input
+
+        def means(cells: slice) -> np.ndarray:
+            # affine f: one matrix product per chunk, the inputs' part broadcast (DESIGN §4.1)
+            return (centers[cells] @ np.asarray(A).T)[:, None, :] + shift[None, :, :]
+    else:
+        def means(cells: slice) -> np.ndarray:
+            x = np.repeat(centers[cells], U, axis=0)
+            u = np.tile(input_set.points, (x.shape[0] // U, 1))
+            return system.mean(x, u).reshape(-1, U, system.n_states)
 
     operator = TransitionOperator(
         the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance

@@ -47,7 +47,11 @@ class RobustLabelling:
             status[:, a] = np.where(inside, _YES, np.where(meets, _MAYBE, _NO))
         weights = 3 ** np.arange(len(self.atoms), dtype=np.int64)
         codes = status.astype(np.int64) @ weights if self.atoms else np.zeros(len(outputs), np.int64)
-        self.signatures, self.signature_of_cell = np.unique(codes, return_inverse=True)
+        # the codes are small (< 3**atoms): count them instead of sorting N of them
+        self.signatures = np.flatnonzero(np.bincount(codes, minlength=1))
+        lookup = np.zeros(int(self.signatures[-1]) + 1 if self.signatures.size else 1, dtype=np.int64)
+        lookup[self.signatures] = np.arange(self.signatures.size)
+        self.signature_of_cell = lookup[codes]
         self.letter_sets = [self._letters(int(c)) for c in self.signatures]
 
     def _letters(self, code: int) -> np.ndarray:
@@ -81,15 +85,29 @@ class RobustLabelling:
         -------
         list of (cell indices, successor states)
         """
-        by_set: dict[tuple[int, ...], list[int]] = {}
+        group, table = self.successor_table(transitions, q)
+        return [(np.flatnonzero(group == g), tuple(int(v) for v in row[row >= 0])) for g, row in enumerate(table)]
+
+    def successor_table(self, transitions: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`successor_groups` as arrays: each cell's group, and each group's DFA states.
+
+        Returns
+        -------
+        group : ndarray of int8 (int32 beyond 127 groups) of shape (N,)
+        table : ndarray of int64 of shape (n_groups, max_successors)
+            The successor states of each group, padded with -1.
+        """
+        by_set: dict[tuple[int, ...], int] = {}
+        group_of_signature = np.empty(len(self.letter_sets), dtype=np.int32)
         for sig, letters in enumerate(self.letter_sets):
             succ = tuple(sorted(set(transitions[q, letters].tolist())))
-            by_set.setdefault(succ, []).append(sig)
-        groups = []
-        for succ, sigs in by_set.items():
-            cells = np.flatnonzero(np.isin(self.signature_of_cell, sigs))
-            groups.append((cells, succ))
-        return groups
+            group_of_signature[sig] = by_set.setdefault(succ, len(by_set))
+        table = np.full((len(by_set), max(len(succ) for succ in by_set)), -1, dtype=np.int64)
+        for succ, g in by_set.items():
+            table[g, :len(succ)] = succ
+        # one byte per cell where the groups allow it (they are few: sets of DFA states)
+        small = np.int8 if len(by_set) <= np.iinfo(np.int8).max else np.int32
+        return group_of_signature.astype(small)[self.signature_of_cell], table
 
     def worst_case(self, values: np.ndarray, transitions: np.ndarray, q: int) -> np.ndarray:
         """``min_{σ ∈ L_ε(x̂)} values[τ(q, σ), x̂]`` for every cell (DESIGN §6)."""

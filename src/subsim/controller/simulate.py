@@ -10,11 +10,15 @@ from scipy import stats
 
 from .._validation import check_positive_int
 from ..errors import ModelError
+from ..geometry import Box
 from ..models.noise import _as_rng
 from ..models.system import System
 from .refined import RefinedController
 
-__all__ = ["Trajectories", "simulate", "MonteCarloEstimate", "monte_carlo", "clopper_pearson"]
+__all__ = ["Trajectories", "simulate", "MonteCarloEstimate", "monte_carlo", "clopper_pearson", "FAR_MARGIN"]
+
+#: A run stops (not satisfied) once its state leaves X grown by this many widths of X per side.
+FAR_MARGIN = 10.0
 
 
 @dataclass
@@ -32,6 +36,10 @@ class Trajectories:
     left_at : ndarray of int, shape (runs,)
         First time the state was outside X before acceptance, -1 if never (for
         diagnosis: runs go on outside X).
+    stopped_at : ndarray of int, shape (runs,)
+        Time a run was stopped unaccepted because its state became non-finite or left
+        the far box (X grown by :data:`FAR_MARGIN` times its width on every side), -1
+        if never. Such runs count as not satisfied.
     """
 
     states: np.ndarray
@@ -39,6 +47,7 @@ class Trajectories:
     dfa_states: np.ndarray
     accepted_at: np.ndarray
     left_at: np.ndarray
+    stopped_at: np.ndarray
 
     @property
     def satisfied(self) -> np.ndarray:
@@ -74,7 +83,11 @@ def simulate(
     A run succeeds when its DFA reaches the accepting state within the horizon
     (it stops there). Leaving X does not end a run: the guarantee bounds P(ψ),
     the bound itself already counting as failure every run that strays beyond
-    the grid, so the estimate is of P(ψ within the horizon).
+    the grid, so the estimate is of P(ψ within the horizon). A run whose state
+    becomes non-finite or leaves the far box is stopped and counted as not
+    satisfied (diverging dynamics such as Van der Pol's overflow otherwise): this
+    can only lower the estimate, so a check "bound ≤ upper end of the interval"
+    stays conservative.
     """
     horizon = check_positive_int(horizon, "horizon")
     runs = check_positive_int(runs, "runs")
@@ -93,23 +106,30 @@ def simulate(
     accepted_at = np.where(q == controller.accepting, 0, -1)
     inside0 = system.state_space.contains(x)
     left_at = np.where(~inside0 & (accepted_at < 0), 0, -1)
+    stopped_at = np.full(runs, -1, dtype=np.int64)
+    box = system.state_space
+    far = Box(box.lower - FAR_MARGIN * box.widths, box.upper + FAR_MARGIN * box.widths)
     active = accepted_at < 0
     for t in range(horizon):
         idx = np.flatnonzero(active)
         if idx.size:
             u, _ = controller.act(x[idx], q[idx], t)
             u = np.clip(u, system.input_space.lower, system.input_space.upper)
-            x_new = system.mean(x[idx], u) + sample(idx.size, rng)
-            x[idx] = x_new
+            x_new = system.mean(x[idx], u, finite=False) + sample(idx.size, rng)
+            lost = ~(np.all(np.isfinite(x_new), axis=1) & far.contains(x_new))
+            x[idx] = np.where(lost[:, None], x[idx], x_new)  # a stopped run keeps its last finite state
             inputs[idx, t] = u
-            outside = idx[~system.state_space.contains(x_new) & (left_at[idx] < 0)]
+            stopped_at[idx[lost]] = t + 1
+            active[idx[lost]] = False
+            idx, x_new = idx[~lost], x_new[~lost]
+            outside = idx[~box.contains(x_new) & (left_at[idx] < 0)]
             left_at[outside] = t + 1
             q[idx] = controller.update(q[idx], x_new)
             acc = idx[q[idx] == controller.accepting]
             accepted_at[acc] = t + 1
             active[acc] = False
         states[:, t + 1], qs[:, t + 1] = x, q
-    return Trajectories(states, inputs, qs, accepted_at, left_at)
+    return Trajectories(states, inputs, qs, accepted_at, left_at, stopped_at)
 
 
 def clopper_pearson(successes: int, runs: int, level: float = 0.95) -> tuple[float, float]:
@@ -129,10 +149,11 @@ class MonteCarloEstimate:
     horizon: int
     estimate: float
     ci95: tuple[float, float]
+    stopped: int = 0
 
     def to_dict(self) -> dict:
         return {"runs": self.runs, "horizon": self.horizon, "successes": self.successes,
-                "estimate": self.estimate, "ci95": list(self.ci95)}
+                "estimate": self.estimate, "ci95": list(self.ci95), "stopped": self.stopped}
 
 
 def monte_carlo(
@@ -149,14 +170,17 @@ def monte_carlo(
     """Estimate ``P(ψ)`` of the closed loop from ``x0`` with a Clopper–Pearson interval (DESIGN §8).
 
     The guarantee is consistent with the estimate iff the lower bound is at most
-    the upper end of ``ci95``.
+    the upper end of ``ci95``. ``stopped`` counts the runs stopped as non-finite or far
+    away (:func:`simulate`), all counted as not satisfied.
     """
     runs = check_positive_int(runs, "runs")
     rng = _as_rng(rng)
-    done, successes = 0, 0
+    done, successes, stopped = 0, 0, 0
     while done < runs:
         k = min(chunk, runs - done)
         traj = simulate(system, controller, x0, horizon, runs=k, rng=rng, noise_sampler=noise_sampler)
         successes += int(traj.satisfied.sum())
+        stopped += int(np.sum(traj.stopped_at >= 0))
         done += k
-    return MonteCarloEstimate(successes, runs, horizon, successes / runs, clopper_pearson(successes, runs))
+    return MonteCarloEstimate(successes, runs, horizon, successes / runs, clopper_pearson(successes, runs),
+                              stopped)

@@ -330,7 +330,12 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
         raise InfeasibleCouplingError(
             f"no gridding coupling exists for epsilon = {epsilon:.6g}: the residual box enlarged "
             f"by the linearisation remainder has a vertex of norm {norm:.6g} >= epsilon; "
-            f"epsilon must exceed {eps_min:.6g} (more regions lower the remainder); {ADVICE}",
+            + (f"epsilon must exceed {eps_min:.6g} (more regions lower the remainder); {ADVICE}"
+               if np.isfinite(eps_min) else
+               "no epsilon is feasible with these coupling regions: the linearisation remainder over a region "
+               f"grown by epsilon grows faster than epsilon (at epsilon -> 0 the residual norm is already "
+               f"{_residual_norm(_pieces(setup, 0.0)['residual']):.6g}); use more coupling regions per axis or "
+               "a finer grid"),
             epsilon=epsilon)
 
     coupling = gridding_coupling(pieces["A"], B, pieces["residual"], noise_cholesky, epsilon,

@@ -58,7 +58,9 @@ class System:
         regions: Mapping[str, object] | None = None,
         output_matrix=None,
         name: str = "",
+        affine=None,
     ):
+        self._affine = affine
         if not callable(dynamics):
             raise ModelError("dynamics must be a callable f(x, u)", argument="dynamics")
         if not isinstance(noise, GaussianMixture):
@@ -124,17 +126,21 @@ class System:
         y = self.state_space.vertices() @ self.output_matrix.T
         return Box(y.min(axis=0), y.max(axis=0))
 
-    def mean(self, x, u) -> np.ndarray:
+    def mean(self, x, u, *, finite: bool = True) -> np.ndarray:
         """Noise-free successor ``f(x, u)`` for ``x`` (N, n) and ``u`` (N, m), checked.
+
+        ``finite=False`` lets non-finite values through (without floating-point
+        warnings), for a simulation that stops the runs where they appear.
 
         Raises
         ------
         DynamicsError
-            If ``f`` returns the wrong shape or non-finite values.
+            If ``f`` returns the wrong shape, or non-finite values (unless ``finite=False``).
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         u = np.atleast_2d(np.asarray(u, dtype=float))
-        out = np.asarray(self._dynamics(x, u), dtype=float)
+        with np.errstate(all="warn" if finite else "ignore"):
+            out = np.asarray(self._dynamics(x, u), dtype=float)
         if out.shape != x.shape:
             raise DynamicsError(
                 f"dynamics returned shape {out.shape} for x of shape {x.shape}; "
@@ -142,13 +148,25 @@ class System:
                 argument="dynamics",
             )
         bad = ~np.all(np.isfinite(out), axis=1)
-        if np.any(bad):
+        if finite and np.any(bad):
             i = int(np.argmax(bad))
             raise DynamicsError(
                 f"dynamics returned NaN or inf at x = {x[i].tolist()}, u = {u[i].tolist()}",
                 argument="dynamics",
             )
         return out
+
+    def affine_form(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(A, B, c)`` with ``f(x, u) = A x + B u + c`` exactly, or None if f is not known to be affine.
+
+        Known for a :class:`LinearSystem` and for a model bound from symbolic dynamics
+        (:meth:`UncertainSystem.at`), where it is decided symbolically on first use. The
+        abstraction then computes the successor means by one matrix product per chunk
+        of cells (DESIGN §4.1).
+        """
+        if callable(self._affine):
+            self._affine = self._affine()
+        return self._affine
 
     def output(self, x) -> np.ndarray:
         """Outputs ``y = C x`` for states of shape (..., n)."""
@@ -197,4 +215,5 @@ class LinearSystem(System):
         self.A = as_float_array(A, "A", shape=(n, n))
         self.B = as_float_array(B, "B", shape=(n, m))
         A_, B_ = self.A, self.B
-        super().__init__(lambda x, u: x @ A_.T + u @ B_.T, noise, state_space, input_space, **kwargs)
+        super().__init__(lambda x, u: x @ A_.T + u @ B_.T, noise, state_space, input_space,
+                         affine=(A_, B_, np.zeros(A_.shape[0])), **kwargs)

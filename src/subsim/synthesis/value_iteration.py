@@ -354,16 +354,11 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
 
     def groups_for(precision):
         labelling = ab.labelling(precision, dfa.atoms)
-        return {q: _successor_table(labelling.successor_groups(dfa.transitions, q), N) for q in inner}
+        return {q: labelling.successor_table(dfa.transitions, q) for q in inner}
 
     if growing:
-        # step t's successors carry the labels of R_{t+1}; identical boxes share their groups
-        by_box, steps = {}, []
-        for t in range(relation.horizon + 1):
-            key = relation.halfwidths[t].tobytes()
-            if key not in by_box:
-                by_box[key] = groups_for(relation.halfwidths[t])
-            steps.append(by_box[key])
+        # step t's successors carry the labels of R_{t+1}
+        steps = _StepGroups(relation.halfwidths, groups_for)
         bellman = _Bellman(ab, np.asarray(relation.delta[0], dtype=float))
         value, policy, reports = _bounded(bellman, dfa, steps, algo, step_delta=relation.delta)
     else:
@@ -421,14 +416,24 @@ def _policy_dtype(n_choices: int):
     return np.int64
 
 
-def _successor_table(groups, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
-    """The successor groups of one DFA state as (group of each cell, padded successor table)."""
-    group = np.empty(n_cells, dtype=np.int32)
-    table = np.full((len(groups), max(len(succ) for _, succ in groups)), -1, dtype=np.int64)
-    for g, (cells, succ) in enumerate(groups):
-        group[cells] = g
-        table[g, :len(succ)] = succ
-    return group, table
+class _StepGroups:
+    """The successor groups of each step's labels, built when the step needs them.
+
+    Only the last box's groups are kept (O(cells), DESIGN §4.1): the backward pass visits
+    the steps once, and consecutive equal boxes (a relation that stopped growing) share them.
+    """
+
+    def __init__(self, halfwidths: np.ndarray, groups_for):
+        self.halfwidths = halfwidths
+        self.groups_for = groups_for
+        self._key, self._groups = None, None
+
+    def __getitem__(self, t: int):
+        key = self.halfwidths[t].tobytes()
+        if key != self._key:
+            self._key, self._groups = None, None  # free the old groups before building the new ones
+            self._key, self._groups = key, self.groups_for(self.halfwidths[t])
+        return self._groups
 
 
 def _value_storage(option: str, n_stages: int, n_rows: int, n_cells: int):
@@ -493,7 +498,8 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     the step from t to t + 1 (growing relations, DESIGN §5.5).
     """
     H, N = algo.horizon, bellman.n_cells
-    stored = sorted(steps[0]) + ([dfa.accepting] if algo.hold else [])
+    inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
+    stored = inner + ([dfa.accepting] if algo.hold else [])
     fill = np.zeros(dfa.n_states)
     fill[dfa.accepting] = 1.0
     value = StagedArray(H + 1, dfa.n_states, N, stored, fill,
