@@ -39,7 +39,7 @@ from .coupling import (
 )
 
 # Synthesis: robust value iteration over the product with the DFA
-from .synthesis import RobustValueIteration, SynthesisProblem, SynthesisResult, solve, synthesize
+from .synthesis import RobustValueIteration, SynthesisProblem, SynthesisResult, synthesize
 
 # Design choices made for the user: ε and the feedback share
 from .design import abstract_inputs, choose_design
@@ -63,8 +63,12 @@ from .network import (
     synthesize_network,
 )
 
+# Problems as data: problem files and one call from a problem to a guarantee
+from .problem import Problem, Solution, load_problem, solve
+
 from .errors import (
     GridTooLargeError,
+    ProblemFileError,
     InfeasibleCouplingError,
     ModelError,
     SpecificationError,
@@ -81,11 +85,13 @@ __all__ = [
     "GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "nonlinear_gridding_coupling",
     "coupling_delta", "parametric_delta", "joint_relation", "growing_relation", "GrowingRelation",
     "relation_for", "Relation", "Certification",
-    "SynthesisProblem", "RobustValueIteration", "SynthesisResult", "solve", "synthesize",
+    "SynthesisProblem", "RobustValueIteration", "SynthesisResult", "synthesize",
     "abstract_inputs", "choose_design",
     "RefinedController", "simulate", "monte_carlo", "MonteCarloEstimate", "clopper_pearson",
     "fit_linear_in_parameters", "fit_noise_mixture", "merge_boxes",
     "Subsystem", "Wire", "Network", "LocalDesign", "NetworkResult", "synthesize_network",
     "global_lower_bound", "simulate_network", "monte_carlo_network",
+    "Problem", "Solution", "load_problem", "solve",
     "SubsimError", "ModelError", "SpecificationError", "InfeasibleCouplingError", "GridTooLargeError",
+    "ProblemFileError",
 ]

@@ -13,6 +13,7 @@ __all__ = [
     "SpecificationError",
     "InfeasibleCouplingError",
     "GridTooLargeError",
+    "ProblemFileError",
 ]
 
 
@@ -98,3 +99,24 @@ class GridTooLargeError(SubsimError, MemoryError):
         super().__init__(message)
         self.required_bytes = required_bytes
         self.limit_bytes = limit_bytes
+
+
+class ProblemFileError(ModelError):
+    """A problem file (DESIGN §11) has an unknown, missing or invalid key.
+
+    Attributes
+    ----------
+    path : str
+        The file (or ``"<string>"``).
+    key : str
+        The dotted key, e.g. ``"noise[1].std"``.
+    line : int or None
+        1-based line of the key in the file, where it could be found.
+    """
+
+    def __init__(self, message: str, *, path: str = "<string>", key: str = "", line: int | None = None):
+        where = f"{path}:{line}" if line else path
+        super().__init__(f"{where}: {key + ': ' if key else ''}{message}", argument=key or None)
+        self.path = path
+        self.key = key
+        self.line = line

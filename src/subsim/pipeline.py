@@ -76,6 +76,7 @@ def run_case(
     progress: bool = True,
     n_trajectories: int = 8,
     client=None,
+    artefacts: dict | None = None,
 ) -> dict:
     """Run a built-in case end to end and write its results to ``out``.
 
@@ -104,6 +105,9 @@ def run_case(
     ``client`` (a ``dask.distributed.Client`` or a scheduler address) runs the design
     search's candidates and the Monte Carlo checks (true system and each vertex) as tasks
     on the cluster; the results are those of the serial run (each task has its own seed).
+    ``artefacts``, if given, is filled with ``{set name: (SynthesisResult,
+    RefinedController, relation)}`` of the chosen coupling (what :func:`subsim.solve`
+    returns).
     """
     t_start = time.perf_counter()
     if coupling not in COUPLINGS:
@@ -261,6 +265,8 @@ def run_case(
             if base.n_states == 2:  # only 2-D cases draw the maps
                 value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms))
             maps[(name, cname)] = (ab.grid, value_map, bounds, controller if not maps else None)
+            if artefacts is not None and cname == chosen:
+                artefacts[name] = (result, controller, relation)
             del result
 
     timings["total"] = time.perf_counter() - t_start

@@ -615,3 +615,95 @@ def test_dfa_is_immutable():
 def test_dfa_usage_errors(call, match):
     with pytest.raises(SpecificationError, match=match):
         call(DFA(["p"], GOOD_TABLE, accepting=1))
+
+
+# --- bounded operators: the DFA against a direct reading of their semantics ---------------
+
+_BOUNDED = st.recursive(
+    st.sampled_from([("atom", "a"), ("atom", "b"), ("not", "a")]),
+    lambda inner: st.one_of(
+        st.tuples(st.just("and"), inner, inner),
+        st.tuples(st.just("or"), inner, inner),
+        st.tuples(st.just("X"), inner),
+        st.tuples(st.sampled_from(["F", "G"]), st.integers(0, 3), st.integers(0, 2), inner),
+        st.tuples(st.just("U"), st.integers(0, 3), st.integers(0, 2), inner, inner),
+    ),
+    max_leaves=5,
+)
+
+
+def _text(f) -> str:
+    kind = f[0]
+    if kind == "atom":
+        return f[1]
+    if kind == "not":
+        return "!" + f[1]
+    if kind in ("and", "or"):
+        return f"({_text(f[1])} {'&' if kind == 'and' else '|'} {_text(f[2])})"
+    if kind == "X":
+        return f"X({_text(f[1])})"
+    if kind in ("F", "G"):
+        return f"{kind}[{f[1]},{f[1] + f[2]}]({_text(f[3])})"
+    return f"({_text(f[3])}) U[{f[1]},{f[1] + f[2]}] ({_text(f[4])})"
+
+
+def _holds(f, word, i) -> bool:
+    """LTL semantics at position i of a word long enough for every bound of f."""
+    kind = f[0]
+    if kind == "atom":
+        return f[1] in word[i]
+    if kind == "not":
+        return f[1] not in word[i]
+    if kind == "and":
+        return _holds(f[1], word, i) and _holds(f[2], word, i)
+    if kind == "or":
+        return _holds(f[1], word, i) or _holds(f[2], word, i)
+    if kind == "X":
+        return _holds(f[1], word, i + 1)
+    lo, hi = f[1], f[1] + f[2]
+    if kind == "F":
+        return any(_holds(f[3], word, i + k) for k in range(lo, hi + 1))
+    if kind == "G":
+        return all(_holds(f[3], word, i + k) for k in range(lo, hi + 1))
+    return any(_holds(f[4], word, i + k) and all(_holds(f[3], word, i + j) for j in range(k))
+               for k in range(lo, hi + 1))
+
+
+def _depth(f) -> int:
+    kind = f[0]
+    if kind in ("atom", "not"):
+        return 0
+    if kind in ("and", "or"):
+        return max(_depth(f[1]), _depth(f[2]))
+    if kind == "X":
+        return 1 + _depth(f[1])
+    return f[1] + f[2] + max(_depth(g) for g in f[3:])
+
+
+@settings(max_examples=150, deadline=None)
+@given(_BOUNDED, st.data())
+def test_bounded_operators_match_their_semantics(f, data):
+    atoms = ("a", "b")
+    dfa = to_dfa(_text(f), atoms)
+    length = _depth(f) + 1  # every bound is decided within this prefix
+    word = data.draw(st.lists(st.sets(st.sampled_from(atoms)), min_size=length, max_size=length))
+    q = dfa.initial
+    for letter in word:
+        q = dfa.transitions[q, sum(1 << atoms.index(x) for x in letter)]
+    # a bounded formula is decided by then: the DFA sits in its accepting or its rejecting state
+    expected = _holds(f, word, 0)
+    assert (q == dfa.accepting) == expected
+    if not expected:
+        assert q == dfa.rejecting
+
+
+def test_unbounded_globally_is_refused_and_bounds_are_checked():
+    from subsim.errors import SpecificationError
+
+    with pytest.raises(SpecificationError, match="not co-safe unless bounded"):
+        to_dfa("G safe", ("safe",))
+    with pytest.raises(SpecificationError, match="empty"):
+        to_dfa("F[3,1] safe", ("safe",))
+    with pytest.raises(SpecificationError, match="expected a number"):
+        to_dfa("F[1,] safe", ("safe",))
+    assert to_dfa("G[0,5] safe", ("safe",)).n_states == 8  # 6 steps to count, accept, reject

@@ -76,7 +76,10 @@ def test_parse_with_atoms_accepts_subset():
 # --------------------------------------------------------------------------------------
 
 BAD = [
-    ("G a", None, r"'G' \(globally\) is not co-safe: scLTL allows only !, &, \|, X, U, F", 0),
+    ("G a", None, r"'G' \(globally\) is not co-safe unless bounded, as in G\[0,5\] safe: scLTL allows only !, &, "
+     r"\|, X, U, F", 0),
+    ("G[0,a] b", None, r"expected a number in the interval \[a,b\], found 'a'", 4),
+    ("F[0,2000] a", None, r"bound 2000 exceeds 1000", 1),
     ("F G a", None, r"'G' \(globally\) is not co-safe", 2),
     ("a & (b | G c)", None, r"'G' \(globally\)", 9),
     ("a R b", None, r"'R' \(release\) is not co-safe", 2),

@@ -101,9 +101,10 @@ def relation_for(
         grid_coupling = gridding_coupling(nominal.A, nominal.B, residual, chol, epsilon,
                                           C=nominal.output_matrix, feedback=feedback)
         delta2 = np.array(grid_coupling.delta_max)
-    elif uncertain is not None and hasattr(uncertain.dynamics, "jacobian_enclosure"):
+    elif getattr(nominal, "symbolic", None) is not None:
+        dynamics, theta = nominal.symbolic
         grid_coupling, piece = nonlinear_gridding_coupling(
-            uncertain.dynamics, uncertain.dynamics_theta(uncertain.parameters.nominal), grid, subcells,
+            dynamics, theta, grid, subcells,
             nominal.input_space.lower, nominal.input_space.upper, chol, epsilon,
             regions=tuple(regions or (1,) * grid.dim), C=nominal.output_matrix, feedback=feedback,
         )

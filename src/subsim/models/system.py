@@ -23,9 +23,12 @@ class System:
 
     Parameters
     ----------
-    dynamics : callable
+    dynamics : callable or SymbolicDynamics
         Vectorised map ``f(x, u)``: ``x`` of shape (N, n) and ``u`` of shape (N, m)
-        to an array of shape (N, n).
+        to an array of shape (N, n). Give a :class:`~subsim.models.SymbolicDynamics`
+        without parameters for a known nonlinear system: its expressions give the
+        couplings the Jacobian enclosures they need (a plain callable suffices only
+        for a :class:`LinearSystem`).
     noise : GaussianMixture
         Distribution of ``w`` (dimension n).
     state_space : Box
@@ -59,7 +62,23 @@ class System:
         output_matrix=None,
         name: str = "",
         affine=None,
+        symbolic=None,
     ):
+        if symbolic is None and hasattr(dynamics, "jacobian_enclosure"):
+            if dynamics.parameter_names:
+                raise ModelError(f"dynamics has parameters {list(dynamics.parameter_names)}: give their set "
+                                 "with an UncertainSystem (or their values with UncertainSystem.at)",
+                                 argument="dynamics")
+            symbolic = (dynamics, {})
+        if symbolic is not None:
+            sym, theta = symbolic
+            if affine is None:
+                affine = lambda: sym.affine_form(theta)  # noqa: E731 - decided on first use
+
+            def dynamics(x, u, _f=sym, _theta=dict(theta)):
+                return _f(x, u, _theta)
+        #: (SymbolicDynamics, parameter values) when f is given by expressions, else None.
+        self.symbolic = symbolic
         self._affine = affine
         if not callable(dynamics):
             raise ModelError("dynamics must be a callable f(x, u)", argument="dynamics")

@@ -168,12 +168,12 @@ class UncertainSystem:
         def bound_dynamics(x, u):
             return f(x, u, dyn_theta)
 
-        affine = getattr(f, "affine_form", None)
+        symbolic = (f, dyn_theta) if hasattr(f, "jacobian_enclosure") else None
         return System(
             bound_dynamics, self.noise.at(full), self.state_space, self.input_space,
             regions=self.regions, output_matrix=self.output_matrix,
             name=f"{self.name}@{_format_theta(theta or {})}" if theta else self.name,
-            affine=None if affine is None else (lambda: affine(dyn_theta)),
+            symbolic=symbolic,
         )
 
     def with_parameters(self, parameters: ParameterBox) -> "UncertainSystem":

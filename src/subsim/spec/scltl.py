@@ -15,9 +15,17 @@ holds on one of its finite prefixes (a *good prefix*). The grammar accepted by
     phi ::= phi | phi              disjunction (n-ary, flattened)
           | phi & phi              conjunction (n-ary, flattened)
           | phi U phi              until (right-associative)
+          | phi U[a,b] phi         bounded until: phi2 at some step k in [a, b], phi1 before
           | X phi | F phi          next, eventually (F phi = true U phi)
+          | F[a,b] phi             phi at some step k in [a, b]
+          | G[a,b] phi             phi at every step k in [a, b] (bounded safety is co-safe)
           | !atom | !true | !false negation, on atoms and constants only
           | atom | true | false | ( phi )
+
+The bounded operators (``a <= b`` non-negative integers, steps counted from the
+current position) are expanded when parsed into ``X``, ``&`` and ``|``, e.g.
+``F[1,2] p = X(p | X p)``, so the DFA construction (formula progression) needs
+nothing new and the DFA counts the steps. ``G`` without bounds is rejected.
 
 Atoms are identifiers ``[A-Za-z_][A-Za-z0-9_]*`` other than the keywords
 ``true``, ``false``, ``X``, ``F``, ``U``, ``G``, ``R`` and ``W``. Operators must be
@@ -53,9 +61,11 @@ __all__ = [
 
 #: Words that cannot be used as atom names.
 KEYWORDS = frozenset({"true", "false", "X", "F", "U", "G", "R", "W"})
+#: Largest bound b of F[a,b], G[a,b] and U[a,b] (each step adds DFA states).
+MAX_BOUND = 1000
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_ALLOWED = "scLTL allows only !, &, |, X, U, F"
+_ALLOWED = "scLTL allows only !, &, |, X, U, F and the bounded F[a,b], G[a,b], U[a,b]"
 
 
 def _check_atom_name(name, what: str = "atom name") -> str:
@@ -297,10 +307,11 @@ def _paren(f: Formula, wrap: bool) -> str:
 # Tokenizer and parser
 # --------------------------------------------------------------------------------------
 
-_SYMBOLS = ("<->", "<=>", "->", "=>", "!", "&", "|", "(", ")")
+_SYMBOLS = ("<->", "<=>", "->", "=>", "!", "&", "|", "(", ")", "[", "]", ",")
+_NUMBER = re.compile(r"[0-9]+")
 
 _NOT_CO_SAFE = {
-    "G": f"'G' (globally) is not co-safe: {_ALLOWED}",
+    "G": f"'G' (globally) is not co-safe unless bounded, as in G[0,5] safe: {_ALLOWED}",
     "R": f"'R' (release) is not co-safe: {_ALLOWED}",
     "W": f"'W' (weak until) is not co-safe: {_ALLOWED}",
     "->": (
@@ -333,6 +344,11 @@ def _tokenize(text: str) -> list[_Token]:
         ch = text[i]
         if ch.isspace():
             i += 1
+            continue
+        m = _NUMBER.match(text, i)
+        if m:
+            tokens.append(_Token("number", m.group(), i))
+            i = m.end()
             continue
         m = _IDENT.match(text, i)
         if m:
@@ -413,8 +429,29 @@ class _Parser:
         left = self.unary()
         if self.peek().kind == "U":
             self.advance()
+            if self.peek().kind == "[":
+                a, b = self.interval()
+                return _bounded_until(left, self.until(), a, b)
             return Until(left, self.until())
         return left
+
+    def interval(self) -> tuple[int, int]:
+        """``[a,b]`` after a bounded operator: non-negative integers with a <= b <= MAX_BOUND."""
+        start = self.advance()
+        parts = []
+        for expected in ("number", ",", "number", "]"):
+            tok = self.advance()
+            if tok.kind != expected:
+                self.fail(f"bounded operator: expected {'a number' if expected == 'number' else repr(expected)} "
+                          f"in the interval [a,b], found {tok.describe()}", tok.pos)
+            if expected == "number":
+                parts.append(int(tok.text))
+        a, b = parts
+        if a > b:
+            self.fail(f"bounded operator: the interval [{a},{b}] is empty (need a <= b)", start.pos)
+        if b > MAX_BOUND:
+            self.fail(f"bounded operator: bound {b} exceeds {MAX_BOUND} steps", start.pos)
+        return a, b
 
     def unary(self) -> Formula:
         tok = self.peek()
@@ -435,7 +472,16 @@ class _Parser:
             return Next(self.unary())
         if tok.kind == "F":
             self.advance()
+            if self.peek().kind == "[":
+                a, b = self.interval()
+                return _bounded_eventually(self.unary(), a, b)
             return Eventually(self.unary())
+        if tok.kind == "G":
+            self.advance()
+            if self.peek().kind != "[":
+                self.fail(_NOT_CO_SAFE["G"], tok.pos)
+            a, b = self.interval()
+            return _bounded_always(self.unary(), a, b)
         return self.primary()
 
     def primary(self) -> Formula:
@@ -478,6 +524,39 @@ class _Parser:
         self.fail(f"unknown atom {name!r}; known atoms: {known}{hint}", tok.pos)
 
 
+def _next(f: Formula, k: int) -> Formula:
+    for _ in range(k):
+        f = Next(f)
+    return f
+
+
+def _chain(cls, f: Formula, length: int) -> Formula:
+    """``f ∘ X(f ∘ X(... f))`` with ``length`` copies of f, ∘ being & or |."""
+    out = f
+    for _ in range(length - 1):
+        out = cls((f, Next(out)))
+    return out
+
+
+def _bounded_eventually(f: Formula, a: int, b: int) -> Formula:
+    """``F[a,b] f = X^a (f | X(f | ... ))``, b − a + 1 copies of f."""
+    return _next(_chain(Or, f, b - a + 1), a)
+
+
+def _bounded_always(f: Formula, a: int, b: int) -> Formula:
+    """``G[a,b] f = X^a (f & X(f & ... ))``: a finite conjunction, so co-safe."""
+    return _next(_chain(And, f, b - a + 1), a)
+
+
+def _bounded_until(left: Formula, right: Formula, a: int, b: int) -> Formula:
+    """``left U[a,b] right``: right at some step k in [a, b], left at every step before k."""
+    out = right  # k = b: right now (after the steps before)
+    for k in range(b - 1, -1, -1):
+        later = Next(out)
+        out = Or((right, And((left, later)))) if k >= a else And((left, later))
+    return out
+
+
 def parse(formula: str, atoms: Sequence[str] | None = None) -> Formula:
     """Parse an scLTL formula.
 
@@ -498,9 +577,9 @@ def parse(formula: str, atoms: Sequence[str] | None = None) -> Formula:
     Raises
     ------
     SpecificationError
-        On a syntax error, an operator outside scLTL (``G``, ``R``, ``W``, ``->``,
-        ``<->``), a negation of a non-atom, or an unknown atom. ``position`` is the
-        0-based offset of the offending token.
+        On a syntax error, an operator outside scLTL (unbounded ``G``, ``R``, ``W``,
+        ``->``, ``<->``), a negation of a non-atom, an empty or too long interval, or an
+        unknown atom. ``position`` is the 0-based offset of the offending token.
 
     Notes
     -----
@@ -512,6 +591,8 @@ def parse(formula: str, atoms: Sequence[str] | None = None) -> Formula:
     'F(p1 & (!p2 U p3))'
     >>> parse("a | b & c") == Or((Atom("a"), And((Atom("b"), Atom("c")))))
     True
+    >>> str(parse("F[1,2] p"))
+    'X(p | X p)'
     """
     if not isinstance(formula, str):
         raise SpecificationError(f"formula must be a string, got {type(formula).__name__}")

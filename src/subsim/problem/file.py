@@ -1,0 +1,505 @@
+"""Problem files: a user's problem as TOML, read into the objects the Python API builds (DESIGN §11).
+
+One file per problem. The monolithic form has the tables ``[dynamics]``, ``[[noise]]``,
+``[spaces]``, ``[regions]``, ``[specification]`` and optionally ``[parameters]`` (Θ with
+its nominal θ̂), ``[sets]`` (further, e.g. tighter, sets), ``[initial]``, ``[abstraction]``
+and ``[validation]``; see ``docs/problem-files.md`` for every key. Every key is checked
+and an error names the key and its line; unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cases.base import Case
+from ..errors import ModelError, ProblemFileError, SpecificationError
+from ..geometry import Box, Region
+from ..models.noise import GaussianMixture
+from ..models.parameters import ParameterBox
+from ..models.symbolic import SymbolicDynamics
+from ..models.system import LinearSystem, System
+from ..models.uncertain import ParametricMixture, UncertainSystem
+from ..spec.dfa import to_dfa
+
+__all__ = ["load_problem", "parse_problem", "Problem"]
+
+#: A problem is what a built-in case is: a system, a specification and the settings to run it with.
+Problem = Case
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
+
+
+class _Lines:
+    """Line of each key in the file text (tomllib keeps none): table header, array index, key."""
+
+    def __init__(self, text: str):
+        self.keys: dict[tuple[str, int, str], int] = {}
+        self.headers: dict[tuple[str, int], int] = {}
+        table, index, counts = "", 0, {}
+        for no, line in enumerate(text.splitlines(), start=1):
+            m = _HEADER.match(line)
+            if m:
+                table = m.group(2)
+                if m.group(1) == "[[":
+                    index = counts.get(table, 0)
+                    counts[table] = index + 1
+                else:
+                    index = 0
+                self.headers.setdefault((table, index), no)
+                continue
+            k = _KEY.match(line)
+            if k:
+                self.keys.setdefault((table, index, k.group(1)), no)
+
+    def line(self, table: str, index: int, key: str | None) -> int | None:
+        if key is not None and (table, index, key) in self.keys:
+            return self.keys[(table, index, key)]
+        return self.headers.get((table, index))
+
+
+@dataclass
+class _Table:
+    """One table of the file: typed access to its keys, and an error for every key left unread."""
+
+    data: dict
+    name: str  # "" for the top level
+    index: int
+    source: "_Source"
+
+    def __post_init__(self):
+        self.unread = set(self.data)
+
+    @property
+    def label(self) -> str:
+        if not self.name:
+            return ""
+        return f"{self.name}[{self.index + 1}]" if self.source.arrays.get(self.name) else self.name
+
+    def fail(self, key: str | None, message: str):
+        dotted = ".".join(p for p in (self.label, key) if p)
+        raise ProblemFileError(message, path=self.source.path, key=dotted,
+                               line=self.source.lines.line(self.name, self.index, key))
+
+    def get(self, key: str, convert, *, required: bool = False, default=None):
+        if key not in self.data:
+            if required:
+                self.fail(None, f"missing key {key!r}")
+            return default
+        self.unread.discard(key)
+        try:
+            return convert(self.data[key])
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ProblemFileError):
+                raise
+            self.fail(key, str(exc))
+
+    def table(self, key: str, *, required: bool = False) -> "_Table":
+        if key not in self.data:
+            if required:
+                self.fail(None, f"missing table [{key}]")
+            return _Table({}, key, 0, self.source)
+        self.unread.discard(key)
+        value = self.data[key]
+        if not isinstance(value, dict):
+            self.fail(key, f"must be a table [{key}], got {type(value).__name__}")
+        return _Table(value, key, 0, self.source)
+
+    def tables(self, key: str, *, required: bool = False) -> list["_Table"]:
+        if key not in self.data:
+            if required:
+                self.fail(None, f"missing [[{key}]] tables")
+            return []
+        self.unread.discard(key)
+        value = self.data[key]
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            self.fail(key, f"must be [[{key}]] tables")
+        self.source.arrays[key] = True
+        return [_Table(v, key, i, self.source) for i, v in enumerate(value)]
+
+    def finish(self):
+        if self.unread:
+            key = sorted(self.unread)[0]
+            known = getattr(self, "known", None)
+            self.fail(key, "unknown key" + (f"; known keys: {', '.join(known)}" if known else ""))
+
+
+@dataclass
+class _Source:
+    path: str
+    lines: _Lines
+
+    def __post_init__(self):
+        self.arrays: dict[str, bool] = {}
+
+
+# ---- converters: each raises ValueError with a message that reads after "key: " ----------
+
+def _expect(what: str):
+    def fail(v):
+        raise ValueError(f"must be {what}, got {v!r}")
+    return fail
+
+
+def _table_of(what: str, convert=None):
+    def check(v):
+        if not isinstance(v, dict):
+            _expect(what)(v)
+        return v if convert is None else convert(v)
+    return check
+
+
+def _string(v) -> str:
+    if not isinstance(v, str):
+        raise ValueError(f"must be a string, got {v!r}")
+    return v
+
+
+def _names(v) -> list[str]:
+    if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+        raise ValueError(f"must be a list of names, got {v!r}")
+    if len(set(v)) != len(v):
+        raise ValueError(f"names must be distinct, got {v}")
+    return list(v)
+
+
+def _number(v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise ValueError(f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _positive_int(v) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ValueError(f"must be a positive integer, got {v!r}")
+    return int(v)
+
+
+def _non_negative_int(v) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"must be a non-negative integer, got {v!r}")
+    return int(v)
+
+
+def _boolean(v) -> bool:
+    if not isinstance(v, bool):
+        raise ValueError(f"must be true or false, got {v!r}")
+    return v
+
+
+def _vector(length: int | None, what: str = "numbers"):
+    def convert(v):
+        if not isinstance(v, list):
+            raise ValueError(f"must be a list of {what}, got {v!r}")
+        out = [_number(x) for x in v]
+        if length is not None and len(out) != length:
+            raise ValueError(f"must have {length} entries (one per {what}), got {len(out)}")
+        return out
+    return convert
+
+
+def _int_vector(length: int, what: str):
+    def convert(v):
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = [v] * length
+        if not isinstance(v, list) or len(v) != length:
+            raise ValueError(f"must be a list of {length} positive integers (one per {what}), got {v!r}")
+        return [_positive_int(x) for x in v]
+    return convert
+
+
+def _box(dim: int, what: str):
+    def convert(v) -> Box:
+        if not isinstance(v, list) or len(v) != dim or not all(isinstance(r, list) and len(r) == 2 for r in v):
+            raise ValueError(f"must be {dim} intervals [lo, hi] (one per {what}), got {v!r}")
+        lo = [_number(r[0]) for r in v]
+        hi = [_number(r[1]) for r in v]
+        if any(a >= b for a, b in zip(lo, hi)):
+            raise ValueError(f"every interval needs lo < hi, got {v!r}")
+        return Box(lo, hi)
+    return convert
+
+
+def _region(dim: int):
+    box = _box(dim, "output")
+
+    def convert(v) -> Region:
+        # a box is a list of [lo, hi] pairs; a union is a list of such boxes
+        if isinstance(v, list) and v and isinstance(v[0], list) and v[0] and isinstance(v[0][0], list):
+            return Region([box(b) for b in v])
+        return Region([box(v)])
+    return convert
+
+
+def _matrix(rows: int, cols: int, what: str):
+    def convert(v) -> np.ndarray:
+        if not isinstance(v, list) or len(v) != rows or not all(isinstance(r, list) and len(r) == cols for r in v):
+            raise ValueError(f"must be a {rows}x{cols} matrix ({what}), got {v!r}")
+        return np.array([[_number(x) for x in r] for r in v])
+    return convert
+
+
+def _number_or(*words):
+    def convert(v):
+        if isinstance(v, str):
+            if v not in words:
+                raise ValueError(f"must be a number or one of {list(words)}, got {v!r}")
+            return v
+        return _number(v)
+    return convert
+
+
+def _choice(*words):
+    def convert(v):
+        if v not in words:
+            raise ValueError(f"must be one of {list(words)}, got {v!r}")
+        return v
+    return convert
+
+
+# ---- the file -----------------------------------------------------------------------------
+
+def load_problem(path: str | Path) -> Case:
+    """Read a problem file (TOML, DESIGN §11) into a :class:`Problem`.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Problem
+        Runs with :func:`~subsim.solve` or ``subsim run FILE.toml``.
+
+    Raises
+    ------
+    ProblemFileError
+        On a file that cannot be read or parsed, a missing, unknown or invalid key; the
+        message names the key and its line.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ProblemFileError(f"cannot read the problem file: {exc.strerror or exc}", path=str(path)) from None
+    return parse_problem(text, path=str(path))
+
+
+def parse_problem(text: str, *, path: str = "<string>") -> Case:
+    """:func:`load_problem` on the text of a file."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        line = getattr(exc, "lineno", None)
+        raise ProblemFileError(f"not valid TOML: {exc}", path=path, line=line) from None
+    source = _Source(path, _Lines(text))
+    top = _Table(data, "", 0, source)
+    top.known = ["name", "description", "states", "inputs", "output_matrix", "dynamics", "noise", "spaces",
+                 "regions", "specification", "parameters", "sets", "initial", "abstraction", "validation"]
+    name = top.get("name", _string, required=True)
+    description = top.get("description", _string, default=f"problem file {path}")
+    states = top.get("states", _names, required=True)
+    inputs = top.get("inputs", _names, required=True)
+    n, m = len(states), len(inputs)
+    if n == 0 or m == 0:
+        top.fail("states" if n == 0 else "inputs", "needs at least one name")
+    C = top.get("output_matrix", lambda v: np.array(v, dtype=float) if isinstance(v, list) else
+                _expect("a matrix (list of rows)")(v))
+    if C is not None and (C.ndim != 2 or C.shape[1] != n):
+        top.fail("output_matrix", f"must be a p x {n} matrix, got shape {np.shape(C)}")
+    p = n if C is None else C.shape[0]
+
+    params, theta_box = _parameters(top.table("parameters"))
+    dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
+    noise = _noise(top.tables("noise", required=True), n, params, source)
+    spaces = top.table("spaces", required=True)
+    X = spaces.get("state", _box(n, "state"), required=True)
+    U = spaces.get("input", _box(m, "input"), required=True)
+    spaces.finish()
+    regions_table = top.table("regions", required=True)
+    regions = {key: regions_table.get(key, _region(p)) for key in list(regions_table.data)}
+    regions_table.finish()
+
+    try:
+        system = _system(name, dynamics, noise, X, U, regions, C, theta_box)
+    except ModelError as exc:
+        key = _region_key(str(exc), regions)
+        if key is not None:
+            regions_table.fail(key, str(exc))
+        top.fail(None, str(exc))
+
+    spec_table = top.table("specification", required=True)
+    formula = spec_table.get("formula", _string, required=True)
+    horizon = spec_table.get("horizon", _positive_int)
+    spec_table.finish()
+    try:
+        to_dfa(formula, tuple(regions))
+    except SpecificationError as exc:
+        spec_table.fail("formula", str(exc))
+
+    sets = _sets(top.table("sets"), theta_box)
+    initial = top.table("initial")
+    x0 = initial.get("states", lambda v: [tuple(_vector(n, "state")(x)) for x in v], default=[])
+    initial.finish()
+    for i, x in enumerate(x0):
+        if not X.contains(np.array(x)):
+            initial.fail("states", f"initial state {i + 1} = {list(x)} lies outside the state space {X!r}")
+
+    ab = top.table("abstraction")
+    settings = dict(
+        grid=tuple(ab.get("grid", _int_vector(n, "state"), default=[100] * n)),
+        input_levels=tuple(ab.get("inputs", _int_vector(m, "input"), default=[3] * m)),
+        epsilon=ab.get("epsilon", _number_or("auto"), default="auto"),
+        subcells=ab.get("subcells", _positive_int, default=1),
+        feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
+                                                                     tuple(_vector(m, "input")(v)))),
+        coupling_regions=ab.get("coupling_regions", lambda v: tuple(_int_vector(n, "state")(v))),
+        relation=ab.get("relation", _choice("stationary", "growing"), default="stationary"),
+        compare_couplings=ab.get("compare", _boolean, default=False),
+    )
+    ab.finish()
+    if isinstance(settings["epsilon"], float) and settings["epsilon"] <= 0:
+        ab.fail("epsilon", f"must be positive or \"auto\", got {settings['epsilon']}")
+
+    val = top.table("validation")
+    runs = val.get("runs", _non_negative_int, default=2000)
+    steps = val.get("steps", _positive_int)
+    true = val.get("true", _table_of("a table {parameter = value}", lambda v: {k: _number(x) for k, x in v.items()}),
+                   default={})
+    val.finish()
+    if horizon is None and steps is None:
+        spec_table.fail("horizon", "give the guarantee's horizon here, or [validation] steps")
+    if horizon is not None and steps is not None and horizon != steps:
+        val.fail("steps", f"must equal specification.horizon = {horizon}: the Monte Carlo check estimates the "
+                          "probability the bound is for")
+    unknown = sorted(set(true) - set(params))
+    if unknown:
+        val.fail("true", f"unknown parameters {unknown} (declared: {list(params)})")
+    top.finish()
+    return Case(
+        name=name, description=description, build_system=lambda: system, spec=formula, x0=list(x0),
+        horizon=int(horizon or steps), mc_runs=runs, parameter_sets=sets, true_theta=true, **settings,
+    )
+
+
+def _parameters(table: _Table) -> tuple[dict, ParameterBox | None]:
+    params = {}
+    for key in list(table.data):
+        entry = table.get(key, _table_of("a table { range = [lo, hi], nominal = x }"))
+        extra = sorted(set(entry) - {"range", "nominal"})
+        if extra:
+            table.fail(key, f"unknown key {extra[0]!r} (a parameter has 'range' and 'nominal')")
+        if "nominal" not in entry:
+            table.fail(key, "a parameter needs a nominal value: { range = [lo, hi], nominal = x }")
+        if "range" not in entry:
+            table.fail(key, "a parameter needs a range: { range = [lo, hi], nominal = x }")
+        try:
+            lo, hi = _vector(2, "end")(entry["range"])
+            params[key] = (lo, hi, _number(entry["nominal"]))
+        except ValueError as exc:
+            table.fail(key, str(exc))
+    table.finish()
+    if not params:
+        return {}, None
+    try:
+        box = ParameterBox({k: (lo, hi) for k, (lo, hi, _) in params.items()},
+                           {k: nom for k, (_, _, nom) in params.items()})
+    except ModelError as exc:
+        bad = next((k for k in params if k in str(exc)), None)
+        table.fail(bad, str(exc))
+    return params, box
+
+
+def _dynamics(table: _Table, states, inputs, params) -> SymbolicDynamics:
+    missing = [s for s in states if s not in table.data]
+    if missing:
+        table.fail(None, f"missing an expression for state {missing[0]!r}")
+    exprs = [table.get(s, _string) for s in states]
+    table.known = states
+    table.finish()
+    try:
+        return SymbolicDynamics(exprs, states, inputs, params)
+    except ModelError as exc:
+        bad = next((s for s, e in zip(states, exprs) if e in str(exc)), None)
+        table.fail(bad, str(exc))
+
+
+def _noise(tables: list[_Table], n: int, params: dict, source: _Source):
+    weights, means, covs = [], [], []
+    for t in tables:
+        def entry(v):
+            if isinstance(v, str):
+                if v not in params:
+                    raise ValueError(f"{v!r} is not a declared parameter (declared: {list(params)})")
+                return v
+            return _number(v)
+        weights.append(t.get("weight", entry, required=True))
+        mean = t.get("mean", lambda v: [entry(x) for x in v] if isinstance(v, list) else
+                     _expect("a list of numbers or parameter names")(v), required=True)
+        if len(mean) != n:
+            t.fail("mean", f"must have {n} entries (one per state), got {len(mean)}")
+        means.append(mean)
+        has_cov, has_std = "covariance" in t.data, "std" in t.data
+        if has_cov == has_std:
+            t.fail("std" if has_std else None, "give exactly one of 'covariance' and 'std' (published benchmarks "
+                   "disagree on which one they mean; say it here)")
+        if has_cov:
+            cov = t.get("covariance", _matrix(n, n, "covariance"))
+            if not np.allclose(cov, cov.T):
+                t.fail("covariance", "must be symmetric")
+            if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+                t.fail("covariance", "must be positive definite")
+        else:
+            std = t.get("std", _vector(n, "state"))
+            if min(std) <= 0:
+                t.fail("std", f"every std must be positive, got {std}")
+            cov = np.diag(np.square(std))
+        covs.append(cov)
+        t.finish()
+    fixed = all(not isinstance(v, str) for v in weights + [x for mu in means for x in mu])
+    try:
+        if fixed:
+            return GaussianMixture(weights, means, np.array(covs))
+        return ParametricMixture(weights, means, np.array(covs))
+    except ModelError as exc:
+        tables[0].fail(None, str(exc))
+
+
+def _system(name, dynamics, noise, X, U, regions, C, theta_box):
+    if theta_box is not None:
+        noise = noise if isinstance(noise, ParametricMixture) else ParametricMixture(
+            noise.weights, noise.means, noise.covariances)
+        return UncertainSystem(dynamics, noise, X, U, theta_box, regions=regions, output_matrix=C, name=name)
+    form = dynamics.affine_form({})
+    if form is not None and not np.any(form[2]):
+        return LinearSystem(form[0], form[1], noise, X, U, regions=regions, output_matrix=C, name=name)
+    return System(dynamics, noise, X, U, regions=regions, output_matrix=C, name=name)
+
+
+def _region_key(message: str, regions: dict) -> str | None:
+    return next((k for k in regions if repr(k) in message or f"region {k}" in message), None)
+
+
+def _sets(table: _Table, theta: ParameterBox | None) -> dict:
+    if theta is None:
+        table.finish()
+        return {}
+    sets = {"Theta": theta}
+    for key in list(table.data):
+        ranges = table.get(key, _table_of("a table {parameter = [lo, hi]}",
+                                          lambda v: {k: tuple(_vector(2, "end")(r)) for k, r in v.items()}))
+        unknown = sorted(set(ranges) - set(theta.names))
+        if unknown:
+            table.fail(key, f"unknown parameters {unknown} (declared: {list(theta.names)})")
+        bounds = {k: ranges.get(k, (theta.lower[k], theta.upper[k])) for k in theta.names}
+        try:
+            sets[key] = ParameterBox(bounds, theta.nominal)
+        except ModelError as exc:
+            table.fail(key, str(exc))
+    table.finish()
+    return sets
