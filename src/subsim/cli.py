@@ -1,4 +1,4 @@
-"""Command line: ``subsim list`` and ``subsim run NAME --out DIR``."""
+"""Command line: ``subsim list``, ``subsim show NAME``, ``subsim check FILE`` and ``subsim run NAME|FILE``."""
 
 from __future__ import annotations
 
@@ -44,8 +44,13 @@ def _parser() -> argparse.ArgumentParser:
                                 "for stochastic systems with partly known models.")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="name the built-in cases")
-    run = sub.add_parser("run", help="run a built-in case end to end")
-    run.add_argument("name", help="case name (see `subsim list`)")
+    show = sub.add_parser("show", help="print a built-in case's problem file (to copy and edit)")
+    show.add_argument("name", help="case name (see `subsim list`)")
+    check = sub.add_parser("check", help="validate a problem file without solving it: feasible epsilon, memory "
+                                         "and time estimates")
+    check.add_argument("name", metavar="FILE", help="problem file (.toml) or built-in case name")
+    run = sub.add_parser("run", help="run a built-in case or a problem file end to end")
+    run.add_argument("name", metavar="NAME|FILE", help="case name (see `subsim list`) or problem file (.toml)")
     run.add_argument("--out", default=None, help="output folder (default: runs/NAME)")
     run.add_argument("--grid", type=int, nargs="+", metavar="N", help="cells per state axis")
     run.add_argument("--mc-runs", type=int, help="Monte Carlo runs per initial state (0: none)")
@@ -66,7 +71,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="also run the other coupling at the same (epsilon, K) (default: the case's)")
     run.add_argument("--horizon", type=int, help="horizon of the guarantee and of the Monte Carlo runs, in steps")
     run.add_argument("--scheduler", metavar="ADDRESS",
-                     help="Dask scheduler (e.g. tcp://host:8786) for the local syntheses of a network case; "
+                     help="Dask scheduler (e.g. tcp://host:8786): the local syntheses of a network case, or the "
+                          "design search and the Monte Carlo checks of a monolithic one, run on its workers; "
                           "needs pip install 'subsim[distributed]'")
     run.add_argument("--theta", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                      help="true parameter value for the Monte Carlo check (repeatable; names in the case's docs)")
@@ -74,6 +80,19 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="random seed of the Monte Carlo runs")
     run.add_argument("--quiet", action="store_true", help="no progress output")
     return p
+
+
+def _problem(name: str, cases: dict):
+    """A built-in case by name, or the problem file at ``name``."""
+    from pathlib import Path
+
+    from .problem import load_problem
+
+    if name in cases:
+        return cases[name]
+    if name.endswith(".toml") or Path(name).exists():
+        return load_problem(name)
+    raise SubsimError(f"unknown case {name!r} and no such problem file; known cases: {', '.join(cases)}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -86,15 +105,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name, case in CASES.items():
             print(f"{name:<{width}}  {case.description}")
         return 0
-    if args.name not in CASES:
-        print(f"subsim: unknown case {args.name!r}; known cases: {', '.join(CASES)}", file=sys.stderr)
+    if args.command == "show":
+        from .cases import PROBLEM_FILES, problem_text
+
+        if args.name not in PROBLEM_FILES:
+            known = ", ".join(PROBLEM_FILES)
+            why = " (a network case: its problem is Python, see subsim.cases)" if args.name in CASES else ""
+            print(f"subsim: no problem file for {args.name!r}{why}; built-in problem files: {known}",
+                  file=sys.stderr)
+            return 2
+        print(problem_text(args.name), end="")
+        return 0
+    try:
+        case = _problem(args.name, CASES)
+        if args.command == "check":
+            from .problem.check import check_problem
+
+            print(check_problem(case))
+            return 0
+    except (SubsimError, ValueError) as exc:
+        print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
     from .cases.base import NetworkCase
     from .network_pipeline import run_network_case
     from .pipeline import run_case
 
-    out = args.out or f"runs/{args.name}"
-    case = CASES[args.name]
+    out = args.out or f"runs/{case.name}"
     try:
         if isinstance(case, NetworkCase):
             unused = [flag for flag, v in (("--grid", args.grid), ("--epsilon", args.epsilon),
@@ -114,14 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        vertex_runs=args.vertex_runs, coupling=args.coupling, compare=args.compare,
                                        client=args.scheduler, seed=args.seed, progress=not args.quiet)
         else:
-            if args.scheduler is not None:
-                raise SubsimError("--scheduler applies to network cases (their local syntheses are the "
-                                  "independent tasks)")
             summary = run_case(
                 case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,
                 epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon, seed=args.seed,
                 theta=dict(args.theta), vertex_runs=args.vertex_runs, feedback=args.feedback,
                 coupling=args.coupling, compare=args.compare, relation=args.relation, progress=not args.quiet,
+                client=args.scheduler,
             )
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)

@@ -54,6 +54,8 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
     client = as_client(client)
     if client is None:
         return [function(*shared, *args) for args in arguments]
-    common = client.scatter(list(shared), broadcast=True) if shared else []
+    # hash=False: scattered values get keys of their own; keyed by content, a small value
+    # (an int) shared by two calls could be released by the first while the second needs it
+    common = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
     futures = [client.submit(function, *common, *args, pure=False) for args in arguments]
     return client.gather(futures)

@@ -27,7 +27,8 @@ def test_small_run_writes_summary_and_figures(tmp_path):
     assert keys <= set(s)
     assert s["grid"] == [60, 60] and s["n_abstract_states"] == 3600 and s["n_inputs"] == 9
     assert s["n_dfa_states"] == 3 and s["epsilon"] == 0.3
-    assert set(s["timings_s"]) == {"design_search", "abstraction", "coupling", "synthesis", "total"}
+    assert set(s["timings_s"]) == {"design_search", "abstraction", "coupling", "synthesis", "validation", "total"}
+    assert s["validation"] == {"status": "done"}
     assert s["points"][-1]["x0"] == [5.5, 0.5]
     for p in s["points"]:
         assert set(p["mc"]) >= {"theta", "runs", "horizon", "estimate", "ci95"}
@@ -82,3 +83,74 @@ def test_network_case_run_and_its_refusals(tmp_path, capsys):
         assert main(["run", "cyclic-pair", "--out", str(bad), "--quiet", *args]) == 2
         assert message in capsys.readouterr().err
         assert not bad.exists()
+
+
+def test_show_check_and_run_a_problem_file(tmp_path, capsys):
+    from subsim.cases import problem_text
+
+    assert main(["show", "package-delivery-lti"]) == 0
+    text = capsys.readouterr().out
+    assert text == problem_text("package-delivery-lti")
+    path = tmp_path / "copy.toml"
+    path.write_text(text)
+    assert main(["check", str(path)]) == 0
+    report = capsys.readouterr().out
+    assert "feasible epsilon: > 0.04243" in report and "memory estimate" in report and "time estimate" in report
+    settings = ["--grid", "60", "60", "--mc-runs", "50", "--epsilon", "0.3", "--horizon", "10", "--quiet"]
+    assert main(["run", str(path), "--out", str(tmp_path / "file"), *settings]) == 0
+    assert main(["run", "package-delivery-lti", "--out", str(tmp_path / "name"), *settings]) == 0
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("file", "name"))
+    for s in (a, b):
+        s.pop("timings_s"), s.pop("peak_rss_mb")
+    assert a == b
+    assert main(["show", "car-platoon"]) == 2
+    assert "network case" in capsys.readouterr().err
+
+
+def test_a_new_problem_file_runs_end_to_end(tmp_path):
+    # a system none of the cases use: a damped pendulum, nonlinear, known, with a bounded spec
+    path = tmp_path / "pendulum.toml"
+    path.write_text("""
+name = "pendulum"
+states = ["a", "w"]
+inputs = ["u"]
+
+[dynamics]
+a = "a + 0.1*w"
+w = "0.8*w - 0.1*sin(a) + 0.2*u"
+
+[[noise]]
+weight = 1.0
+mean = [0.0, 0.0]
+std = [0.2, 0.2]
+
+[spaces]
+state = [[-2, 2], [-2, 2]]
+input = [[-1, 1]]
+
+[regions]
+safe = [[-1.5, 1.5], [-1.5, 1.5]]
+
+[specification]
+formula = "G[0,6] safe"
+
+[initial]
+states = [[0.0, 0.0], [1.2, 0.5]]
+
+[abstraction]
+grid = [80, 80]
+inputs = [3]
+epsilon = 0.2
+feedback = [0.3]
+coupling_regions = [4, 1]
+
+[validation]
+runs = 300
+steps = 6
+""")
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["case"] == "pendulum" and s["horizon"] == 6 and s["validation"]["status"] == "done"
+    for p in s["points"]:
+        assert 0 <= p["lower_bound"] <= p["mc"]["ci95"][1]
+    assert s["points"][0]["lower_bound"] > 0.25  # 7 steps at delta about 0.1 each

@@ -1,22 +1,48 @@
-"""Built-in case studies, by command-line name."""
+"""Built-in case studies, by command-line name.
+
+The monolithic cases are problem files (DESIGN §11) shipped as package data in
+``problems/`` (``subsim show NAME`` prints one); the network cases are Python modules.
+"""
+
+from importlib import resources
 
 from .base import Case, NetworkCase
 from .car_platoon import CAR_PLATOON
-from .carpark2d import CARPARK2D
 from .cyclic_pair import CYCLIC_PAIR
-from .package_delivery import PACKAGE_DELIVERY
-from .package_delivery_lti import PACKAGE_DELIVERY_LTI
 
-CASES: dict[str, Case | NetworkCase] = {
-    c.name: c for c in (PACKAGE_DELIVERY, PACKAGE_DELIVERY_LTI, CARPARK2D, CAR_PLATOON, CYCLIC_PAIR)
-}
+__all__ = ["Case", "NetworkCase", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
 
-__all__ = ["Case", "NetworkCase", "CASES", "get_case"]
+#: The built-in problem files, in the order ``subsim list`` shows them.
+PROBLEM_FILES = ("package-delivery", "package-delivery-lti", "carpark2d")
+
+
+def problem_text(name: str) -> str:
+    """The text of a built-in problem file."""
+    return resources.files(__package__).joinpath("problems", f"{name}.toml").read_text()
+
+
+def _load(name: str) -> Case:
+    from ..problem.file import parse_problem
+
+    return parse_problem(problem_text(name), path=f"<built-in {name}.toml>")
+
+
+def _cases() -> dict[str, Case | NetworkCase]:
+    return {**{name: _load(name) for name in PROBLEM_FILES}, CAR_PLATOON.name: CAR_PLATOON,
+            CYCLIC_PAIR.name: CYCLIC_PAIR}
+
+
+def __getattr__(name: str):
+    # CASES is read from the problem files on first use: the loader imports this package
+    if name == "CASES":
+        globals()["CASES"] = _cases()
+        return globals()["CASES"]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def get_case(name: str) -> Case:
     """Look up a built-in case by name."""
     try:
-        return CASES[name]
+        return (globals().get("CASES") or __getattr__("CASES"))[name]
     except KeyError:
         raise KeyError(f"unknown case {name!r}; known cases: {', '.join(CASES)}") from None

@@ -422,8 +422,10 @@ def _dynamics(table: _Table, states, inputs, params) -> SymbolicDynamics:
     exprs = [table.get(s, _string) for s in states]
     table.known = states
     table.finish()
+    # only the parameters the expressions use belong to f (the others are the noise's)
+    used = set().union(*(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", e) for e in exprs))
     try:
-        return SymbolicDynamics(exprs, states, inputs, params)
+        return SymbolicDynamics(exprs, states, inputs, [q for q in params if q in used])
     except ModelError as exc:
         bad = next((s for s, e in zip(states, exprs) if e in str(exc)), None)
         table.fail(bad, str(exc))
@@ -491,14 +493,19 @@ def _sets(table: _Table, theta: ParameterBox | None) -> dict:
         return {}
     sets = {"Theta": theta}
     for key in list(table.data):
-        ranges = table.get(key, _table_of("a table {parameter = [lo, hi]}",
-                                          lambda v: {k: tuple(_vector(2, "end")(r)) for k, r in v.items()}))
-        unknown = sorted(set(ranges) - set(theta.names))
+        entry = dict(table.get(key, _table_of("a table {parameter = [lo, hi], nominal = {...}}")))
+        try:
+            nominal = {k: _number(v) for k, v in _table_of("a table {parameter = value}")(
+                entry.pop("nominal", {})).items()}
+            ranges = {k: tuple(_vector(2, "end")(r)) for k, r in entry.items()}
+        except ValueError as exc:
+            table.fail(key, str(exc))
+        unknown = sorted((set(ranges) | set(nominal)) - set(theta.names))
         if unknown:
             table.fail(key, f"unknown parameters {unknown} (declared: {list(theta.names)})")
         bounds = {k: ranges.get(k, (theta.lower[k], theta.upper[k])) for k in theta.names}
         try:
-            sets[key] = ParameterBox(bounds, theta.nominal)
+            sets[key] = ParameterBox(bounds, {**theta.nominal, **nominal})
         except ModelError as exc:
             table.fail(key, str(exc))
     table.finish()

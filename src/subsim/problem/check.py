@@ -1,0 +1,81 @@
+"""``subsim check``: what a problem will cost and which ε it admits, before any long step."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..abstraction.abstraction import available_memory, estimate_memory
+from ..abstraction.grid import Grid
+from ..cases.base import Case
+from ..coupling.gridding import residual_halfwidths
+from ..models.system import LinearSystem
+from ..models.uncertain import UncertainSystem
+from ..spec.dfa import to_dfa
+
+__all__ = ["check_problem", "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR"]
+
+#: Seconds per (cell, input, step, varying DFA state) of the synthesis on the 2-core CI machine
+#: (package-delivery-lti at 400x400, docs/benchmarks.md), for the rough time estimate.
+SECONDS_PER_UPDATE = 1e-8
+#: Seconds per (cell, input) of the abstraction on the same machine.
+SECONDS_PER_PAIR = 5e-8
+
+
+def _epsilon_floor(model, grid: Grid, inputs: int, case: Case) -> tuple[float, str]:
+    """The smallest feasible ε of the relation the run will build, and how it was found."""
+    from ..coupling.joint import joint_epsilon_min
+    from ..coupling.nonlinear import nonlinear_epsilon_min
+    from ..design import abstract_inputs
+
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    share = None if case.feedback in (None, "auto") else case.feedback
+    points = abstract_inputs(nominal, case.input_levels, share)
+    if isinstance(model, UncertainSystem):
+        return joint_epsilon_min(model, grid, points, case.subcells, regions=case.coupling_regions,
+                                 feedback=share), "joint coupling (DESIGN §5.4)"
+    if isinstance(nominal, LinearSystem):
+        residual = residual_halfwidths(grid.widths, case.subcells)
+        return float(np.max(np.linalg.norm(nominal.output_matrix @ (residual * np.array(
+            np.meshgrid(*[[-1, 1]] * grid.dim)).reshape(grid.dim, -1).T).T, axis=0))), "gridding coupling"
+    dyn, theta = nominal.symbolic
+    return nonlinear_epsilon_min(dyn, theta, grid, case.subcells, nominal.input_space.lower,
+                                 nominal.input_space.upper, regions=case.coupling_regions), \
+        "piecewise-linear gridding coupling over the coupling regions"
+
+
+def check_problem(case: Case) -> str:
+    """A report on a problem: model, specification, feasible ε, memory and time estimates.
+
+    Nothing long runs: the feasible ε comes from closed forms or interval enclosures,
+    the memory from :func:`~subsim.abstraction.estimate_memory`, the time from the
+    per-update costs measured on the CI machine (:data:`SECONDS_PER_UPDATE`).
+    """
+    model = case.build_system()
+    uncertain = isinstance(model, UncertainSystem)
+    nominal = model.nominal if uncertain else model
+    dfa = to_dfa(case.spec, nominal.atoms)
+    grid = Grid(nominal.state_space, case.grid)
+    n_inputs = int(np.prod(case.input_levels))
+    kind = ("uncertain, Θ = " + ", ".join(f"{k}: {v!r}" for k, v in case.parameter_sets.items())) if uncertain \
+        else ("linear" if isinstance(nominal, LinearSystem) else "known nonlinear (symbolic)")
+    lines = [f"{case.name}: {nominal.n_states} states, {nominal.n_inputs} inputs, {kind}",
+             f"  specification {case.spec!r}: {dfa.n_states} DFA states, guarantee over {case.horizon} steps",
+             f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
+    floor, how = _epsilon_floor(model, grid, n_inputs, case)
+    chosen = case.epsilon
+    if np.isfinite(floor):
+        verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
+                                               f" (the file's epsilon = {chosen} is NOT feasible)")
+        lines.append(f"  feasible epsilon: > {floor:.4g} ({how}){verdict}")
+    else:
+        lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")
+    need = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
+                           horizon=case.horizon)
+    lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis "
+                 f"(available now: {available_memory() / 2**20:.0f} MiB)")
+    inner = max(dfa.n_states - 1 - (dfa.rejecting is not None), 1)
+    sets = max(len(case.parameter_sets), 1) * (2 if case.compare_couplings else 1)
+    seconds = sets * (grid.n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * case.horizon * inner))
+    lines.append(f"  time estimate: about {seconds:.0f} s for abstraction and synthesis ({sets} run(s); the coupling "
+                 "and the Monte Carlo checks come on top)")
+    return "\n".join(lines)
