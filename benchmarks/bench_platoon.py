@@ -1,6 +1,6 @@
 """Cost of the compositional synthesis for platoons of 2 and 4 cars: time and memory per subsystem.
 
-Usage: python benchmarks/bench_platoon.py [--cars 2 4] [--full] [--follower-grid NS NV ND] [--only-follower]
+Usage: python benchmarks/bench_platoon.py [--cars 2 4] [--full] [--follower-grid NS NV ND] [--set Theta|Theta_tight]
 
 The cost grows with the number of subsystems (one local abstraction each), not with the
 product of their state spaces: a monolithic 4-car abstraction at the same resolution would
@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from subsim.cases.car_platoon import CAR_PLATOON_DESIGNS, PLATOON_HORIZON, platoon_network
+from subsim.cases.car_platoon import CAR_PLATOON, CAR_PLATOON_DESIGNS, PLATOON_HORIZON, platoon_network
 from subsim.network.local import local_synthesis
 from subsim.pipeline import peak_rss_mb
 
@@ -26,8 +26,7 @@ def main() -> None:
     p.add_argument("--cars", type=int, nargs="+", default=[2, 4])
     p.add_argument("--full", action="store_true", help="use the car-platoon case's grids")
     p.add_argument("--follower-grid", type=int, nargs=3, help="follower grid (s, v, d), e.g. 800 40 625")
-    p.add_argument("--only-follower", action="store_true",
-                   help="synthesise the leader on its (cheap) grid but time and report the follower only")
+    p.add_argument("--set", default="Theta_tight", choices=("Theta", "Theta_tight"), help="parameter set")
     args = p.parse_args()
     leader = CAR_PLATOON_DESIGNS["leader"]
     follower = CAR_PLATOON_DESIGNS["follower"]
@@ -37,7 +36,7 @@ def main() -> None:
     if args.follower_grid:
         follower = dataclasses.replace(follower, grid=tuple(args.follower_grid))
     for n in args.cars:
-        net = platoon_network(n, "Theta_tight")
+        net = platoon_network(n, args.set)
         eps = {name: (leader if name == "leader" else follower).epsilon for name in net.subsystems}
         total = 0.0
         print(f"platoon of {n} cars ({' -> '.join(net.order())}), horizon {PLATOON_HORIZON}")
@@ -55,6 +54,10 @@ def main() -> None:
                   f"(coupling {r.info['coupling_s']:.1f} + abstraction {r.info['abstraction_s']:.1f} + synthesis "
                   f"{r.info['synthesis_s']:.1f})  delta max {r.info['delta_max']:.3g} ({r.info['coupling']})  "
                   f"hold={r.info['hold']}  peak RSS so far {peak_rss_mb():.0f} MiB")
+            if n == 2:
+                x0s = [p[name] for p in CAR_PLATOON.x0]
+                print(f"             local bounds at the case's initial states: "
+                      f"{[round(float(r.result.lower_bound(np.array(x))), 4) for x in x0s]}")
             if design.relation == "growing":
                 print(f"             h_0 {np.round(r.info['halfwidths'][0], 4).tolist()} -> "
                       f"h_{PLATOON_HORIZON} {np.round(r.info['halfwidths'][-1], 4).tolist()}")

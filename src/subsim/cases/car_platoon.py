@@ -128,7 +128,7 @@ def platoon_network(n_cars: int, sets: str = "Theta") -> Network:
 CAR_PLATOON_DESIGNS = {
     "leader": LocalDesign(grid=(2000, 40), input_levels=(8,), epsilon=0.02, feedback=(0.15,),
                           relation="growing"),
-    "follower": LocalDesign(grid=(200, 20, 125), input_levels=(5,), epsilon=0.05, internal_levels=5,
+    "follower": LocalDesign(grid=(400, 40, 250), input_levels=(5,), epsilon=0.05, internal_levels=5,
                             feedback=(0.15,), relation="growing"),
 }
 

@@ -1,0 +1,98 @@
+"""ARCH-COMP-style benchmarks as problem files (benchmarks/arch/*.toml): bound, time, memory, Monte Carlo.
+
+Usage: python benchmarks/bench_arch.py [NAME ...] [--grid-scale F] [--mc-runs N]
+
+For each problem file: the bound at its initial states, the maximum and mean of the bound
+over 2000 random states of X, the wall time of the run (coupling, abstraction, synthesis,
+Monte Carlo), its peak RSS, and the Monte Carlo check at every initial state (the bound must
+not exceed the upper end of the 95 % interval). Each file runs in its own process, so the
+peak is its own. ``--grid-scale 0.5`` halves the cells per axis (a quick look).
+
+Published figures are listed next to ours with their source; where a tool's setting differs
+from the file (noise read as std or variance, horizon), the note says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent / "arch"
+
+#: What the other tools publish for these problems, with the source. Only figures stated in the
+#: source are listed.
+PUBLISHED = {
+    "van-der-pol": "SySCoRe: 'expected runtime = approx 60 minutes' at 600x600 (SySCoRe-software, "
+                   "Tutorials/VanderPol.m, header comment); unbounded reach, no bound printed there",
+    "arch-package-delivery": "SySCoRe: 'expected runtime = approx 10 seconds' at 400x400 (SySCoRe-software, "
+                             "Tutorials/PackageDelivery.m, header comment); unbounded reach",
+    "integrator-chain-3d": "SySCoRe: tutorial with 100^3 cells, epsilon 2, noise 10x the ARCH-COMP value "
+                           "(SySCoRe-software, Tutorials/IntegratorChain.m); no figure stated",
+    "integrator-chain-2d": "no published run at these settings",
+}
+
+
+def one(path: Path, scale: float, mc_runs: int | None) -> dict:
+    import subsim
+    from subsim.pipeline import peak_rss_mb
+
+    problem = subsim.load_problem(path)
+    grid = tuple(max(4, int(round(c * scale))) for c in problem.grid)
+    t = time.perf_counter()
+    sol = subsim.solve(problem, grid=grid, mc_runs=mc_runs, progress=False)
+    seconds = time.perf_counter() - t
+    system = problem.build_system()
+    box = (system.nominal if hasattr(system, "nominal") else system).state_space
+    pts = box.lower + np.random.default_rng(0).random((2000, box.dim)) * box.widths
+    over = np.asarray(sol.lower_bound(pts))
+    points = sol.summary["points"]
+    return {"name": problem.name, "grid": list(grid), "cells": int(np.prod(grid)), "seconds": seconds,
+            "timings": sol.summary["timings_s"], "peak_rss_mb": peak_rss_mb(),
+            "delta_max": sol.summary["delta_max"], "epsilon": sol.summary["epsilon"],
+            "horizon": sol.summary["horizon"],
+            "points": [{"x0": p["x0"], "bound": p["lower_bound"], "mc": p.get("mc", {}).get("estimate"),
+                        "ci95": p.get("mc", {}).get("ci95"), "stopped": p.get("mc", {}).get("stopped")}
+                       for p in points],
+            "max_over_X": float(over.max()), "mean_over_X": float(over.mean())}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("names", nargs="*", help="problem files in benchmarks/arch (default: all)")
+    p.add_argument("--grid-scale", type=float, default=1.0)
+    p.add_argument("--mc-runs", type=int)
+    p.add_argument("--one", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.one:
+        print(json.dumps(one(Path(args.one), args.grid_scale, args.mc_runs)))
+        return
+    files = [HERE / f"{n}.toml" for n in args.names] if args.names else sorted(HERE.glob("*.toml"))
+    for f in files:
+        extra = ["--grid-scale", str(args.grid_scale)] + ([] if args.mc_runs is None else
+                                                           ["--mc-runs", str(args.mc_runs)])
+        out = subprocess.run([sys.executable, __file__, "--one", str(f), *extra], capture_output=True, text=True)
+        if out.returncode:
+            print(f"{f.stem}: failed: {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
+            continue
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        tm = r["timings"]
+        print(f"{r['name']}: grid {r['grid']} ({r['cells']} cells), H = {r['horizon']}, epsilon {r['epsilon']:.4g}, "
+              f"delta max {r['delta_max']:.3g}; {r['seconds']:.1f} s (coupling {tm['coupling']:.1f}, abstraction "
+              f"{tm['abstraction']:.1f}, synthesis {tm['synthesis']:.1f}, Monte Carlo {tm['validation']:.1f}), "
+              f"peak {r['peak_rss_mb']:.0f} MiB")
+        for q in r["points"]:
+            ok = "" if q["ci95"] is None else ("ok" if q["bound"] <= q["ci95"][1] else "VIOLATED")
+            mc = "" if q["mc"] is None else f", MC {q['mc']:.3f} [{q['ci95'][0]:.3f}, {q['ci95'][1]:.3f}] {ok}"
+            print(f"  x0 {q['x0']}: bound {q['bound']:.4f}{mc}")
+        print(f"  over X: max {r['max_over_X']:.4f}, mean {r['mean_over_X']:.4f}")
+        print(f"  published: {PUBLISHED.get(r['name'], 'none known')}")
+
+
+if __name__ == "__main__":
+    main()
