@@ -16,7 +16,7 @@ from .io import write_json
 from .parallel import as_client
 from .models.uncertain import UncertainSystem
 from .network.closed_loop import monte_carlo_network
-from .network.local import NetworkResult, synthesize_network
+from .network.local import synthesize_network
 from .network.network import Network
 from .pipeline import peak_rss_mb
 

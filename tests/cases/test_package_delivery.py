@@ -4,7 +4,6 @@ vertex of Θ never falls below the guaranteed bound beyond its confidence interv
 import dataclasses
 import json
 
-import numpy as np
 import pytest
 
 from subsim.cases import CASES

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from subsim import Box, GaussianMixture, LinearSystem, System
+from subsim import Box, GaussianMixture, System
 from subsim.abstraction import abstract
 from subsim.coupling import Relation
 from subsim.errors import ModelError

@@ -42,7 +42,8 @@ def __getattr__(name: str):
 
 def get_case(name: str) -> Case:
     """Look up a built-in case by name."""
+    cases = globals().get("CASES") or __getattr__("CASES")
     try:
-        return (globals().get("CASES") or __getattr__("CASES"))[name]
+        return cases[name]
     except KeyError:
-        raise KeyError(f"unknown case {name!r}; known cases: {', '.join(CASES)}") from None
+        raise KeyError(f"unknown case {name!r}; known cases: {', '.join(cases)}") from None

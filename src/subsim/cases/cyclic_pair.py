@@ -7,7 +7,6 @@ keeping its state in X (both have a successor, so both hold their bound).
 
 from __future__ import annotations
 
-import numpy as np
 
 from ..geometry import Box
 from ..models.noise import GaussianMixture

@@ -399,7 +399,7 @@ class _Program:
         self.Q = cp.Variable((m, n)) if prob.kmax is not None else None
         self.s = cp.Variable(p, nonneg=True)
         t = cp.Variable()
-        Z, q = self.Z, prob.C.shape[0]
+        Z = self.Z
         cons = [Z >> self.floor * np.eye(n), self.s <= t]
         cons.append(_psd([[Z, Z @ prob.C.T], [prob.C @ Z, (1 - MARGIN) * np.diag(prob.weights**2)]]))
         if self.Q is not None:
