@@ -21,7 +21,7 @@ from .coupling.gridding import residual_halfwidths
 from .coupling.joint import joint_epsilon_min
 from .coupling.relation import Relation
 from .errors import InfeasibleCouplingError, ModelError
-from .models.system import System
+from .models.system import LinearSystem, System
 from .models.uncertain import UncertainSystem
 from .parallel import run_tasks
 from .spec.dfa import DFA
@@ -99,6 +99,14 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
             return base
         # a deviation too large to carry at any ε: the candidates then pay it (carry="auto")
         return floor if np.isfinite(floor) else base
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    if not isinstance(nominal, LinearSystem) and getattr(nominal, "symbolic", None) is not None:
+        from .coupling.nonlinear import nonlinear_epsilon_min
+
+        # the linearisation remainder raises the floor above the residual's norm
+        dynamics, theta = nominal.symbolic
+        return nonlinear_epsilon_min(dynamics, theta, grid, subcells, nominal.input_space.lower,
+                                     nominal.input_space.upper, regions=regions)
     return base
 
 

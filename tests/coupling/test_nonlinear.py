@@ -2,6 +2,7 @@
 
 import itertools
 import json
+import re
 
 import numpy as np
 import pytest
@@ -231,3 +232,17 @@ def test_no_feasible_epsilon_is_said_as_such():
     with pytest.raises(InfeasibleCouplingError, match="no epsilon is feasible with these coupling regions") as err:
         nonlinear_gridding_coupling(dyn, {}, grid, 1, [-1], [1], 0.3 * np.eye(2), 0.5, regions=(1, 1))
     assert "inf" not in str(err.value).split("regions:")[0]
+
+
+def test_too_large_an_epsilon_gets_the_feasible_range():
+    # Van der Pol: the remainder over a region grown by epsilon outgrows epsilon from some size on
+    dyn = SymbolicDynamics(["x1 + 0.1*x2", "x2 + 0.1*(-x1 + (1 - x1**2)*x2) + u1"], ["x1", "x2"], ["u1"], [])
+    grid = Grid(Box([-1.5, -1.5], [1.5, 1.5]), (60, 60))
+    with pytest.raises(InfeasibleCouplingError, match=r"the feasible range is [0-9.]+ < epsilon <= ") as err:
+        nonlinear_gridding_coupling(dyn, {}, grid, 1, [-1], [1], 0.2 * np.eye(2), 3.0, regions=(6, 6))
+    lo, hi = (float(v) for v in re.findall(r"range is ([0-9.e-]+) < epsilon <= ([0-9.e-]+)", str(err.value))[0])
+    assert lo == pytest.approx(nonlinear_epsilon_min(dyn, {}, grid, 1, [-1], [1], regions=(6, 6)), rel=1e-5)
+    c, _ = nonlinear_gridding_coupling(dyn, {}, grid, 1, [-1], [1], 0.2 * np.eye(2), 0.999 * hi, regions=(6, 6))
+    assert c.epsilon == pytest.approx(0.999 * hi)
+    with pytest.raises(InfeasibleCouplingError):
+        nonlinear_gridding_coupling(dyn, {}, grid, 1, [-1], [1], 0.2 * np.eye(2), 1.01 * hi, regions=(6, 6))

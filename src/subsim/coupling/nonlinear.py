@@ -173,6 +173,45 @@ def _eps_min(setup: _Setup) -> float:
     return eps  # still a lower bound: the iterates increase towards the fixed point
 
 
+def _eps_max(setup: _Setup, eps_min: float, infeasible: float) -> float | None:
+    """Upper end of the feasible ε above ``eps_min``, given an infeasible ``infeasible > eps_min``.
+
+    Feasibility is ``ε > ‖β(ε)‖``; the remainder grows faster than ε for large ε, so the
+    feasible ε form an interval. A feasible point is looked for on a geometric scan, then
+    the upper end is bisected (to 1e-3 relative). None if no feasible point is found.
+    """
+    def feasible(e):
+        try:
+            return e > _residual_norm(_pieces(setup, e)["residual"])
+        except ModelError:
+            return False
+    inside = None
+    for e in np.geomspace(eps_min * (1 + 1e-9), infeasible, 12)[:-1]:
+        if feasible(e):
+            inside = e
+        elif inside is not None:
+            infeasible = e
+            break
+    if inside is None:
+        return None
+    lo, hi = inside, infeasible
+    while hi - lo > 1e-3 * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+    return lo
+
+
+def _feasible_range_text(setup: _Setup, eps_min: float, epsilon: float) -> str:
+    if epsilon <= eps_min:
+        return f"epsilon must exceed {eps_min:.6g} (more regions lower the remainder); {ADVICE}"
+    top = _eps_max(setup, eps_min, epsilon)
+    if top is None:
+        return (f"epsilon must exceed {eps_min:.6g}, and no epsilon between that and {epsilon:.6g} was found "
+                f"feasible (more regions lower the remainder); {ADVICE}")
+    return (f"the feasible range is {eps_min:.6g} < epsilon <= {top:.6g} (the linearisation remainder grows "
+            f"faster than epsilon above it; more regions widen the range)")
+
+
 def nonlinear_epsilon_min(dynamics: SymbolicDynamics, theta_nominal: Mapping[str, float],
                           grid: Grid, subcells: int, input_lower, input_upper, *,
                           regions=None) -> float:
@@ -330,8 +369,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
         raise InfeasibleCouplingError(
             f"no gridding coupling exists for epsilon = {epsilon:.6g}: the residual box enlarged "
             f"by the linearisation remainder has a vertex of norm {norm:.6g} >= epsilon; "
-            + (f"epsilon must exceed {eps_min:.6g} (more regions lower the remainder); {ADVICE}"
-               if np.isfinite(eps_min) else
+            + (_feasible_range_text(setup, eps_min, epsilon) if np.isfinite(eps_min) else
                "no epsilon is feasible with these coupling regions: the linearisation remainder over a region "
                f"grown by epsilon grows faster than epsilon (at epsilon -> 0 the residual norm is already "
                f"{_residual_norm(_pieces(setup, 0.0)['residual']):.6g}); use more coupling regions per axis or "
