@@ -18,7 +18,7 @@ import numpy as np
 
 from subsim.cases.car_platoon import CAR_PLATOON, CAR_PLATOON_DESIGNS, PLATOON_HORIZON, platoon_network
 from subsim.network.local import local_synthesis
-from subsim.pipeline import peak_rss_mb
+from subsim.problem.run import peak_rss_mb
 
 
 def main() -> None:

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from subsim.cases import CASES
-from subsim.pipeline import run_case
+from subsim.problem.run import run_case
 
 
 def test_case_run_on_a_local_cluster_matches_the_serial_run(tmp_path):

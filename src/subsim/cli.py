@@ -127,8 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
     from .cases.base import NetworkCase
-    from .network_pipeline import run_network_case
-    from .pipeline import run_case
+    from .problem.run_network import run_network_case
+    from .problem.run import run_case
 
     out = args.out or f"runs/{case.name}"
     try:

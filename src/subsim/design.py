@@ -143,7 +143,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     horizon : int
         Horizon H of the guarantee.
     subcells, regions, coupling
-        As for :func:`~subsim.pipeline.relation_for`.
+        As for :func:`~subsim.problem.run.relation_for`.
     epsilons : sequence of float, optional
         Candidate ε; default :data:`EPSILON_FACTORS` times the smallest feasible ε of
         each feedback share.

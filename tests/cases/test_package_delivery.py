@@ -7,7 +7,7 @@ import json
 import pytest
 
 from subsim.cases import CASES
-from subsim.pipeline import run_case
+from subsim.problem.run import run_case
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from subsim.abstraction.grid import Grid
 from subsim.coupling import Relation
 from subsim.coupling.certificate import Certification
 from subsim.errors import ModelError
-from subsim.pipeline import abstract_inputs, relation_for
+from subsim.problem.run import abstract_inputs, relation_for
 
 
 def _system(a=0.8):

@@ -10,7 +10,7 @@ from subsim.coupling.joint import deviation_hull, joint_epsilon_min, joint_relat
 from subsim.coupling.parametric import parametric_delta
 from subsim.errors import InfeasibleCouplingError, ModelError
 from subsim.models.uncertain import ParametricMixture
-from subsim.pipeline import abstract_inputs
+from subsim.problem.run import abstract_inputs
 
 SIGMA = 0.3
 

@@ -74,7 +74,7 @@ def test_widened_bound_must_fit_the_input_space():
 
 
 def test_cyclic_pair_case_runs(tmp_path):
-    from subsim.network_pipeline import run_network_case
+    from subsim.problem.run_network import run_network_case
 
     s = run_network_case(CYCLIC_PAIR, tmp_path, mc_runs=300, progress=False)
     assert s["cyclic"] and s["points"]
@@ -88,7 +88,7 @@ def test_cyclic_pair_case_runs(tmp_path):
 def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
     from subsim import ParameterBox, SymbolicDynamics, UncertainSystem
     from subsim.models.uncertain import ParametricMixture
-    from subsim.network_pipeline import validation_thetas
+    from subsim.problem.run_network import validation_thetas
 
     def uncertain_agent(name, goal, internal):
         inputs = ["u", "v"] if internal else ["u"]
@@ -120,7 +120,7 @@ def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
     import dataclasses
 
     from subsim.cases.car_platoon import CAR_PLATOON
-    from subsim.network_pipeline import run_network_case
+    from subsim.problem.run_network import run_network_case
 
     designs = {"leader": dataclasses.replace(CAR_PLATOON.designs["leader"], grid=(1000, 20)),
                "follower": dataclasses.replace(CAR_PLATOON.designs["follower"], grid=(100, 20, 60),

@@ -77,7 +77,7 @@ def solve(problem: Case, out: str | Path | None = None, **options) -> Solution:
         Folder for the result files (summary.json, arrays, figures); a temporary folder
         if omitted (the returned objects hold everything in memory).
     **options
-        Overrides of the problem's settings, as for :func:`~subsim.pipeline.run_case`
+        Overrides of the problem's settings, as for :func:`~subsim.problem.run.run_case`
         (``grid``, ``epsilon``, ``mc_runs``, ``horizon``, ``progress``, ``client``, ...).
 
     Returns
@@ -91,10 +91,10 @@ def solve(problem: Case, out: str | Path | None = None, **options) -> Solution:
     >>> solution = subsim.solve(problem, grid=(200, 200), mc_runs=200)    # doctest: +SKIP
     >>> solution.lower_bound([-1.0, 1.0])                                  # doctest: +SKIP
     """
-    from ..pipeline import run_case
+    from .run import run_case
 
     if isinstance(problem, NetworkCase):
-        raise ModelError("solve runs monolithic problems; run a network with subsim.network_pipeline."
+        raise ModelError("solve runs monolithic problems; run a network with subsim.problem.run_network."
                          "run_network_case or `subsim run NAME`", argument="problem")
     if not isinstance(problem, Case):
         raise ModelError(f"problem must be a Problem (see subsim.load_problem), got {type(problem).__name__}",

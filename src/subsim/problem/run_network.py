@@ -10,15 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .cases.base import NetworkCase
-from .errors import ModelError
-from .io import write_json
-from .parallel import as_client
-from .models.uncertain import UncertainSystem
-from .network.closed_loop import monte_carlo_network
-from .network.local import synthesize_network
-from .network.network import Network
-from .pipeline import peak_rss_mb
+from ..cases.base import NetworkCase
+from ..errors import ModelError
+from ..io import write_json
+from ..parallel import as_client
+from ..models.uncertain import UncertainSystem
+from ..network.closed_loop import monte_carlo_network
+from ..network.local import synthesize_network
+from ..network.network import Network
+from .run import peak_rss_mb
 
 __all__ = ["run_network_case", "split_state", "validation_thetas"]
 

@@ -7,7 +7,7 @@ from subsim import Box, ParameterBox, SymbolicDynamics, UncertainSystem
 from subsim.abstraction import Grid
 from subsim.errors import ModelError
 from subsim.models.uncertain import ParametricMixture
-from subsim.pipeline import abstract_inputs, relation_for
+from subsim.problem.run import abstract_inputs, relation_for
 
 
 def uncertain(C=None):
@@ -39,7 +39,7 @@ def test_growing_relation_for_a_monolithic_case(tmp_path):
     import dataclasses
 
     from subsim.cases import CASES
-    from subsim.pipeline import run_case
+    from subsim.problem.run import run_case
 
     case = dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0), (3.0, -1.0)])
     settings = dict(grid=(120, 120), mc_runs=400, horizon=30, progress=False)
@@ -57,7 +57,7 @@ def test_a_failing_validation_keeps_the_synthesis_summary(tmp_path, monkeypatch)
     import dataclasses
     import json
 
-    from subsim import pipeline
+    from subsim.problem import run as pipeline
     from subsim.cases import CASES
     from subsim.errors import DynamicsError
 

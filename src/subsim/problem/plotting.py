@@ -11,8 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from .abstraction.grid import Grid  # noqa: E402
-from .geometry import Region  # noqa: E402
+from ..abstraction.grid import Grid  # noqa: E402
+from ..geometry import Region  # noqa: E402
 
 __all__ = ["plot_regions", "plot_value_map", "plot_value_maps", "plot_trajectories", "plot_bound_comparison"]
 
@@ -132,7 +132,7 @@ def plot_bound_comparison(path, point_rows: Sequence[dict], *, title: str = "") 
 
 
 def _save(fig, path) -> None:
-    from .io import atomic_path
+    from ..io import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, format="png")

@@ -9,21 +9,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .abstraction.abstraction import abstract, check_memory
-from .abstraction.grid import Grid
-from .cases.base import Case
-from .controller.refined import RefinedController
-from .controller.simulate import monte_carlo, simulate
-from .coupling.relate import COUPLINGS, relation_for
-from .design import abstract_inputs, choose_design, choose_growing
-from .errors import ModelError
-from .io import write_json
-from .models.system import System
-from .models.uncertain import UncertainSystem
-from .parallel import as_client, run_tasks
+from ..abstraction.abstraction import abstract, check_memory
+from ..abstraction.grid import Grid
+from ..cases.base import Case
+from ..controller.refined import RefinedController
+from ..controller.simulate import monte_carlo, simulate
+from ..coupling.relate import COUPLINGS, relation_for
+from ..design import abstract_inputs, choose_design, choose_growing
+from ..errors import ModelError
+from ..io import write_json
+from ..models.system import System
+from ..models.uncertain import UncertainSystem
+from ..parallel import as_client, run_tasks
 from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
-from .spec.dfa import to_dfa
-from .synthesis.value_iteration import synthesize
+from ..spec.dfa import to_dfa
+from ..synthesis.value_iteration import synthesize
 
 __all__ = ["relation_for", "run_case", "peak_rss_mb", "abstract_inputs", "COUPLINGS"]
 
