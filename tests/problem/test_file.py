@@ -133,3 +133,88 @@ def test_unreadable_and_malformed_files(tmp_path):
         parse_problem("name = ")
     with pytest.raises(ProblemFileError, match="missing key 'states'"):
         parse_problem('name = "x"')
+
+
+DATA = """
+name = "learned"
+states = ["x1", "x2"]
+inputs = ["u1"]
+
+[dynamics]
+x1 = "a*x1 + 0.5*u1"
+x2 = "0.8*x2 + b*u1"
+
+[data]
+csv = "transitions.csv"
+parameters = ["a", "b"]
+confidence = 0.9
+components = 1
+
+[spaces]
+state = [[-2, 2], [-2, 2]]
+input = [[-1, 1]]
+
+[regions]
+goal = [[1, 2], [-1, 1]]
+
+[specification]
+formula = "F goal"
+horizon = 10
+
+[abstraction]
+grid = [30, 30]
+inputs = [3]
+"""
+
+
+def _write_transitions(path, rows=400, seed=1):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-2, 2, (rows, 2))
+    u = rng.uniform(-1, 1, (rows, 1))
+    nxt = np.c_[0.9 * x[:, 0] + 0.5 * u[:, 0], 0.8 * x[:, 1] + 0.3 * u[:, 0]] + rng.normal(0, 0.1, (rows, 2))
+    lines = ["x1,x2,u1,next_x1,next_x2"] + [",".join(f"{v:.10g}" for v in r) for r in np.c_[x, u, nxt]]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_theta_learned_from_a_csv(tmp_path):
+    _write_transitions(tmp_path / "transitions.csv")
+    (tmp_path / "p.toml").write_text(DATA)
+    problem = load_problem(tmp_path / "p.toml")
+    system = problem.build_system()
+    box = problem.parameter_sets["Theta"]
+    assert box.lower["a"] < 0.9 < box.upper["a"] and box.lower["b"] < 0.3 < box.upper["b"]
+    assert box.upper["a"] - box.lower["a"] < 0.05
+    assert problem.theta_source["transitions"] == 400 and problem.theta_source["confidence"] == 0.9
+    assert isinstance(system, UncertainSystem) and system.nominal.noise.n_components == 1
+
+
+@pytest.mark.parametrize("change, message", [
+    (('csv = "transitions.csv"', 'csv = "missing.csv"'), "cannot read the CSV"),
+    (('parameters = ["a", "b"]', 'parameters = ["a", "b", "c"]'), r"\['c'\] do not occur"),
+    (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*a*x1 + 0.5*u1"'), "not linear in parameter 'a'"),
+    (("[data]", "[parameters]\nk = { range = [0, 1], nominal = 0.5 }\n\n[data]"), "learned from"),
+])
+def test_bad_data_tables(change, message, tmp_path):
+    _write_transitions(tmp_path / "transitions.csv")
+    (tmp_path / "p.toml").write_text(DATA.replace(*change))
+    with pytest.raises(ProblemFileError, match=message):
+        load_problem(tmp_path / "p.toml")
+
+
+def test_an_unreadable_csv_names_the_column(tmp_path):
+    (tmp_path / "transitions.csv").write_text("x1,x2,u1,next_x1\n0,0,0,0\n")
+    (tmp_path / "p.toml").write_text(DATA)
+    with pytest.raises(ProblemFileError, match="no column 'next_x2'") as err:
+        load_problem(tmp_path / "p.toml")
+    assert err.value.key == "data.csv"
+
+
+def test_a_learned_problem_solves_and_its_summary_carries_the_confidence(tmp_path):
+    from subsim import solve
+
+    _write_transitions(tmp_path / "transitions.csv")
+    (tmp_path / "p.toml").write_text(DATA.replace("[abstraction]", "[initial]\nstates = [[0.0, 0.0]]\n\n"
+                                                                    "[abstraction]\nepsilon = 0.3"))
+    s = solve(load_problem(tmp_path / "p.toml"), mc_runs=50, vertex_runs=10, progress=False).summary
+    assert s["theta_from_data"]["confidence"] == 0.9 and s["theta_from_data"]["transitions"] == 400
+    assert s["points"][0]["lower_bound"] <= s["points"][0]["mc"]["ci95"][1]

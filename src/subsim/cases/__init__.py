@@ -24,7 +24,9 @@ def problem_text(name: str) -> str:
 def _load(name: str) -> Case:
     from ..problem.file import parse_problem
 
-    return parse_problem(problem_text(name), path=f"<built-in {name}.toml>")
+    # the real path, so that a [data] csv next to the file is found
+    return parse_problem(problem_text(name), path=str(resources.files(__package__).joinpath("problems",
+                                                                                          f"{name}.toml")))
 
 
 def _cases() -> dict[str, Case | NetworkCase]:

@@ -58,6 +58,9 @@ class Case:
     relation : {"stationary", "growing"}, default "stationary"
         One relation for every step, or box relations growing over the horizon
         (DESIGN §5.5; affine models).
+    theta_source : dict, optional
+        Where Θ came from when it was learned from data (a problem file's ``[data]``):
+        the CSV, the number of transitions and the confidence; copied to the summary.
     """
 
     name: str
@@ -77,6 +80,7 @@ class Case:
     feedback: tuple[float, ...] | str | None = None
     compare_couplings: bool = False
     relation: str = "stationary"
+    theta_source: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -300,7 +300,7 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
     source = _Source(path, _Lines(text))
     top = _Table(data, "", 0, source)
     top.known = ["name", "description", "states", "inputs", "output_matrix", "dynamics", "noise", "spaces",
-                 "regions", "specification", "parameters", "sets", "initial", "abstraction", "validation"]
+                 "regions", "specification", "parameters", "sets", "initial", "abstraction", "validation", "data"]
     name = top.get("name", _string, required=True)
     description = top.get("description", _string, default=f"problem file {path}")
     states = top.get("states", _names, required=True)
@@ -314,9 +314,20 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
         top.fail("output_matrix", f"must be a p x {n} matrix, got shape {np.shape(C)}")
     p = n if C is None else C.shape[0]
 
-    params, theta_box = _parameters(top.table("parameters"))
-    dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
-    noise = _noise(top.tables("noise", required=True), n, params, source)
+    data = top.table("data")
+    learned = {}
+    if data.data:
+        for key in ("parameters", "noise"):
+            if key in top.data:
+                top.fail(key, "the parameters and the noise are learned from [data]; remove this table")
+        names = data.get("parameters", _names, default=[])
+        dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, names, all_listed=True)
+        theta_box, noise, learned = _learn(data, dynamics, states, inputs, path)
+        params = {k: None for k in theta_box.names}
+    else:
+        params, theta_box = _parameters(top.table("parameters"))
+        dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
+        noise = _noise(top.tables("noise", required=True), n, params, source)
     spaces = top.table("spaces", required=True)
     X = spaces.get("state", _box(n, "state"), required=True)
     U = spaces.get("input", _box(m, "input"), required=True)
@@ -383,7 +394,8 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
     top.finish()
     return Case(
         name=name, description=description, build_system=lambda: system, spec=formula, x0=list(x0),
-        horizon=int(horizon or steps), mc_runs=runs, parameter_sets=sets, true_theta=true, **settings,
+        horizon=int(horizon or steps), mc_runs=runs, parameter_sets=sets, true_theta=true, theta_source=learned,
+        **settings,
     )
 
 
@@ -415,7 +427,27 @@ def _parameters(table: _Table) -> tuple[dict, ParameterBox | None]:
     return params, box
 
 
-def _dynamics(table: _Table, states, inputs, params) -> SymbolicDynamics:
+def _learn(table: _Table, dynamics: SymbolicDynamics, states, inputs, path: str):
+    from .data import learn_theta, read_transitions
+
+    csv_name = table.get("csv", _string, required=True)
+    confidence = table.get("confidence", _number, default=0.95)
+    if not 0 < confidence < 1:
+        table.fail("confidence", f"must lie in (0, 1), got {confidence}")
+    components = table.get("components", _positive_int, default=4)
+    seed = table.get("seed", _non_negative_int, default=0)
+    table.finish()
+    csv_path = Path(csv_name) if Path(csv_name).is_absolute() else Path(path).parent / csv_name
+    try:
+        x, u, x_next = read_transitions(csv_path, states, inputs)
+        box, noise, info = learn_theta(dynamics, x, u, x_next, confidence=confidence, max_components=components,
+                                       rng=seed)
+    except (ValueError, ModelError) as exc:
+        table.fail("csv", str(exc))
+    return box, noise, {"csv": str(csv_name), **info}
+
+
+def _dynamics(table: _Table, states, inputs, params, all_listed: bool = False) -> SymbolicDynamics:
     missing = [s for s in states if s not in table.data]
     if missing:
         table.fail(None, f"missing an expression for state {missing[0]!r}")
@@ -424,6 +456,10 @@ def _dynamics(table: _Table, states, inputs, params) -> SymbolicDynamics:
     table.finish()
     # only the parameters the expressions use belong to f (the others are the noise's)
     used = set().union(*(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", e) for e in exprs))
+    if all_listed:
+        unused = [q for q in params if q not in used]
+        if unused:
+            table.fail(None, f"[data] parameters {unused} do not occur in the dynamics")
     try:
         return SymbolicDynamics(exprs, states, inputs, [q for q in params if q in used])
     except ModelError as exc:

@@ -295,6 +295,10 @@ def run_case(
     }
     summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict() if uncertain
                              else None} for key, row in set_rows.items()}
+    if case.theta_source:
+        summary["theta_from_data"] = {**case.theta_source, "statement": (
+            f"with confidence at least {case.theta_source['confidence']} over the data (the noise part "
+            "bootstrap-approximate), Θ contains the true parameters, and then every bound holds")}
     if uncertain:
         summary["true_theta"] = true_theta
         outside = [n for n, m in sets.items() if not m.parameters.contains(true_theta)]
