@@ -76,11 +76,16 @@ def test_a_known_linear_or_nonlinear_system_needs_no_parameters():
 
 @pytest.mark.parametrize("name", PROBLEM_FILES)
 def test_built_in_cases_are_their_files(name, tmp_path):
+    from importlib import resources
+
+    # the files a problem refers to (a CSV, the true system's file) sit next to it
+    for other in resources.files("subsim.cases").joinpath("problems").iterdir():
+        (tmp_path / other.name).write_bytes(other.read_bytes())
     path = tmp_path / f"{name}.toml"
-    path.write_text(problem_text(name))
+    assert path.read_text() == problem_text(name)
     loaded, case = load_problem(path), CASES[name]
     for f in dataclasses.fields(case):
-        if f.name not in ("build_system", "parameter_sets"):
+        if f.name not in ("build_system", "parameter_sets", "true_system"):
             assert getattr(loaded, f.name) == getattr(case, f.name), f.name
     assert {k: v.to_dict() for k, v in loaded.parameter_sets.items()} == \
         {k: v.to_dict() for k, v in case.parameter_sets.items()}

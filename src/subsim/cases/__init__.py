@@ -13,7 +13,7 @@ from .cyclic_pair import CYCLIC_PAIR
 __all__ = ["Case", "NetworkCase", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
 
 #: The built-in problem files, in the order ``subsim list`` shows them.
-PROBLEM_FILES = ("package-delivery", "package-delivery-lti", "carpark2d")
+PROBLEM_FILES = ("package-delivery", "package-delivery-from-data", "package-delivery-lti", "carpark2d")
 
 
 def problem_text(name: str) -> str:

@@ -58,6 +58,10 @@ class Case:
     relation : {"stationary", "growing"}, default "stationary"
         One relation for every step, or box relations growing over the horizon
         (DESIGN §5.5; affine models).
+    true_system : callable, optional
+        Returns the system the Monte Carlo check simulates as the truth, when it is not
+        the model at ``true_theta`` (a problem learned from data names the file of the
+        system that produced its data).
     theta_source : dict, optional
         Where Θ came from when it was learned from data (a problem file's ``[data]``):
         the CSV, the number of transitions and the confidence; copied to the summary.
@@ -80,6 +84,7 @@ class Case:
     feedback: tuple[float, ...] | str | None = None
     compare_couplings: bool = False
     relation: str = "stationary"
+    true_system: Callable[[], System] | None = None
     theta_source: dict = field(default_factory=dict)
 
 

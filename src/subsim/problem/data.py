@@ -85,7 +85,7 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
         lin, residuals = None, x_next - base
     # diagonal covariances: the grid operator is separable along the state axes (DESIGN §4)
     mix = fit_noise_mixture(residuals, max_components=max_components, rng=rng, confidence=1 - alpha / 2,
-                            covariance="diag")
+                            covariance="diag", bootstrap=500)
     info["noise"] = {"level": 1 - alpha / 2, "approximate": True, "components": int(mix.K)}
     box = mix.box if lin is None else merge_boxes(lin.box, mix.box)
     return box, mix.parametric, info

@@ -382,7 +382,18 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
     steps = val.get("steps", _positive_int)
     true = val.get("true", _table_of("a table {parameter = value}", lambda v: {k: _number(x) for k, x in v.items()}),
                    default={})
+    reference = val.get("system", _string)
     val.finish()
+    true_system = None
+    if reference is not None:
+        if true:
+            val.fail("true", "give either the true parameters or a system file, not both")
+        ref_path = Path(reference) if Path(reference).is_absolute() else Path(path).parent / reference
+        ref = load_problem(ref_path)
+        ref_model = ref.build_system()
+        truth = ref_model.at(ref.true_theta) if isinstance(ref_model, UncertainSystem) else ref_model
+        truth.name = f"{ref.name} at its [validation] true parameters"
+        true_system = lambda: truth  # noqa: E731
     if horizon is None and steps is None:
         spec_table.fail("horizon", "give the guarantee's horizon here, or [validation] steps")
     if horizon is not None and steps is not None and horizon != steps:
@@ -395,7 +406,7 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
     return Case(
         name=name, description=description, build_system=lambda: system, spec=formula, x0=list(x0),
         horizon=int(horizon or steps), mc_runs=runs, parameter_sets=sets, true_theta=true, theta_source=learned,
-        **settings,
+        true_system=true_system, **settings,
     )
 
 

@@ -197,7 +197,9 @@ def run_case(
 
     rng = np.random.default_rng(seed)
     point_rows, set_rows, maps, checks = [], {}, {}, []
-    true_system = model.at(true_theta) if uncertain else model
+    # a problem learned from data may name another file's model as the true system
+    true_system = case.true_system() if case.true_system is not None else (
+        model.at(true_theta) if uncertain else model)
     for name, m in sets.items():
         nominal = m.nominal if uncertain else m
         e_set, k_set, search, pre = designs[name]
@@ -315,15 +317,21 @@ def run_case(
                 break
             for row, p in zip(rows, points):
                 # one task per system, each with its own seed: the same numbers serially or on a cluster
-                systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in vertices]
+                # a vertex of a learned weight box need not be a mixture (weights not summing to 1)
+                valid = [vtx for vtx in vertices if _is_model(model, vtx)]
+                systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in valid]
                 seeds = rng.integers(2**63, size=len(systems))
                 ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
                                                              zip(systems, seeds)], shared=(controller, T))
                 est = ests[0]
                 row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
+                if case.true_system is not None:
+                    row["mc"]["system"] = true_system.name
                 log(f"{name}/{cname}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC {est.estimate:.4f} "
                     f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
-                vertex_rows = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(vertices, ests[1:])]
+                vertex_rows = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(valid, ests[1:])]
+                if len(valid) < len(vertices):
+                    row["vertices_not_models"] = len(vertices) - len(valid)
                 if vertex_rows:
                     row["mc_vertices"] = vertex_rows
                     worst = min(c["ci95"][1] for c in vertex_rows)
@@ -340,6 +348,14 @@ def run_case(
     summary["validation"] = {"status": "done" if runs > 0 else "skipped"}
     write_json(out / "summary.json", summary)
     return summary
+
+
+def _is_model(model, theta) -> bool:
+    try:
+        model.at(theta)
+        return True
+    except ModelError:
+        return False
 
 
 def _monte_carlo_task(controller, horizon: int, system, x0, runs: int, seed: int):
