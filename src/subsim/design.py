@@ -90,23 +90,46 @@ class DesignSearch:
                 "seconds": self.seconds}
 
 
+def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share) -> tuple[float, str]:
+    """The smallest feasible ε of the relation :func:`~subsim.coupling.relation_for` builds, and how.
+
+    The joint coupling's (:func:`~subsim.coupling.joint_epsilon_min`) for an uncertain
+    model, the piecewise-linear coupling's (:func:`~subsim.coupling.nonlinear.nonlinear_epsilon_min`)
+    for other symbolic dynamics, the residual's output norm (closed form,
+    :func:`~subsim.coupling.feasible_epsilon_range`) for a linear system; ``inf`` if none.
+    """
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    if isinstance(model, UncertainSystem):
+        return joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share), \
+            "joint coupling (DESIGN §5.4)"
+    if isinstance(nominal, LinearSystem):
+        from .coupling.gridding import feasible_epsilon_range
+
+        chol = np.unique(nominal.noise.cholesky, axis=0)
+        return feasible_epsilon_range(nominal.A, nominal.B, residual_halfwidths(grid.widths, subcells), chol,
+                                      C=nominal.output_matrix)[0], "gridding coupling"
+    from .coupling.nonlinear import nonlinear_epsilon_min
+
+    dynamics, theta = nominal.symbolic
+    return nonlinear_epsilon_min(dynamics, theta, grid, subcells, nominal.input_space.lower,
+                                 nominal.input_space.upper, regions=regions), \
+        "piecewise-linear gridding coupling over the coupling regions"
+
+
 def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
+    """Where the search's ε candidates start: :func:`epsilon_floor`, or the residual's norm."""
     base = float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
+    nominal = model.nominal if isinstance(model, UncertainSystem) else model
     if coupling == "joint" and isinstance(model, UncertainSystem):
         try:
-            floor = joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share)
+            floor = epsilon_floor(model, grid, inputs, subcells, regions, share)[0]
         except ModelError:
             return base
         # a deviation too large to carry at any ε: the candidates then pay it (carry="auto")
         return floor if np.isfinite(floor) else base
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
     if not isinstance(nominal, LinearSystem) and getattr(nominal, "symbolic", None) is not None:
-        from .coupling.nonlinear import nonlinear_epsilon_min
-
         # the linearisation remainder raises the floor above the residual's norm
-        dynamics, theta = nominal.symbolic
-        return nonlinear_epsilon_min(dynamics, theta, grid, subcells, nominal.input_space.lower,
-                                     nominal.input_space.upper, regions=regions)
+        return epsilon_floor(nominal, grid, inputs, subcells, regions, share)[0]
     return base
 
 
@@ -143,7 +166,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     horizon : int
         Horizon H of the guarantee.
     subcells, regions, coupling
-        As for :func:`~subsim.problem.run.relation_for`.
+        As for :func:`~subsim.coupling.relation_for`.
     epsilons : sequence of float, optional
         Candidate ε; default :data:`EPSILON_FACTORS` times the smallest feasible ε of
         each feedback share.

@@ -43,7 +43,7 @@ class Relation:
     certified_for : Certification, optional
         The abstraction (grid, sub-cells, inputs, nominal model, feedback) the coupling
         was certified for; the synthesis refuses any other. Relations built by
-        :func:`~subsim.problem.run.relation_for` or ``coupling.to_relation`` carry it.
+        :func:`~subsim.coupling.relation_for` or ``coupling.to_relation`` carry it.
     output_precision : array_like of shape (q,), optional
         Per output axis, a bound ε_i on ``|(C e)_i|`` over R (DESIGN §5.6); the robust
         labels then shrink or grow each axis by its own ε_i. None: the Euclidean ball of

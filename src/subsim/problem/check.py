@@ -7,7 +7,6 @@ import numpy as np
 from ..abstraction.abstraction import available_memory, estimate_memory
 from ..abstraction.grid import Grid
 from ..cases.base import Case
-from ..coupling.gridding import residual_halfwidths
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..spec.dfa import to_dfa
@@ -21,26 +20,14 @@ SECONDS_PER_UPDATE = 1e-8
 SECONDS_PER_PAIR = 5e-8
 
 
-def _epsilon_floor(model, grid: Grid, inputs: int, case: Case) -> tuple[float, str]:
+def _epsilon_floor(model, grid: Grid, case: Case) -> tuple[float, str]:
     """The smallest feasible ε of the relation the run will build, and how it was found."""
-    from ..coupling.joint import joint_epsilon_min
-    from ..coupling.nonlinear import nonlinear_epsilon_min
-    from ..design import abstract_inputs
+    from ..design import abstract_inputs, epsilon_floor
 
     nominal = model.nominal if isinstance(model, UncertainSystem) else model
     share = None if case.feedback in (None, "auto") else case.feedback
-    points = abstract_inputs(nominal, case.input_levels, share)
-    if isinstance(model, UncertainSystem):
-        return joint_epsilon_min(model, grid, points, case.subcells, regions=case.coupling_regions,
-                                 feedback=share), "joint coupling (DESIGN §5.4)"
-    if isinstance(nominal, LinearSystem):
-        residual = residual_halfwidths(grid.widths, case.subcells)
-        return float(np.max(np.linalg.norm(nominal.output_matrix @ (residual * np.array(
-            np.meshgrid(*[[-1, 1]] * grid.dim)).reshape(grid.dim, -1).T).T, axis=0))), "gridding coupling"
-    dyn, theta = nominal.symbolic
-    return nonlinear_epsilon_min(dyn, theta, grid, case.subcells, nominal.input_space.lower,
-                                 nominal.input_space.upper, regions=case.coupling_regions), \
-        "piecewise-linear gridding coupling over the coupling regions"
+    return epsilon_floor(model, grid, abstract_inputs(nominal, case.input_levels, share), case.subcells,
+                         case.coupling_regions, share)
 
 
 def check_problem(case: Case) -> str:
@@ -61,7 +48,7 @@ def check_problem(case: Case) -> str:
     lines = [f"{case.name}: {nominal.n_states} states, {nominal.n_inputs} inputs, {kind}",
              f"  specification {case.spec!r}: {dfa.n_states} DFA states, guarantee over {case.horizon} steps",
              f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
-    floor, how = _epsilon_floor(model, grid, n_inputs, case)
+    floor, how = _epsilon_floor(model, grid, case)
     chosen = case.epsilon
     if np.isfinite(floor):
         verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else

@@ -327,7 +327,7 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case:
     else:
         params, theta_box = _parameters(top.table("parameters"))
         dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
-        noise = _noise(top.tables("noise", required=True), n, params, source)
+        noise = _noise(top.tables("noise", required=True), n, params)
     spaces = top.table("spaces", required=True)
     X = spaces.get("state", _box(n, "state"), required=True)
     U = spaces.get("input", _box(m, "input"), required=True)
@@ -478,15 +478,10 @@ def _dynamics(table: _Table, states, inputs, params, all_listed: bool = False) -
         table.fail(bad, str(exc))
 
 
-def _noise(tables: list[_Table], n: int, params: dict, source: _Source):
+def _noise(tables: list[_Table], n: int, params: dict):
     weights, means, covs = [], [], []
+    entry = _number_or(*params)  # a number, or the name of a declared parameter
     for t in tables:
-        def entry(v):
-            if isinstance(v, str):
-                if v not in params:
-                    raise ValueError(f"{v!r} is not a declared parameter (declared: {list(params)})")
-                return v
-            return _number(v)
         weights.append(t.get("weight", entry, required=True))
         mean = t.get("mean", lambda v: [entry(x) for x in v] if isinstance(v, list) else
                      _expect("a list of numbers or parameter names")(v), required=True)

@@ -298,9 +298,14 @@ def run_case(
     summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict() if uncertain
                              else None} for key, row in set_rows.items()}
     if case.theta_source:
-        summary["theta_from_data"] = {**case.theta_source, "statement": (
-            f"with confidence at least {case.theta_source['confidence']} over the data (the noise part "
-            "bootstrap-approximate), Θ contains the true parameters, and then every bound holds")}
+        src = case.theta_source
+        # name every part whose level is only approximate: then "at least" is not proven
+        rough = [part for part in ("dynamics", "noise") if src.get(part, {}).get("approximate")]
+        summary["theta_from_data"] = {**src, "statement": (
+            f"with confidence {src['confidence']} over the data, Θ contains the true parameters, and then every "
+            "bound holds" + (f"; the level of the {' and '.join(rough)} fit is approximate (see "
+                             "docs/problem-files.md), so the confidence is not a proven lower bound" if rough else
+                             " (the confidence is a lower bound by Bonferroni)"))}
     if uncertain:
         summary["true_theta"] = true_theta
         outside = [n for n, m in sets.items() if not m.parameters.contains(true_theta)]

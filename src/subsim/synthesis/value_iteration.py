@@ -48,7 +48,7 @@ class SynthesisProblem:
     relation : Relation
         ε (for the robust labels) and δ over (cell, input), scalar or array. It must
         carry the :class:`~subsim.coupling.Certification` of the abstraction it was
-        certified for (relations from :func:`~subsim.problem.run.relation_for` or
+        certified for (relations from :func:`~subsim.coupling.relation_for` or
         ``coupling.to_relation`` do).
     allow_uncertified : bool, default False
         Accept a relation without a certification (one built by hand). The bound is
