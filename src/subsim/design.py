@@ -143,7 +143,7 @@ def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: st
                                  coupling=coupling, tighten=False)
     except InfeasibleCouplingError as exc:
         return str(exc).split(";")[0]
-    res = synthesize(ab, dfa, rel, horizon=short, progress=False)
+    res = synthesize(ab, dfa, rel, horizon=short, progress=False, model=model)
     return float(np.mean(res.lower_bound(points))), rel.delta_max, info.get("coupling", "")
 
 
@@ -253,7 +253,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
         rel, info = relation_for(model, grid_obj, inputs, subcells, cand.epsilon, regions=regions,
                                  feedback=cand.feedback, coupling=coupling)
         cand.delta_max = rel.delta_max
-        res = synthesize(ab, dfa, rel, horizon=horizon, progress=False)
+        res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
         cand.bound = float(np.mean(res.lower_bound(pts)))
         if log:
             log(f"  finalist eps={cand.epsilon:.4g} feedback={cand.feedback}: mean bound {cand.bound:.4f}")

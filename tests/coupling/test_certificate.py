@@ -97,4 +97,127 @@ def test_certification_round_trips(certified, tmp_path):
     back = Relation.load(tmp_path / "rel")
     assert isinstance(back.certified_for, Certification)
     assert back.certified_for.counts == relation.certified_for.counts
-    np.testing.assert_array_equal(back.certified_for.fingerprint, relation.certified_for.fingerprint)
+    assert back.certified_for.model == relation.certified_for.model
+    assert back.certified_for.covers == relation.certified_for.covers
+
+
+# --------------------------------------------------------------------------- issue 14: exact binding
+
+def _known(expr: str, name: str = "f"):
+    from subsim import System
+    from subsim.models.symbolic import SymbolicDynamics
+
+    return System(SymbolicDynamics([expr], ["x"], ["u"]), GaussianMixture([1.0], [[0.0]], [[0.05**2]]),
+                  Box([-2], [2]), Box([-1], [1]), regions={"goal": Box([1], [1.5])}, name=name)
+
+
+GRID = 20  # cells on [-2, 2]: width 0.2, centres -1.9, -1.7, ..., 1.9
+CERTIFIED = "0.5*x + 0.1*sin(x) + 0.5*u"
+
+
+@pytest.fixture(scope="module")
+def nonlinear_relation():
+    system = _known(CERTIFIED)
+    inputs = abstract_inputs(system, (3,))
+    relation, _ = relation_for(system, Grid(system.state_space, (GRID,)), inputs, 1, 0.3)
+    return system, inputs, relation
+
+
+def test_the_certified_nonlinear_model_is_accepted(nonlinear_relation):
+    system, inputs, relation = nonlinear_relation
+    # sympy's canonical form is what is recorded: the same expression written otherwise is the same model
+    same = _known("0.1*sin(x) + 0.5*x + 0.25*u + 0.25*u", name="rebuilt")
+    ab = abstract(same, (GRID,), inputs)
+    assert synthesize(ab, to_dfa("F goal", same.atoms), relation, horizon=3, progress=False).horizon == 3
+
+
+@pytest.mark.parametrize("expr", [
+    # a cubic through the three probe cells the old fingerprint compared (-1.9, 0.1, 1.9)
+    CERTIFIED + " + 0.3*(x + 1.9)*(x - 0.1)*(x - 1.9)",
+    # zero at every cell centre: the abstraction (an MDP) is the same, the model is not
+    CERTIFIED + " + 0.05*cos(pi*(x + 1.9)/0.2 - pi/2)",
+    # the same expression with a coefficient that differs in the 13th digit
+    "0.5*x + 0.1000000000001*sin(x) + 0.5*u",
+])
+def test_look_alike_models_are_refused(nonlinear_relation, expr):
+    _, inputs, relation = nonlinear_relation
+    other = _known(expr)
+    ab = abstract(other, (GRID,), inputs)
+    centres = ab.grid.centers()
+    u = np.repeat(inputs, len(centres), axis=0)
+    x = np.tile(centres, (len(inputs), 1))
+    if "cos" in expr:  # the look-alike agrees with the certified model at every cell centre
+        np.testing.assert_allclose(other.mean(x, u), _known(CERTIFIED).mean(x, u), atol=1e-12)
+    with pytest.raises(ModelError, match="another nominal model: its dynamics differ"):
+        synthesize(ab, to_dfa("F goal", other.atoms), relation, horizon=3, progress=False)
+
+
+def test_a_callable_model_cannot_use_a_certified_relation(nonlinear_relation):
+    from subsim import System
+
+    system, inputs, relation = nonlinear_relation
+    same_function = System(lambda x, u: 0.5 * x + 0.1 * np.sin(x) + 0.5 * u, system.noise, system.state_space,
+                           system.input_space, regions=system.regions)
+    ab = abstract(same_function, (GRID,), inputs)
+    with pytest.raises(ModelError, match="Python callable"):
+        synthesize(ab, to_dfa("F goal", system.atoms), relation, horizon=3, progress=False)
+    with pytest.raises(ModelError, match="Python callable"):
+        relation_for(same_function, Grid(system.state_space, (GRID,)), inputs, 1, 0.3)
+
+
+def test_other_noise_output_or_spaces_are_refused(certified):
+    from subsim import LinearSystem
+
+    _, inputs, relation = certified
+    base = _system()
+    dfa = to_dfa("F goal", base.atoms)
+    variants = {
+        "noise": LinearSystem(base.A, base.B, GaussianMixture([1.0], [[0.0, 0.0]], 0.0401 * np.eye(2)),
+                              base.state_space, base.input_space, regions=base.regions),
+        "input space": LinearSystem(base.A, base.B, base.noise, base.state_space, Box([-1, -1], [1, 1.5]),
+                                    regions=base.regions),
+    }
+    for what, other in variants.items():
+        ab = abstract(other, (40, 40), inputs, subcells=3)
+        with pytest.raises(ModelError, match=f"its {what} differ"):
+            synthesize(ab, dfa, relation, progress=False)
+
+
+def _uncertain(low: float, high: float, noise_mean="m"):
+    from subsim import ParameterBox, UncertainSystem
+    from subsim.models.symbolic import SymbolicDynamics
+    from subsim.models.uncertain import ParametricMixture
+
+    dyn = SymbolicDynamics(["a*x + 0.5*u"], ["x"], ["u"], ["a"])
+    box = ParameterBox({"a": (low, high), "m": (-0.01, 0.01)}, {"a": 0.5, "m": 0.0})
+    return UncertainSystem(dyn, ParametricMixture([1.0], [[noise_mean]], [[0.05**2]]), Box([-2], [2]),
+                           Box([-1], [1]), box, regions={"goal": Box([1], [1.5])})
+
+
+def test_a_relation_for_one_theta_is_refused_for_another(tmp_path):
+    from subsim.controller.refined import RefinedController
+
+    narrow, wide = _uncertain(0.49, 0.51), _uncertain(0.45, 0.55)
+    inputs = abstract_inputs(narrow.nominal, (3,))
+    relation, _ = relation_for(narrow, Grid(narrow.state_space, (GRID,)), inputs, 1, 0.3)
+    ab = abstract(narrow.nominal, (GRID,), inputs)  # the same nominal model: only Θ tells them apart
+    dfa = to_dfa("F goal", narrow.atoms)
+    with pytest.raises(ModelError, match=r"parameter set Θ = \{a ∈ \[0.49, 0.51\].*not for the model's Θ = "
+                                         r"\{a ∈ \[0.45, 0.55\]"):
+        synthesize(ab, dfa, relation, horizon=3, progress=False, model=wide)
+    result = synthesize(ab, dfa, relation, horizon=3, progress=False, model=narrow)
+    assert result.covers["parameters"]["bounds"]["a"] == [0.49, 0.51]
+    # the record travels with the result and the controller, through files too
+    result.save(tmp_path / "syn")
+    controller = RefinedController.from_result(type(result).load(tmp_path / "syn"))
+    controller.save(tmp_path / "ctl")
+    controller = RefinedController.load(tmp_path / "ctl")
+    controller.check_model(narrow)
+    with pytest.raises(ModelError, match="parameter set"):
+        controller.check_model(wide)
+    assert controller.covers_parameters({"a": 0.5, "m": 0.0})
+    assert not controller.covers_parameters({"a": 0.53, "m": 0.0})
+    # the noise is part of the class: a mixture whose mean is fixed is another class
+    fixed_noise = _uncertain(0.49, 0.51, noise_mean=0.0)
+    with pytest.raises(ModelError, match="noise"):
+        synthesize(ab, dfa, relation, horizon=3, progress=False, model=fixed_noise)

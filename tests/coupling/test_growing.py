@@ -170,3 +170,87 @@ def test_an_input_nonlinear_model_needs_a_state_jacobian_free_of_the_state_and_n
                                        ["u1", "u2"]), noise, robot.state_space, robot.input_space)
     with pytest.raises(ModelError, match="free of x"):
         growing_relation(pendulum, grid, inputs, 1, 3)
+
+
+def _valid_parts(setting):
+    _, _, _, _, rel = setting
+    return dict(halfwidths=np.array(rel.halfwidths), delta=np.array(rel.delta), K=rel.K,
+                certified_for=rel.certified_for)
+
+
+def test_the_constructor_keeps_a_valid_relation(setting):
+    from subsim.coupling.growing import GrowingRelation
+
+    parts = _valid_parts(setting)
+    rel = GrowingRelation(**parts)
+    np.testing.assert_array_equal(rel.halfwidths, parts["halfwidths"])
+    assert rel.horizon == 6 and rel.n == 2 and not rel.halfwidths.flags.writeable
+    flat = parts["halfwidths"].copy()
+    flat[1:] = flat[0]  # a box that stops growing is allowed (equal consecutive boxes)
+    GrowingRelation(flat, parts["delta"], parts["K"], parts["certified_for"])
+
+
+def _shrunk(h):
+    h = h.copy()
+    h[3, 0] = 0.5 * h[2, 0]
+    return h
+
+
+@pytest.mark.parametrize("change, argument, match", [
+    (lambda p: {"halfwidths": p["halfwidths"][0]}, "halfwidths", "dimension"),
+    (lambda p: {"halfwidths": p["halfwidths"][:1], "delta": p["delta"][:0]}, "halfwidths", r"H >= 1"),
+    (lambda p: {"halfwidths": np.where(np.arange(7)[:, None] == 2, np.nan, p["halfwidths"])}, "halfwidths", "finite"),
+    (lambda p: {"halfwidths": np.where(np.arange(7)[:, None] == 0, 0.0, p["halfwidths"])}, "halfwidths",
+     r"positive, but h\[0, 0\] = 0"),
+    (lambda p: {"halfwidths": _shrunk(p["halfwidths"])}, "halfwidths", r"must not decrease .* h\[3, 0\]"),
+    (lambda p: {"halfwidths": p["halfwidths"][::-1]}, "halfwidths", "reverse order"),
+    (lambda p: {"delta": p["delta"][:-1]}, "delta", r"expected \(6\)"),
+    (lambda p: {"delta": np.full(6, np.nan)}, "delta", "finite"),
+    (lambda p: {"delta": np.full(6, 1.5)}, "delta", r"\[0, 1\].*delta\[0\] = 1.5"),
+    (lambda p: {"delta": np.full(6, -0.1)}, "delta", r"\[0, 1\]"),
+    (lambda p: {"K": np.zeros((1, 3))}, "K", r"expected \(1, 2\)"),
+    (lambda p: {"K": np.zeros((2, 2))}, "K", r"expected \(1, 2\)"),  # one external input certified
+    (lambda p: {"K": np.full((1, 2), np.inf)}, "K", "finite"),
+    (lambda p: {"K": np.zeros((2, 3)), "certified_for": None}, "K", r"expected \(2, 2\)"),
+    (lambda p: {"certified_for": "grid"}, "certified_for", "Certification"),
+])
+def test_the_constructor_refuses_invalid_attributes(setting, change, argument, match):
+    from subsim.coupling.growing import GrowingRelation
+
+    parts = _valid_parts(setting)
+    parts.update(change(parts))
+    with pytest.raises(ModelError, match=match) as info:
+        GrowingRelation(**parts)
+    assert info.value.argument == argument
+
+
+def test_a_certification_for_another_dimension_is_refused(setting):
+    from dataclasses import replace
+
+    from subsim.coupling.growing import GrowingRelation
+
+    parts = _valid_parts(setting)
+    cert = parts["certified_for"]
+    with pytest.raises(ModelError, match="dimension 3") as info:
+        GrowingRelation(parts["halfwidths"], parts["delta"], None, replace(cert, lower=np.zeros(3), gain=None))
+    assert info.value.argument == "certified_for"
+    with pytest.raises(ModelError, match=r"gain has shape \(1, 3\)"):
+        GrowingRelation(parts["halfwidths"], parts["delta"], None, replace(cert, gain=np.zeros((1, 3))))
+
+
+def test_a_large_initial_box_is_kept_rather_than_shrunk():
+    from subsim import GaussianMixture, LinearSystem
+
+    # e⁺ = 0.5 e + b: from h_0 = 4 b the recursion alone would shrink the box towards 2 b
+    model = LinearSystem([[0.5]], [[1.0]], GaussianMixture([1.0], [[0.0]], [[[0.01]]]), Box([-2], [2]),
+                         Box([-1], [1]))
+    grid = Grid(model.state_space, (40,))
+    inputs = np.linspace(-1, 1, 3)[:, None]
+    b = grid.widths[0]  # the residual with s = 1
+    rel = growing_relation(model, grid, inputs, 1, 4, initial=[4 * b])
+    np.testing.assert_array_equal(rel.halfwidths[:, 0], np.full(5, 4 * b))
+    with pytest.raises(ModelError, match="positive") as info:
+        growing_relation(model, grid, inputs, 1, 4, initial=[0.0])
+    assert info.value.argument == "initial"
+    with pytest.raises(ModelError, match=r"expected \(1\)"):
+        growing_relation(model, grid, inputs, 1, 4, initial=[b, b])

@@ -102,3 +102,80 @@ def test_per_axis_precision_bounds_each_output():
     np.testing.assert_allclose(rel.output_precision, eps)
     extent = rel.epsilon * np.sqrt(np.diag(np.linalg.inv(rel.D)))  # max |e_i| over R
     assert np.all(extent <= eps * (1 + 1e-9))
+
+
+def _with_internal_input(expression):
+    """x⁺ = f(x, u, v) + w with u set by the controller and v internal (a neighbour's output)."""
+    dyn = SymbolicDynamics([expression], ["x"], ["u", "v"])
+    noise = ParametricMixture([1.0], [["m"]], [[SIGMA**2]])
+    box = ParameterBox({"m": (-0.01, 0.01)}, {"m": 0.0})  # Θ leaves f alone: δ1 needs no constant gain
+    model = UncertainSystem(dyn, noise, Box([-2], [2]), Box([-1, -1], [1, 1]), box)
+    grid = Grid(model.state_space, (80,))
+    levels, half = np.linspace(-0.75, 0.75, 4), 0.25  # every v in [-1, 1] is within 0.25 of a level
+    inputs = np.array([[u, v] for u in np.linspace(-1, 1, 3) for v in levels])
+    return model, grid, inputs, half
+
+
+STATE_GAIN = "0.5*x + 0.3*u + 0.2*(1 + 0.5*sin(x))*v"
+
+
+@pytest.mark.parametrize("regions", [None, (4,)])
+def test_an_internal_gain_that_depends_on_the_state_is_enclosed(regions):
+    from subsim.coupling.joint import _setup
+
+    model, grid, inputs, half = _with_internal_input(STATE_GAIN)
+    eps = 0.25
+    kw = dict(regions=regions, external=[0], input_halfwidths=[0.0, half])
+    rel, info = joint_relation(model, grid, inputs, 1, eps, **kw)
+    assert rel.delta_max < 0.2
+    term = np.array(info["internal_residual"])[:, 0]
+    st = _setup(model, grid, inputs, 1, eps, regions, None, [0], [0.0, half], "auto")
+    A, base, piece = st["A"][:, 0, 0], st["base"][:, 0], st["piece"]
+    f = model.nominal.mean
+    rng = np.random.default_rng(7)
+    cells = rng.integers(grid.n_cells, size=4000)
+    xh = grid.centers()[cells]
+    uh = inputs[rng.integers(len(inputs), size=4000)]
+    v = np.clip(uh[:, 1] + rng.uniform(-half, half, 4000), -1, 1)
+    e = rng.uniform(-eps, eps, (4000, 1))
+    u = np.stack([uh[:, 0], v], axis=1)
+    p = piece[cells]
+    # the internal input's distance from its level, at the grid point
+    moved = np.abs(f(xh, u) - f(xh, uh))[:, 0]
+    assert np.all(moved <= term[p])
+    # all of the nominal model's deviation from the linear piece, beyond the grid's own residual
+    grid_residual = grid.widths[0]  # (g/2)(1 + 1/s) with s = 1
+    deviation = np.abs(f(xh + e, u) - f(xh, uh) - A[p][:, None] * e)[:, 0]
+    assert np.all(deviation <= base[p] - grid_residual + 1e-12)
+    if regions is None:
+        # the gain at the region's mean (x = 0, 0.2) is what the coupling used to assume: too small
+        assert np.any(moved > 0.2 * half * (1 + 1e-6))
+        assert term[0] == pytest.approx(0.3 * half, rel=1e-9)  # sup over the grid points: 0.2·1.5 at x = π/2
+
+
+@pytest.mark.parametrize("expression", ["0.5*x + 0.1*sin(x) + 0.3*u + 0.2*v",  # nonlinear f, constant B
+                                        "0.5*x + 0.3*(1 + 0.1*sin(x))*u + 0.2*v"])  # only B_ext varies
+def test_a_constant_internal_gain_enters_as_before(expression):
+    from subsim.coupling.joint import _setup
+    from subsim.coupling import nonlinear as nl
+
+    model, grid, inputs, half = _with_internal_input(expression)
+    rel, info = joint_relation(model, grid, inputs, 1, 0.25, external=[0], input_halfwidths=[0.0, half])
+    assert rel.delta_max < 0.2
+    np.testing.assert_allclose(info["internal_residual"], [[0.2 * half]], rtol=1e-11)
+    st = _setup(model, grid, inputs, 1, 0.25, None, None, [0], [0.0, half], "auto")
+    u = model.input_space
+    setup = nl._setup(model.dynamics, {}, grid, 1, u.lower, u.upper, None)
+    np.testing.assert_allclose(st["base"], nl._pieces(setup, np.array([0.25]))["residual"] + 0.2 * half,
+                               rtol=1e-11)
+
+
+def test_no_other_path_takes_a_nonlinear_subsystem_with_internal_inputs():
+    from subsim.coupling.growing import growing_relation
+    from subsim.network.local import _affine_parts
+
+    model, grid, inputs, half = _with_internal_input(STATE_GAIN)
+    with pytest.raises(ModelError, match="affine"):
+        _affine_parts(model)  # local_synthesis's first step
+    with pytest.raises(ModelError, match="affine"):
+        growing_relation(model, grid, inputs, 1, 3, external=[0], input_halfwidths=[0.0, half])

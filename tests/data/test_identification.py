@@ -55,7 +55,7 @@ def test_simultaneous_box_covers_shared_parameter_over_two_outputs():
         phi[:, 0, 1], phi[:, 1, 2] = u, u
         y = phi @ theta + 0.2 * rng.standard_normal((6, 2))
         fit = fit_linear_in_parameters(phi, y, names=["a", "b", "c"], confidence=0.9)
-        assert fit.dof == 9 and fit.residuals.shape == (6, 2)
+        assert fit.dof == 12 - 3 - 2 and fit.residuals.shape == (6, 2)  # an intercept per output
         hits += fit.box.contains(dict(zip(["a", "b", "c"], theta)))
     assert hits / 500 >= 0.87
 
@@ -76,7 +76,7 @@ def test_box_matches_closed_form_for_one_regressor():
     # y = θ x + e: se = s / sqrt(Σx²), interval θ̂ ± t_{1-α/2, T-1} se.
     x = np.array([1.0, 2.0, 3.0, 4.0])
     y = np.array([1.1, 1.9, 3.2, 3.9])
-    fit = fit_linear_in_parameters(x[:, None], y, names=["theta"], confidence=0.9)
+    fit = fit_linear_in_parameters(x[:, None], y, names=["theta"], confidence=0.9, intercept=False)
     est = x @ y / (x @ x)
     s = np.sqrt(np.sum((y - est * x) ** 2) / 3)
     half = stats.t.ppf(0.95, 3) * s / np.sqrt(x @ x)
@@ -84,6 +84,70 @@ def test_box_matches_closed_form_for_one_regressor():
     assert fit.box.lower["theta"] == pytest.approx(est - half)
     assert fit.box.upper["theta"] == pytest.approx(est + half)
     assert fit.standard_errors["theta"] == pytest.approx(s / np.sqrt(x @ x))
+
+
+def test_box_with_intercept_matches_simple_regression():
+    # y = θ x + c + e: se = s / sqrt(Σ(x − x̄)²), interval θ̂ ± t_{1-α/2, T-2} se (scipy's linregress)
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    y = np.array([1.5, 2.4, 3.7, 4.4, 5.6])
+    fit = fit_linear_in_parameters(x[:, None], y, names=["theta"], confidence=0.9)
+    ref = stats.linregress(x, y)
+    half = stats.t.ppf(0.95, 3) * ref.stderr
+    assert fit.dof == 3
+    assert fit.estimate["theta"] == pytest.approx(ref.slope)
+    assert fit.intercept[0] == pytest.approx(ref.intercept)
+    assert fit.box.lower["theta"] == pytest.approx(ref.slope - half)
+    assert fit.box.upper["theta"] == pytest.approx(ref.slope + half)
+    np.testing.assert_allclose(fit.noise_samples[:, 0], y - ref.slope * x)
+    assert abs(fit.residuals.mean()) < 1e-12
+
+
+def test_a_constant_parameter_takes_the_place_of_the_intercept():
+    # x⁺ = a x + k + w: k already spans the constant, so no intercept is added (and no collinearity)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0, 2, 300)
+    y = 0.9 * x + 0.3 + 0.1 * rng.standard_normal(300)
+    fit = fit_linear_in_parameters(np.column_stack([x, np.ones(300)]), y, names=["a", "k"])
+    assert fit.dof == 298 and fit.intercept.tolist() == [0.0]
+    assert fit.box.contains({"a": 0.9, "k": 0.3})
+
+
+def _drifting_transitions(rng, t):
+    """x⁺ = 0.9 x + 0.5 u + w, w a mixture with means 0.2 and 0.6 (std 0.05): issue 14's example."""
+    x, u = rng.uniform(0, 2, t), rng.uniform(0, 1, t)
+    noise = GaussianMixture([0.5, 0.5], [[0.2], [0.6]], [[0.05**2]])
+    return np.column_stack([x, u]), 0.9 * x + 0.5 * u + noise.sample(t, rng)[:, 0]
+
+
+def test_noise_with_nonzero_mean_is_covered():
+    # Issue 14: without an intercept the box held the true (a, b) in 0 of 40 data sets of
+    # 400 transitions; with one it must hold them in at least 95 % (nominal 97.5 %).
+    rng = np.random.default_rng(14)
+    biased = covered = 0
+    for _ in range(40):
+        phi, y = _drifting_transitions(rng, 400)
+        truth = {"a": 0.9, "b": 0.5}
+        covered += fit_linear_in_parameters(phi, y, names=["a", "b"], confidence=0.975).box.contains(truth)
+        biased += fit_linear_in_parameters(phi, y, names=["a", "b"], confidence=0.975,
+                                           intercept=False).box.contains(truth)
+    assert covered >= 38
+    assert biased <= 2  # the reason for the intercept: the old estimator misses the truth
+
+
+def test_pairs_bootstrap_covers_the_estimation_error_of_the_dynamics():
+    # The mixture fitted to a LinearFit resamples transitions and refits the least squares:
+    # its means' box is wider than the one fitted to the noise samples alone, and holds the truth.
+    rng = np.random.default_rng(15)
+    phi, y = _drifting_transitions(rng, 400)
+    lin = fit_linear_in_parameters(phi, y, names=["a", "b"], confidence=0.975)
+    pairs = fit_noise_mixture(lin, rng=0, bootstrap=400, max_components=2, confidence=0.975)
+    alone = fit_noise_mixture(lin.noise_samples, rng=0, bootstrap=400, max_components=2, confidence=0.975)
+    assert pairs.K == 2
+    width = lambda f: f.box.upper["mu0_0"] - f.box.lower["mu0_0"]  # noqa: E731
+    assert width(pairs) > 1.2 * width(alone)
+    assert pairs.box.contains({"w0": 0.5, "w1": 0.5, "mu0_0": 0.2, "mu1_0": 0.6})
+    rows = np.arange(400)
+    np.testing.assert_allclose(lin.refit_noise(rows), lin.noise_samples, atol=1e-12)
 
 
 def test_mixture_residuals_are_flagged_approximate():
@@ -124,7 +188,7 @@ _Y = _PHI @ [0.5, 0.2]
         (_PHI, _Y, {"confidence": 1.0}, r"confidence must lie in \(0, 1\)"),
         (_PHI, _Y, {"confidence": 1.5}, r"confidence must lie in \(0, 1\)"),
         (_PHI[:2], _Y[:2], {}, r"too few samples: T·d = 2·1 = 2 observations for p = 2"),
-        (np.column_stack([_PHI[:, 0], 2 * _PHI[:, 0]]), _Y, {}, r"collinear: parameters \['a', 'b'\]"),
+        (np.column_stack([_PHI[:, 0], 2 * _PHI[:, 0]]), _Y, {}, r"collinear: \['a', 'b'\]"),
         ("abc", _Y, {}, "features must be numeric"),
     ],
 )
@@ -288,7 +352,7 @@ def test_fits_combine_into_uncertain_system():
     x, u = rng.uniform(-1, 1, 400), rng.uniform(-1, 1, 400)
     y = 0.9 * x + 0.5 * u + TRUE_MIX.sample(400, rng)[:, 0] - 0.75  # noise mean 0.75 - 0.75 = 0
     lin = fit_linear_in_parameters(np.column_stack([x, u]), y, names=["a", "b"], confidence=0.975)
-    mix = fit_noise_mixture(lin.residuals, rng=1, confidence=0.975, bootstrap=400, max_components=3)
+    mix = fit_noise_mixture(lin, rng=1, confidence=0.975, bootstrap=400, max_components=3)
     theta = merge_boxes(lin.box, mix.box)
     dyn = SymbolicDynamics(["a*x + b*u"], ["x"], ["u"], ["a", "b"])
     system = UncertainSystem(dyn, mix.parametric, Box([-1], [1]), Box([-1], [1]), theta)

@@ -202,7 +202,9 @@ def test_theta_learned_from_a_csv(tmp_path):
 @pytest.mark.parametrize("change, message", [
     (('csv = "transitions.csv"', 'csv = "missing.csv"'), "cannot read the CSV"),
     (('parameters = ["a", "b"]', 'parameters = ["a", "b", "c"]'), r"\['c'\] do not occur"),
-    (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*a*x1 + 0.5*u1"'), "not linear in parameter 'a'"),
+    (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*a*x1 + 0.5*u1"'), "parameter 'a' enters non-linearly"),
+    # linear along each parameter axis, not jointly: probing one axis at a time misses it (issue 14)
+    (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*x1 + a*b*u1"'), "the product of 'a' and 'b' appears"),
     (("[data]", "[parameters]\nk = { range = [0, 1], nominal = 0.5 }\n\n[data]"), "learned from"),
 ])
 def test_bad_data_tables(change, message, tmp_path):

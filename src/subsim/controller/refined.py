@@ -9,6 +9,7 @@ import numpy as np
 
 from ..abstraction.grid import Grid
 from ..abstraction.related import RelatedCells
+from ..coupling.certificate import check_covers
 from ..errors import ModelError
 from ..geometry import Region, letters
 from ..io import write_json, write_npz
@@ -46,6 +47,9 @@ class RefinedController:
     halfwidths : ndarray of shape (H + 1, n), optional
         Growing box relations ``R_t = {|x − x̂| ≤ h_t}`` of a time-indexed controller
         (DESIGN §5.5); at step t the related cells are those of ``R_t``.
+    covers : dict, optional
+        The model class its bounds hold for (``SynthesisResult.covers``: Θ, the noise,
+        the dynamics); None if unknown (a hand-built relation).
 
     Notes
     -----
@@ -55,7 +59,7 @@ class RefinedController:
     """
 
     def __init__(self, grid, inputs, D, epsilon, value, policy, transitions, initial, accepting,
-                 regions, *, output_matrix=None, K=None, halfwidths=None):
+                 regions, *, output_matrix=None, K=None, halfwidths=None, covers=None):
         self.grid = grid
         self.inputs = np.asarray(inputs, dtype=float)
         self.D = np.asarray(D, dtype=float)
@@ -84,6 +88,10 @@ class RefinedController:
                 self.value.shape[0], n)):
             raise ModelError("halfwidths must have shape (H + 1, n) and come with a time-indexed value",
                              argument="halfwidths")
+        if covers is not None and not isinstance(covers, dict):
+            raise ModelError(f"covers must be a dict (SynthesisResult.covers) or None, got {type(covers).__name__}",
+                             argument="covers")
+        self.covers = covers
         self._related = RelatedCells(grid, self.D, self.epsilon)
         self._related_at: dict[int, RelatedCells] = {}
         self._cached_stage: tuple = (None, None, None)
@@ -104,7 +112,35 @@ class RefinedController:
         return cls(result.grid, result.inputs, result.D, result.epsilon, result.value, result.policy,
                    result.dfa.transitions, result.dfa.initial, result.dfa.accepting, regions,
                    output_matrix=result.output_matrix, K=result.K,
-                   halfwidths=getattr(result, "halfwidths", None))
+                   halfwidths=getattr(result, "halfwidths", None), covers=result.covers)
+
+    def check_model(self, model) -> None:
+        """Refuse a model class (Θ, noise, dynamics) other than the one the bounds hold for.
+
+        Raises
+        ------
+        ModelError
+            If the class is unknown (``covers`` is None) or differs, naming what differs.
+        """
+        if self.covers is None:
+            raise ModelError("the controller does not record which model class its bounds hold for (it was "
+                             "synthesised with a hand-built relation)", argument="controller")
+        check_covers(self.covers, model, "controller")
+
+    def covers_parameters(self, theta) -> bool:
+        """Whether the parameter values ``theta`` lie in the Θ the bounds hold for.
+
+        False if the class is unknown, or if ``theta`` misses a parameter of Θ; True for
+        a known system (no parameters) only when ``theta`` is empty.
+        """
+        if self.covers is None:
+            return False
+        params = self.covers.get("parameters")
+        if params is None:
+            return not theta
+        bounds = params["bounds"]
+        return set(theta) >= set(bounds) and all(
+            lo - 1e-12 <= float(theta[k]) <= hi + 1e-12 for k, (lo, hi) in bounds.items())
 
     @property
     def n_states(self) -> int:
@@ -169,6 +205,7 @@ class RefinedController:
             "initial": self.initial,
             "accepting": self.accepting,
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
+            "covers": self.covers,
         }
         write_npz(
             path.with_suffix(".npz"), inputs=self.inputs, D=self.D, **npz_fields("value", self.value),
@@ -187,7 +224,8 @@ class RefinedController:
         regions = {k: Region.from_dict(r) for k, r in meta["regions"].items()}
         return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"],
                    StagedArray.from_arrays(a, "value"), StagedArray.from_arrays(a, "policy"), a["transitions"], meta["initial"], meta["accepting"], regions,
-                   output_matrix=a["output_matrix"], K=a["K"], halfwidths=a.get("halfwidths"))
+                   output_matrix=a["output_matrix"], K=a["K"], halfwidths=a.get("halfwidths"),
+                   covers=meta.get("covers"))
 
     def __repr__(self) -> str:
         return (

@@ -1,51 +1,138 @@
-"""What a relation was certified for: grid, sub-cells, abstract inputs, nominal model, feedback.
+"""What a relation was certified for: the abstraction, the nominal model and the model class.
 
 A relation ``(ε, D, δ)`` is only a sub-simulation relation for the abstraction its
 coupling was solved for: the residual box depends on the cell widths and the sub-cells,
 δ1 on the abstract inputs and the nominal model, and the invariance on the interface
-feedback K. :class:`Certification` records these facts when a coupling is certified, and
-:meth:`Certification.check` refuses an abstraction that differs (DESIGN §5.3).
+feedback K. It also only holds for the class of models it was solved against: the
+parameter set Θ, the parametric noise and the dynamics with their parameters free.
+:class:`Certification` records these facts when a coupling is certified;
+:meth:`Certification.check` refuses an abstraction that differs and
+:meth:`Certification.check_model` a model class that differs (DESIGN §5.3,
+docs/soundness.md "What ties a bound to its inputs").
+
+The nominal model is recorded exactly, not sampled: symbolic dynamics by their
+expressions (floats written with 17 significant digits) and the parameter values bound
+into them, a linear system by its matrices, the noise, output map and spaces by every
+float's exact bits. Two models that agree at any finite set of probe points but differ
+as functions therefore never pass for each other. A model given only as a Python
+callable has no such record; no relation can be certified for it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import ModelError
 
-__all__ = ["Certification"]
+__all__ = ["Certification", "model_identity", "model_class", "check_covers"]
 
-#: Tolerances of the comparisons (the same numbers computed twice agree far better).
+#: Tolerances of the comparisons of the grid and the inputs (the same numbers computed
+#: twice agree far better).
 _RTOL, _ATOL = 1e-9, 1e-12
 
-
-def _probe_points(grid) -> np.ndarray:
-    """Cell centres at the first, middle and last cell of every axis (3ⁿ points, n ≤ 4)."""
-    axes = []
-    for d in range(grid.dim):
-        c = grid.axis_centers(d)
-        idx = sorted({0, len(c) // 2, len(c) - 1}) if grid.dim <= 4 else [0, len(c) - 1]
-        axes.append(c[idx])
-    mesh = np.meshgrid(*axes, indexing="ij")
-    return np.stack([m.ravel() for m in mesh], axis=1)
+#: The parts of a nominal model's identity, and how an error names each.
+_IDENTITY_PARTS = {"dynamics": "dynamics", "noise": "noise", "output": "output map",
+                   "state_space": "state space", "input_space": "input space"}
 
 
-def fingerprint(system, grid, inputs: np.ndarray) -> np.ndarray:
-    """The nominal model as numbers: ``f`` at probe states × inputs, then the noise parameters."""
-    x = _probe_points(grid)
-    u = inputs[sorted({0, len(inputs) // 2, len(inputs) - 1})]
-    xs, us = np.repeat(x, len(u), axis=0), np.tile(u, (len(x), 1))
+def _exact(values) -> dict:
+    """An array as its shape and the exact bits of every entry (``float.hex``)."""
+    arr = np.asarray(values, dtype=float)
+    return {"shape": list(arr.shape), "hex": [float(v).hex() for v in arr.ravel()]}
+
+
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+def _symbolic_record(dynamics) -> dict:
+    return {"kind": "symbolic", **dynamics.to_dict()}
+
+
+def _dynamics_record(system) -> dict | None:
+    """The nominal dynamics exactly, or None when they are only a Python callable."""
+    from ..models.system import LinearSystem
+
+    if getattr(system, "symbolic", None) is not None:
+        dynamics, theta = system.symbolic
+        return {**_symbolic_record(dynamics),
+                "values": {k: float(v).hex() for k, v in sorted(dict(theta).items())}}
+    if isinstance(system, LinearSystem):
+        return {"kind": "linear", "A": _exact(system.A), "B": _exact(system.B)}
+    return None
+
+
+def model_identity(system) -> dict[str, str] | None:
+    """The nominal model as one digest per part (dynamics, noise, output map, spaces).
+
+    Parameters
+    ----------
+    system : System
+        A concrete model (the nominal model of an abstraction).
+
+    Returns
+    -------
+    dict of str to str, or None
+        SHA-256 digests of the exact records of :data:`_IDENTITY_PARTS`; None if the
+        dynamics are a plain Python callable (neither symbolic nor a LinearSystem),
+        which cannot be recorded exactly.
+    """
+    dynamics = _dynamics_record(system)
+    if dynamics is None:
+        return None
     noise = system.noise
-    return np.concatenate([system.mean(xs, us).ravel(), noise.weights.ravel(), noise.means.ravel(),
-                           noise.covariances.ravel(), np.ravel(system.output_matrix)])
+    records = {
+        "dynamics": dynamics,
+        "noise": {"weights": _exact(noise.weights), "means": _exact(noise.means),
+                  "covariances": _exact(noise.covariances)},
+        "output": _exact(system.output_matrix),
+        "state_space": [_exact(system.state_space.lower), _exact(system.state_space.upper)],
+        "input_space": [_exact(system.input_space.lower), _exact(system.input_space.upper)],
+    }
+    return {part: _digest(rec) for part, rec in records.items()}
+
+
+def model_class(model) -> dict:
+    """The class of models a relation holds for, JSON-ready: Θ, the noise and the dynamics.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+
+    Returns
+    -------
+    dict
+        ``parameters``: Θ's bounds and nominal values (None for a known system);
+        ``noise``: the (parametric) mixture, parameter names where its weights or means
+        are uncertain; ``dynamics``: the expressions (symbolic dynamics) or None, and
+        ``dynamics_digest``, the digest of the exact record of the dynamics with their
+        parameters free.
+    """
+    from ..models.uncertain import UncertainSystem
+
+    if isinstance(model, UncertainSystem):
+        dyn = model.dynamics
+        record = _symbolic_record(dyn) if hasattr(dyn, "jacobian_enclosure") else None
+        out = {"parameters": model.parameters.to_dict(), "noise": model.noise.to_dict(),
+               "dynamics": None if record is None else record["expressions"],
+               "dynamics_digest": None if record is None else _digest(record)}
+    else:
+        record = _dynamics_record(model)
+        out = {"parameters": None, "noise": model.noise.to_dict(),
+               "dynamics": record["expressions"] if record and record["kind"] == "symbolic" else None,
+               "dynamics_digest": None if record is None else _digest(record)}
+    # through JSON once, so that a class recorded in memory equals one loaded from a file
+    return json.loads(json.dumps(out))
 
 
 @dataclass(frozen=True, eq=False)
 class Certification:
-    """The abstraction a relation was certified for.
+    """The abstraction and the model class a relation was certified for.
 
     Attributes
     ----------
@@ -57,8 +144,11 @@ class Certification:
         Sub-cell snapping factor s.
     inputs : ndarray of shape (U, m)
         The abstract input vectors (internal levels included for network subsystems).
-    fingerprint : ndarray
-        The nominal model at probe points (see :func:`fingerprint`).
+    model : dict of str to str
+        The nominal model's exact identity (:func:`model_identity`).
+    covers : dict
+        The model class the relation holds for (:func:`model_class`): Θ, the noise, the
+        dynamics.
     feedback : ndarray of shape (m_ext,) or None
         The bounds on ``|K e|`` per external input the coupling was solved with.
     external : tuple of int
@@ -72,28 +162,45 @@ class Certification:
     counts: tuple
     subcells: int
     inputs: np.ndarray
-    fingerprint: np.ndarray
+    model: dict
+    covers: dict
     feedback: np.ndarray | None = None
     external: tuple = ()
     gain: np.ndarray | None = None
 
     def with_gain(self, K, n: int) -> Certification:
         """The same certification with the interface gain the coupling certified (None: K = 0)."""
-        from dataclasses import replace
-
         gain = np.zeros((len(self.external), n)) if K is None else np.array(K, dtype=float)
         return replace(self, gain=gain)
 
     @classmethod
-    def of(cls, system, grid, inputs, subcells: int, feedback=None, external=None) -> Certification:
-        """Record the abstraction of ``system`` on ``grid`` with ``inputs`` and ``subcells``.
+    def of(cls, model, grid, inputs, subcells: int, feedback=None, external=None) -> Certification:
+        """Record the abstraction of ``model``'s nominal model on ``grid`` and the class of ``model``.
+
+        Parameters
+        ----------
+        model : System or UncertainSystem
+            The model class the relation is solved for; its abstraction is that of the
+            nominal model (``model.nominal``, or ``model`` itself if known).
+        grid : Grid
+        inputs : array_like of shape (U, m)
+        subcells : int
+        feedback : array_like of shape (m_ext,), optional
+        external : sequence of int, optional
 
         Raises
         ------
         ModelError
-            If the abstract inputs, moved by the feedback bounds, leave the input space:
-            the applied input ``û + K e`` must stay in U (DESIGN §5.2).
+            If the nominal dynamics are a plain Python callable (they cannot be recorded
+            exactly), or if the abstract inputs, moved by the feedback bounds, leave the
+            input space: the applied input ``û + K e`` must stay in U (DESIGN §5.2).
         """
+        system = getattr(model, "nominal", model)
+        identity = model_identity(system)
+        if identity is None:
+            raise ModelError(
+                "a relation can only be certified for dynamics subsim can record exactly: give them as "
+                "SymbolicDynamics (or a LinearSystem), not as a Python callable", argument="model")
         pts = np.atleast_2d(np.asarray(inputs, dtype=float))
         ext = tuple(range(pts.shape[1])) if external is None else tuple(int(i) for i in external)
         kmax = None
@@ -109,7 +216,7 @@ class Certification:
                     "share (subsim.problem.run.abstract_inputs does this)", argument="inputs")
         return cls(lower=np.array(grid.box.lower), upper=np.array(grid.box.upper),
                    counts=tuple(int(c) for c in grid.counts), subcells=int(subcells), inputs=pts.copy(),
-                   fingerprint=fingerprint(system, grid, pts), feedback=kmax, external=ext)
+                   model=identity, covers=model_class(model), feedback=kmax, external=ext)
 
     def check(self, abstraction, K) -> None:
         """Refuse an abstraction (or a feedback gain) this relation was not certified for.
@@ -118,7 +225,8 @@ class Certification:
         ------
         ModelError
             Naming the first thing that differs: grid box, cell counts, sub-cells, the
-            abstract inputs, the nominal model, or the interface feedback.
+            abstract inputs, a part of the nominal model (dynamics, noise, output map,
+            spaces), or the interface feedback.
         """
         grid = abstraction.grid
         if tuple(grid.counts) != self.counts:
@@ -137,10 +245,16 @@ class Certification:
             raise ModelError(f"the relation was certified for other abstract inputs ({self.inputs.shape[0]} "
                              f"of dimension {self.inputs.shape[1]}); the abstraction has {pts.shape[0]} of "
                              f"dimension {pts.shape[1]}", argument="relation")
-        if not np.allclose(fingerprint(abstraction.system, grid, pts), self.fingerprint,
-                           rtol=_RTOL, atol=_ATOL):
-            raise ModelError("the relation was certified for another nominal model (its dynamics, noise "
-                             "or output map differ from the abstraction's system)", argument="relation")
+        identity = model_identity(abstraction.system)
+        if identity is None:
+            raise ModelError("the abstraction's system has dynamics given as a Python callable, which cannot "
+                             "be matched exactly to the nominal model the relation was certified for; give "
+                             "them as SymbolicDynamics or a LinearSystem", argument="relation")
+        differ = [label for part, label in _IDENTITY_PARTS.items() if identity[part] != self.model.get(part)]
+        if differ:
+            raise ModelError(f"the relation was certified for another nominal model: its {' and '.join(differ)} "
+                             "differ from the abstraction's system (compared exactly: expressions, parameter "
+                             "values and every float)", argument="relation")
         if self.gain is not None:
             given = np.zeros(self.gain.shape) if K is None else np.asarray(K, dtype=float)
             if given.shape != self.gain.shape or not np.allclose(given, self.gain, rtol=_RTOL, atol=_ATOL):
@@ -157,21 +271,39 @@ class Certification:
                              "the refined controller would not apply u = û + K e; build the relation "
                              "with coupling.to_relation(...) or subsim.relation_for", argument="relation")
 
+    def check_model(self, model) -> None:
+        """Refuse a model class (Θ, noise, dynamics) other than the one this relation holds for.
+
+        Parameters
+        ----------
+        model : System or UncertainSystem
+
+        Raises
+        ------
+        ModelError
+            Naming what differs: the parameter set Θ (with both sets), the noise, or the
+            dynamics.
+        """
+        check_covers(self.covers, model, "relation")
+
     def to_dict(self) -> dict:
         return {"lower": self.lower.tolist(), "upper": self.upper.tolist(), "counts": list(self.counts),
-                "subcells": self.subcells, "inputs": self.inputs.tolist(),
-                "fingerprint": self.fingerprint.tolist(),
+                "subcells": self.subcells, "inputs": self.inputs.tolist(), "model": dict(self.model),
+                "covers": self.covers,
                 "feedback": None if self.feedback is None else self.feedback.tolist(),
                 "external": list(self.external),
                 "gain": None if self.gain is None else self.gain.tolist()}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
+        if "model" not in data and "fingerprint" in data:
+            raise ModelError("this relation was certified by an older subsim, which recorded the nominal model "
+                             "only at probe points; certify it again", argument="data")
         try:
             return cls(lower=np.asarray(data["lower"], float), upper=np.asarray(data["upper"], float),
                        counts=tuple(data["counts"]), subcells=int(data["subcells"]),
                        inputs=np.atleast_2d(np.asarray(data["inputs"], float)),
-                       fingerprint=np.asarray(data["fingerprint"], float),
+                       model=dict(data["model"]), covers=dict(data["covers"]),
                        feedback=None if data.get("feedback") is None else np.asarray(data["feedback"], float),
                        external=tuple(data.get("external", ())),
                        gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)))
@@ -182,3 +314,34 @@ class Certification:
         fb = "" if self.feedback is None else f", feedback {self.feedback.tolist()}"
         return (f"Certification(grid {'x'.join(map(str, self.counts))}, s={self.subcells}, "
                 f"{self.inputs.shape[0]} inputs{fb})")
+
+
+def check_covers(covers: Mapping, model, argument: str) -> None:
+    """Refuse ``model`` unless its class (:func:`model_class`) is exactly ``covers``.
+
+    Used where a relation, a synthesis result or a controller meets the model its bound
+    is claimed for; ``argument`` names the object that carries ``covers``.
+
+    Raises
+    ------
+    ModelError
+        Naming what differs: Θ (both sets shown), the noise (both shown), or the dynamics.
+    """
+    given = model_class(model)
+    if given["parameters"] != covers.get("parameters"):
+        raise ModelError(f"the {argument} holds for the parameter set Θ = {_describe(covers.get('parameters'))}, "
+                         f"not for the model's Θ = {_describe(given['parameters'])}", argument=argument)
+    if given["noise"] != covers.get("noise"):
+        raise ModelError(f"the {argument} holds for the noise {covers.get('noise')}, not for the model's noise "
+                         f"{given['noise']}", argument=argument)
+    if given["dynamics_digest"] != covers.get("dynamics_digest"):
+        raise ModelError(f"the {argument} holds for the dynamics {covers.get('dynamics')}, not for the model's "
+                         f"{given['dynamics']}", argument=argument)
+
+
+def _describe(parameters) -> str:
+    if parameters is None:
+        return "{} (a known system)"
+    bounds, nominal = parameters["bounds"], parameters["nominal"]
+    return "{" + ", ".join(f"{k} ∈ [{lo:.6g}, {hi:.6g}] (nominal {nominal[k]:.6g})"
+                           for k, (lo, hi) in bounds.items()) + "}"

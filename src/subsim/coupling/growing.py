@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from .._validation import check_positive_int
+from .._validation import as_float_array, check_positive_int
 from ..abstraction.grid import Grid
 from ..errors import ModelError
 from ..models.uncertain import UncertainSystem
@@ -50,13 +50,31 @@ class GrowingRelation:
     Attributes
     ----------
     halfwidths : ndarray of shape (H + 1, n)
-        ``h_t``; ``R_t`` maps into ``R_{t+1}`` on the coupled event.
+        ``h_t``, H ≥ 1, finite, positive and non-decreasing in t; ``R_t`` maps into
+        ``R_{t+1}`` on the coupled event.
     delta : ndarray of shape (H,)
-        δ of the step from t to t + 1.
+        δ of the step from t to t + 1, in [0, 1].
     K : ndarray of shape (m_ext, n) or None
-        Interface feedback ``u = û + K e``.
-    certified_for : Certification
+        Interface feedback ``u = û + K e`` (m_ext the certification's external inputs).
+    certified_for : Certification or None
     info : dict
+
+    Raises
+    ------
+    ModelError
+        If an attribute has the wrong shape, is not finite, a half-width is not positive,
+        a box shrinks from one step to the next, or a δ lies outside [0, 1]; the error
+        names the attribute.
+
+    Notes
+    -----
+    Why a shrinking box is refused: the guarantee needs ``R_t`` to map into ``R_{t+1}``
+    (the recursion of :func:`growing_relation`), which cannot be checked here without the
+    model. Every relation that recursion builds grows, ``h_{t+1} ≥ h_t``: ``h_1 ≥ b ≥ h_0``
+    (the residual b is at least half a cell) and the recursion is monotone in h, so the
+    step from ``h_0`` to ``h_1`` repeats (from a larger given ``h_0`` it keeps the box
+    instead of shrinking it). A shrinking sequence was therefore not built by it; the likely mistake, boxes in reverse order, would label step t with a box smaller
+    than the error there, which is optimistic.
     """
 
     halfwidths: np.ndarray
@@ -64,6 +82,47 @@ class GrowingRelation:
     K: np.ndarray | None
     certified_for: Certification | None
     info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        h = as_float_array(self.halfwidths, "halfwidths", ndim=2)
+        if h.shape[0] < 2 or h.shape[1] < 1:
+            raise ModelError(f"halfwidths must have shape (H + 1, n) with a horizon H >= 1 and n >= 1 axes, "
+                             f"but found {h.shape}", argument="halfwidths")
+        H, n = h.shape[0] - 1, h.shape[1]
+        if np.any(h <= 0):
+            t, d = np.argwhere(h <= 0)[0]
+            raise ModelError(f"halfwidths must be positive, but h[{t}, {d}] = {h[t, d]}", argument="halfwidths")
+        shrink = np.diff(h, axis=0) < 0
+        if np.any(shrink):
+            t, d = np.argwhere(shrink)[0]
+            raise ModelError(f"halfwidths must not decrease over t (R_t must map into R_{{t+1}}, and the growing "
+                             f"recursion only builds growing boxes), but h[{t + 1}, {d}] = {h[t + 1, d]:.6g} < "
+                             f"h[{t}, {d}] = {h[t, d]:.6g}; are the steps in reverse order?", argument="halfwidths")
+        delta = as_float_array(self.delta, "delta", shape=(H,))
+        if np.any((delta < 0) | (delta > 1)):
+            t = int(np.argmax((delta < 0) | (delta > 1)))
+            raise ModelError(f"delta must lie in [0, 1] at every step, but delta[{t}] = {delta[t]}", argument="delta")
+        cert = self.certified_for
+        if cert is not None:
+            if not isinstance(cert, Certification):
+                raise ModelError(f"certified_for must be a Certification or None, got {type(cert).__name__}",
+                                 argument="certified_for")
+            if np.shape(cert.lower) != (n,):
+                raise ModelError(f"certified_for is for a grid of dimension {np.size(cert.lower)}, the halfwidths "
+                                 f"have {n} axes", argument="certified_for")
+            if cert.gain is not None and np.shape(cert.gain) != (len(cert.external), n):
+                raise ModelError(f"certified_for.gain has shape {np.shape(cert.gain)}, expected "
+                                 f"({len(cert.external)}, {n}) (external inputs, axes)", argument="certified_for")
+        K = self.K
+        if K is not None:
+            K = as_float_array(K, "K", ndim=2)
+            rows = K.shape[0] if cert is None else len(cert.external)
+            K = as_float_array(K, "K", shape=(rows, n))
+        if not isinstance(self.info, dict):
+            raise ModelError(f"info must be a dict, got {type(self.info).__name__}", argument="info")
+        object.__setattr__(self, "halfwidths", h)
+        object.__setattr__(self, "delta", delta)
+        object.__setattr__(self, "K", K)
 
     @property
     def horizon(self) -> int:
@@ -96,13 +155,19 @@ class GrowingRelation:
 
 
 def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
-    """``h_{t+1} = |M| h_t + b + d̄(h_t)`` and the feedback sup ``|K| h_t`` per step."""
+    """``h_{t+1} = max(h_t, |M| h_t + b + d̄(h_t))``, rounded outward.
+
+    The max changes nothing from the default ``h_0`` (half a cell, below the residual b,
+    so ``h_1 ≥ h_0`` and by monotonicity ``h_{t+1} ≥ h_t``); from a larger given ``h_0``
+    it keeps the boxes growing, as :class:`GrowingRelation` requires, and a box that
+    contains the image of ``R_t`` is still a valid ``R_{t+1}``.
+    """
     h = np.empty((H + 1, len(h0)))
     h[0] = h0
     absM = np.abs(M)
     for t in range(H):
         dev = dev_const + dJ @ h[t] + dB @ (K_abs_rows @ h[t])
-        h[t + 1] = (absM @ h[t] + b + dev) * (1 + _OUTWARD)
+        h[t + 1] = np.maximum(h[t], (absM @ h[t] + b + dev) * (1 + _OUTWARD))
     return h
 
 
@@ -132,7 +197,8 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         A length per axis against which the growth is weighed when choosing K (default:
         the state space's widths); typically the narrowest region along each axis.
     initial : array_like of shape (n,), optional
-        ``h_0``; default half a cell (so every state is related to the cell containing it).
+        ``h_0``, positive; default half a cell (so every state is related to the cell
+        containing it). Where the recursion would shrink a larger box, the box is kept.
 
     Returns
     -------
@@ -186,9 +252,12 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                          "without feedback, dynamics f = A(u) x + g(u) whose state Jacobian is free of x",
                          argument="model")
     A, B = np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float)
-    cert = Certification.of(nominal, grid, pts, subcells, feedback=kmax, external=ext)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext)
     b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
-    h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.asarray(initial, dtype=float)
+    h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.array(as_float_array(initial, "initial",
+                                                                                          shape=(n,)))
+    if np.any(h0 <= 0):
+        raise ModelError(f"initial must be positive on every axis, got {h0.tolist()}", argument="initial")
     widths = np.asarray(nominal.state_space.widths if region_widths is None else region_widths, dtype=float)
 
     # the parametric deviation: a constant part over Θ and the inputs, and parts linear in |e| and |Ke|
@@ -238,6 +307,9 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                 break
     if kmax is None:
         K = np.zeros((len(ext), n))
+    if not np.all(np.isfinite(h)):
+        raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
+                         "are too unstable for it): use a shorter horizon or feedback", argument="horizon")
     info = {"coupling": "growing", "why": "DESIGN §5.5: the residual is carried in boxes that grow over the "
             "horizon instead of being paid by the noise coupling", "residual": b.tolist(),
             "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),

@@ -134,21 +134,30 @@ def split_inputs(inputs, external, input_halfwidths, feedback):
     return pts, m, ext, internal, h, kmax
 
 
-def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: np.ndarray, regions,
+def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: np.ndarray, regions, pts: np.ndarray,
                  internal: list, half_internal: np.ndarray, feedback: bool):
-    """Nominal linear pieces: A, B (full input), base residual, region hulls, piece of each cell."""
+    """Nominal linear pieces: A, B (full input), base residual, region hulls, piece of each cell, internal term.
+
+    The base residual includes the internal inputs' term: per region and axis, a bound on
+    ``|f(x̂, û, v) − f(x̂, û, v̂)|`` for every grid point x̂ of the region, level v̂ and
+    internal input v within the half-spacing of it (:func:`_internal_term`).
+    """
     dyn = model.dynamics
     theta = model.dynamics_theta(model.parameters.nominal)
     form = dyn.affine_form(theta)
     regions_given = regions is not None and any(int(k) > 1 for k in np.atleast_1d(regions))
+    gain = None
+    u_lower, u_upper = _input_box(model.input_space, pts, internal, half_internal)
     if form is not None and not regions_given:
         A, B, _ = form
+        gain = B
         base = residual_halfwidths(grid.widths, subcells)[None]
         hulls = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(grid.dim)]]).transpose(0, 2, 1)
         A, B, piece = A[None], B[None], np.zeros(grid.n_cells, dtype=np.int64)
     else:
-        u = model.input_space
-        setup = _nl._setup(dyn, theta, grid, subcells, u.lower, u.upper, regions)
+        # the state Jacobian is enclosed over every input the model may see, internal ones
+        # anywhere within the half-spacing of a level included
+        setup = _nl._setup(dyn, theta, grid, subcells, u_lower, u_upper, regions)
         pieces = _nl._pieces(setup, error_box)
         A, base, hulls, piece = pieces["A"], pieces["residual"], setup.hull, setup.piece_of_cell
         gain = dyn.input_gain(theta)
@@ -158,11 +167,55 @@ def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: n
         if gain is not None:
             B = np.broadcast_to(gain, (len(hulls),) + gain.shape)
         else:
-            mid = np.broadcast_to(0.5 * (u.lower + u.upper), (len(hulls), dyn.m))
+            # without feedback the external inputs cancel (the same û on both sides), so B's
+            # external columns are never used; the internal ones are enclosed below
+            mid = np.broadcast_to(0.5 * (model.input_space.lower + model.input_space.upper), (len(hulls), dyn.m))
             B = dyn.input_jacobian(hulls.mean(axis=1), mid, theta)
+    term = np.zeros((len(hulls), grid.dim))
+    if internal and gain is not None:
+        # a constant gain: f(x̂, û, v) − f(x̂, û, v̂) = B_int (v − v̂) exactly
+        term = np.abs(B[:, :, internal]) @ half_internal[internal]
+        base = base + term
+    elif internal:
+        term = _internal_term(dyn, theta, hulls, u_lower, u_upper, internal, half_internal)
+        base = np.nextafter(base + term, np.inf)
+    return np.asarray(A), np.asarray(B), np.asarray(base), np.asarray(hulls), piece, term
+
+
+def _input_box(space, pts: np.ndarray, internal: list, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The input space U, widened on the internal axes to every value within the half-spacing of a level."""
+    lo, hi = np.array(space.lower, dtype=float), np.array(space.upper, dtype=float)
     if internal:
-        base = base + (np.abs(B[:, :, internal]) @ half_internal[internal])
-    return np.asarray(A), np.asarray(B), np.asarray(base), np.asarray(hulls), piece
+        lv = pts[:, internal]
+        lo[internal] = np.minimum(lo[internal], np.nextafter(lv.min(axis=0) - half[internal], -np.inf))
+        hi[internal] = np.maximum(hi[internal], np.nextafter(lv.max(axis=0) + half[internal], np.inf))
+    return lo, hi
+
+
+def _internal_term(dyn, theta, hulls: np.ndarray, u_lower: np.ndarray, u_upper: np.ndarray, internal: list,
+                   half: np.ndarray) -> np.ndarray:
+    r"""Per region, ``Σ_j sup |∂f_d/∂v_j| h_j``: how far an internal input's distance from its level moves f.
+
+    For an input gain that depends on the state or the input (:meth:`SymbolicDynamics.input_gain`
+    is None). ``f(x̂, û, v) − f(x̂, û, v̂) = ∫₀¹ ∂f/∂v(x̂, û, v̂ + t (v − v̂)) dt · (v − v̂)``
+    with ``|v − v̂| ≤ h``; x̂ is a grid point of the region (in its hull of cell centres)
+    and the segment from v̂ to v lies in the widened input box, so the sup of ``|∂f/∂v|``
+    over hull × box, from the interval enclosure of ``∂f/∂u`` (mpmath intervals, rounded
+    outward), bounds the integral per entry.
+    """
+    h = np.asarray(half, dtype=float)[internal]
+    out = np.empty((len(hulls), hulls.shape[2]))
+    for r, (lo_x, hi_x) in enumerate(hulls):
+        lo, hi = dyn.input_jacobian_enclosure(lo_x, hi_x, u_lower, u_upper, theta)
+        sup = np.maximum(np.abs(lo), np.abs(hi))[:, internal]
+        if not np.all(np.isfinite(sup)):
+            raise ModelError(f"the gain of the internal inputs, df/du, is unbounded on the region "
+                             f"[{lo_x.tolist()}, {hi_x.tolist()}] × the internal inputs' range; restrict the "
+                             "state space or use more regions", argument="model")
+        # a dot of k non-negative terms is off by at most k units in the last place: 1e-12
+        # covers it (then base + term is rounded up by the caller)
+        out[r] = (sup @ h) * (1 + 1e-12)
+    return out
 
 
 def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, input_halfwidths, carry):
@@ -186,9 +239,9 @@ def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, 
     spread = h.copy()
     if kmax is not None:
         spread[ext] += kmax
-    cert = Certification.of(model.nominal, grid, pts, subcells, feedback=kmax, external=ext)
-    A, B, base, hulls, piece = _base_pieces(model, grid, subcells, error_box, regions, internal, h,
-                                            kmax is not None)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext)
+    A, B, base, hulls, piece, internal_term = _base_pieces(model, grid, subcells, error_box, regions, pts,
+                                                           internal, h, kmax is not None)
     p, U = A.shape[0], pts.shape[0]
     dlo, dhi = deviation_hull(model, hulls, pts, error_box, spread)  # (p, U, K, n)
     rlo, rhi = dlo.min(axis=2), dhi.max(axis=2)  # residual hull over components, (p, U, n)
@@ -196,7 +249,7 @@ def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, 
     weights = None if precision is None else error_box / radius
     st = dict(radius=radius, precision=precision, error_box=error_box, pts=pts, m=m, ext=ext, h=h,
               kmax=kmax, cert=cert, A=A, B=B, base=base, piece=piece, p=p, U=U, dlo=dlo, dhi=dhi,
-              rlo=rlo, rhi=rhi, chol=chol, weights=weights)
+              rlo=rlo, rhi=rhi, chol=chol, weights=weights, internal_term=internal_term)
     if isinstance(carry, str) and carry == "auto":
         c_design = _largest_carry(st, n)
     else:
@@ -294,7 +347,11 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     external : sequence of int, optional
         Input components the controller sets (default all); the others are internal.
     input_halfwidths : array_like of shape (m,), optional
-        Half-spacing of the internal-input levels (DESIGN §7).
+        Half-spacing of the internal-input levels (DESIGN §7): every internal input the
+        subsystem receives lies within it of a level. Its effect enters the residual as
+        ``|B_int| h`` for a constant internal gain, and for a gain that depends on the
+        state or the input as the sup of ``|∂f/∂v|`` over each region's grid points and
+        the inputs (an interval enclosure), never as the gain at one point.
     carry : float, array_like of shape (n,), or "auto" (default)
         Fraction per axis of the parametric deviation carried in the residual box of the
         solve that fixes D and K (the rest is paid by the noise shift). "auto" takes the
@@ -317,7 +374,9 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         ``coupling`` ("joint"), δ ranges (``delta_range``, ``delta_joint_range``,
         ``delta_transitive_range``, ``delta1_range``, ``delta2_range``), ``choices`` (how
         many (region, input) pairs each construction won), ``carry``, the design
-        ``gridding`` coupling, ``deviation`` (hull half-widths), ``seconds``.
+        ``gridding`` coupling, ``deviation`` (hull half-widths), ``seconds``; with internal
+        inputs also ``internal_residual`` (per region, the part of the residual half-widths
+        that bounds ``|f(x̂, û, v) − f(x̂, û, v̂)|`` for v within the half-spacing of v̂).
 
     Raises
     ------
@@ -409,6 +468,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         "carry": c_design.tolist(),
         "epsilon_axes": error_box.tolist(),
         "deviation": {"lower": rlo.min(axis=(0, 1)).tolist(), "upper": rhi.max(axis=(0, 1)).tolist()},
+        **({"internal_residual": st["internal_term"].tolist()} if any(i not in ext for i in range(m)) else {}),
         "gridding": design,
         "seconds": time.perf_counter() - start,
     }

@@ -81,7 +81,7 @@ def relation_for(
         raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     uncertain = model if isinstance(model, UncertainSystem) else None
     nominal = model.nominal if uncertain else model
-    cert = Certification.of(nominal, grid, inputs, subcells, feedback=feedback)
+    cert = Certification.of(model, grid, inputs, subcells, feedback=feedback)
     why = "the model has no uncertain parameters: the gridding coupling alone" if uncertain is None else \
         "requested: the paper's construction (DESIGN §5.3)"
     if uncertain is not None and coupling == "joint":

@@ -4,11 +4,13 @@ From observed transitions :math:`(x_t, u_t, x_{t+1})` of the true system, two fi
 the parameter set Θ of an :class:`~subsim.models.uncertain.UncertainSystem`:
 
 1. :func:`fit_linear_in_parameters` estimates dynamics that are linear in the
-   parameters, :math:`x_{t+1} = \Phi(x_t, u_t)\,\theta + e_t`, by ordinary least squares
-   and returns a box that holds θ with confidence :math:`1 - \alpha_1`;
-2. :func:`fit_noise_mixture` fits a Gaussian mixture to the residuals (number of
-   components by BIC) and bootstraps a box over its weights and means, at level
-   :math:`1 - \alpha_2`;
+   parameters, :math:`x_{t+1} = \Phi(x_t, u_t)\,\theta + c + e_t`, by ordinary least
+   squares with a constant c per output (the noise's mean, which need not be zero) and
+   returns a box that holds θ with confidence :math:`1 - \alpha_1`;
+2. :func:`fit_noise_mixture` fits a Gaussian mixture to the noise samples
+   :math:`x_{t+1} - \Phi\hat\theta` (number of components by BIC; the means carry c) and
+   bootstraps a box over its weights and means, at level :math:`1 - \alpha_2`, repeating
+   the least squares on every resample;
 3. :func:`merge_boxes` joins the two boxes into one Θ. By the union bound both boxes
    hold at once with confidence at least :math:`1 - \alpha_1 - \alpha_2`
    (:func:`joint_confidence`), and that is the confidence the final statement carries:
@@ -34,7 +36,7 @@ so that Θ holds with confidence 0.95:
 ...                                confidence=0.975)
 >>> lin.approximate          # bimodal residuals: the Student-t box is only approximate
 True
->>> mix = fit_noise_mixture(lin.residuals, rng=1, confidence=0.975, bootstrap=400)
+>>> mix = fit_noise_mixture(lin, rng=1, confidence=0.975, bootstrap=400)
 >>> mix.K
 2
 >>> theta = merge_boxes(lin.box, mix.box)
@@ -100,15 +102,20 @@ class LinearFit:
     box : ParameterBox
         Simultaneous confidence box for θ, nominal θ̂.
     residuals : ndarray of shape (T, d)
-        ``targets - features @ θ̂``.
+        ``targets - features @ θ̂ - intercept``: the least-squares residuals (mean 0 in
+        every output with an intercept).
+    intercept : ndarray of shape (d,)
+        The fitted constant of each output (0 where none was fitted): the mean of the
+        noise, which the mixture's means then carry.
     confidence : float
         Level 1 − α of the box.
     covariance : ndarray of shape (p, p)
-        Estimated covariance ``s² (ΦᵀΦ)⁻¹`` of θ̂.
+        Estimated covariance of θ̂ (the parameters' block of ``s² (XᵀX)⁻¹``, X the
+        regressors with the intercept columns).
     residual_variance : float
-        ``s² = RSS / (T·d − p)``.
+        ``s² = RSS / (T·d − p − c)``, c the number of intercepts.
     dof : int
-        Degrees of freedom ``T·d − p``.
+        Degrees of freedom ``T·d − p − c``.
     diagnostics : dict of str to float
         p-values of the residual checks: ``"normality"`` (Shapiro–Wilk on the pooled
         residuals, D'Agostino–Pearson above 5000 of them) and, for d > 1,
@@ -119,12 +126,15 @@ class LinearFit:
         False means the data did not contradict the assumptions, not that they hold.
     """
 
-    def __init__(self, *, names, estimate, box, residuals, confidence, covariance,
-                 residual_variance, dof, diagnostics):
+    def __init__(self, *, names, estimate, box, residuals, intercept, confidence, covariance,
+                 residual_variance, dof, diagnostics, regressors, targets):
         self.names = tuple(names)
         self.estimate = dict(estimate)
         self.box = box
         self.residuals = residuals
+        self.intercept = intercept
+        self._regressors = regressors  # (T·d, p + c): the parameters' columns first
+        self._targets = targets  # (T·d,)
         self.confidence = float(confidence)
         self.covariance = covariance
         self.residual_variance = float(residual_variance)
@@ -132,6 +142,30 @@ class LinearFit:
         self.diagnostics = dict(diagnostics)
         self.approximate = any(p < DIAGNOSTIC_LEVEL for p in self.diagnostics.values()
                                if np.isfinite(p))
+
+    @property
+    def noise_samples(self) -> np.ndarray:
+        """``targets - features @ θ̂``, shape (T, d): the residuals with the intercept added back.
+
+        Samples of the noise ``w`` at the estimate, its mean included: what the noise
+        mixture is fitted to (:func:`fit_noise_mixture` takes the fit itself).
+        """
+        return self.residuals + self.intercept
+
+    def refit_noise(self, rows: np.ndarray) -> np.ndarray:
+        """The noise samples of the same fit made on the transitions ``rows`` (a resample).
+
+        Least squares with the same regressors and intercepts on ``rows`` only, then
+        ``targets - features @ θ*`` of those transitions, shape (len(rows), d). A bootstrap
+        that refits the mixture to these covers the estimation error of θ̂ as well as the
+        mixture's own (a pairs bootstrap of the whole fit).
+        """
+        t, d = self.residuals.shape
+        p = len(self.names)
+        obs = (np.asarray(rows)[:, None] * d + np.arange(d)).ravel()
+        X, y = self._regressors[obs], self._targets[obs]
+        coef = np.linalg.lstsq(X, y, rcond=None)[0]
+        return (y - X[:, :p] @ coef[:p]).reshape(len(rows), d)
 
     @property
     def standard_errors(self) -> dict[str, float]:
@@ -146,21 +180,23 @@ class LinearFit:
 
 
 def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
-                             confidence: float = 0.95) -> LinearFit:
+                             confidence: float = 0.95, intercept: bool = True) -> LinearFit:
     r"""Least-squares fit of linear-in-parameter dynamics, with a simultaneous confidence box.
 
     .. math::
 
-        y_t = \Phi_t\,\theta + e_t, \qquad
-        \hat\theta = \arg\min_\theta \sum_t \lVert y_t - \Phi_t\theta\rVert_2^2, \qquad
+        y_t = \Phi_t\,\theta + c + e_t, \qquad
+        (\hat\theta, \hat c) = \arg\min \sum_t \lVert y_t - \Phi_t\theta - c\rVert_2^2, \qquad
         \Theta = \prod_{j=1}^{p}\Big[\hat\theta_j \pm
-            t_{1-\alpha/(2p),\,Td-p}\; s\sqrt{[(\Phi^\top\Phi)^{-1}]_{jj}}\Big]
+            t_{1-\alpha/(2p),\,Td-p-q}\; s\sqrt{[(X^\top X)^{-1}]_{jj}}\Big]
 
     with :math:`\Phi_t \in \mathbb R^{d\times p}` the regressors of transition t (one row
-    per output dimension), :math:`\Phi` all of them stacked, :math:`s^2 = \mathrm{RSS}/(Td-p)`
-    and :math:`\alpha = 1 - \text{confidence}`. Each interval is the Student-t interval
-    at level :math:`1 - \alpha/p`, so by Bonferroni all p hold at once with probability at
-    least :math:`1 - \alpha`.
+    per output dimension), c one constant per output (q of them), X all regressors with
+    the constants' columns stacked, :math:`s^2 = \mathrm{RSS}/(Td-p-q)` and
+    :math:`\alpha = 1 - \text{confidence}`. Each interval is the Student-t interval at
+    level :math:`1 - \alpha/p`, so by Bonferroni all p hold at once with probability at
+    least :math:`1 - \alpha`. The constants are not boxed: they are the noise's mean,
+    which the noise mixture carries (DESIGN §9).
 
     Parameters
     ----------
@@ -173,11 +209,17 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
         Parameter names (identifiers, distinct), in column order.
     confidence : float in (0, 1), default 0.95
         Simultaneous level 1 − α of the box.
+    intercept : bool, default True
+        Fit a constant per output. Without it a noise with non-zero mean biases θ̂
+        whenever the regressors are not centred, and the box misses the truth however
+        much data there is. An output whose regressors already span the constant (a
+        parameter that enters as a constant term) gets none: that parameter then carries
+        the noise's mean, which describes the same system.
 
     Returns
     -------
     LinearFit
-        Estimate, box (nominal = estimate), residuals (T, d), diagnostics.
+        Estimate, box (nominal = estimate), residuals (T, d), intercept (d,), diagnostics.
 
     Raises
     ------
@@ -204,9 +246,10 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     - Regressors from one trajectory (:math:`\Phi_t` contains :math:`x_t`, which
       depends on earlier noise): the intervals are asymptotically valid for stable
       dynamics, not exact. Transitions from independent initial states are exact.
-    - Noise with a non-zero mean: without a constant regressor θ̂ is biased; with one,
-      the constant absorbs the noise mean, and the residuals (mean 0) fit only the
-      shape of the noise.
+    - Noise with a non-zero mean: without a constant regressor θ̂ is biased; with one
+      (``intercept=True``, the default), the constant absorbs the noise mean, θ̂ is
+      consistent, and ``noise_samples`` (residuals plus the constant) carry the mean
+      to the noise mixture.
 
     The residuals are not the noise itself, :math:`\hat e = (I - H) e`; for T·d ≫ p
     the difference is small. See DESIGN §9.
@@ -219,6 +262,14 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     >>> fit = fit_linear_in_parameters(np.column_stack([x, u]), y, names=["a", "b"])
     >>> fit.box.contains({"a": 0.8, "b": -0.3})
     True
+
+    Noise with mean 0.4 and regressors that are not centred: the intercept takes the mean.
+
+    >>> x = rng.uniform(0, 2, 400)
+    >>> y = 0.9 * x + 0.4 + 0.05 * rng.standard_normal(400)
+    >>> fit = fit_linear_in_parameters(x[:, None], y, names=["a"])
+    >>> fit.box.contains({"a": 0.9}), round(float(fit.intercept[0]), 1)
+    (True, 0.4)
     """
     conf = check_probability(confidence, "confidence", open_low=True, open_high=True)
     phi = as_float_array(features, "features")
@@ -250,22 +301,37 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
 
     design = phi.reshape(n_obs, p)
     obs = y.reshape(n_obs)
-    u_mat, sing, vt = np.linalg.svd(design, full_matrices=False)
-    tol = sing.max(initial=0.0) * max(n_obs, p) * np.finfo(float).eps
+    fitted = _intercept_outputs(design, t, d) if intercept else []
+    constants = np.zeros((n_obs, len(fitted)))
+    for j, i in enumerate(fitted):
+        constants[i::d, j] = 1.0
+    full = np.hstack([design, constants])
+    labels = list(names) + [f"the intercept of output {i}" for i in fitted]
+    if n_obs <= full.shape[1]:
+        raise ModelError(
+            f"too few samples: T·d = {n_obs} observations for p = {p} parameters and "
+            f"{len(fitted)} intercepts; least squares needs more observations than unknowns",
+            argument="features",
+        )
+    u_mat, sing, vt = np.linalg.svd(full, full_matrices=False)
+    tol = sing.max(initial=0.0) * max(n_obs, full.shape[1]) * np.finfo(float).eps
     if sing.min() <= tol:
         direction = vt[-1]
-        involved = [n for n, c in zip(names, direction) if abs(c) > 1e-3]
+        involved = [n for n, c in zip(labels, direction) if abs(c) > 1e-3]
         raise ModelError(
-            f"the regressors are collinear: parameters {involved} are not identifiable from "
+            f"the regressors are collinear: {involved} are not identifiable from "
             f"these data (smallest singular value {sing.min():.3g}); excite the system "
             f"with more varied states and inputs, or fix one of the parameters",
             argument="features",
         )
-    theta = vt.T @ ((u_mat.T @ obs) / sing)
-    resid = obs - design @ theta
-    dof = n_obs - p
+    coef = vt.T @ ((u_mat.T @ obs) / sing)
+    resid = obs - full @ coef
+    theta = coef[:p]
+    offset = np.zeros(d)
+    offset[fitted] = coef[p:]
+    dof = n_obs - full.shape[1]
     s2 = float(resid @ resid) / dof
-    cov = s2 * (vt.T / sing**2) @ vt
+    cov = (s2 * (vt.T / sing**2) @ vt)[:p, :p]
     se = np.sqrt(np.diag(cov))
     alpha = 1.0 - conf
     q = float(stats.t.ppf(1.0 - alpha / (2 * p), dof))
@@ -274,12 +340,29 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     box = ParameterBox({n: (a, b) for n, a, b in zip(names, lo.tolist(), hi.tolist())},
                        nominal=estimate)
     residuals = resid.reshape(t, d)
-    residuals.setflags(write=False)
-    cov.setflags(write=False)
+    cov = np.ascontiguousarray(cov)
+    for arr in (residuals, cov, offset, full, obs):
+        arr.setflags(write=False)
     return LinearFit(
-        names=names, estimate=estimate, box=box, residuals=residuals, confidence=conf,
+        names=names, estimate=estimate, box=box, residuals=residuals, intercept=offset, confidence=conf,
         covariance=cov, residual_variance=s2, dof=dof, diagnostics=_diagnostics(residuals),
+        regressors=full, targets=obs,
     )
+
+
+def _intercept_outputs(design: np.ndarray, t: int, d: int) -> list[int]:
+    """The outputs that get a constant: those whose constant the regressors do not span yet.
+
+    Rows of ``design`` are ordered transition-major (output i of transition k is row k·d + i).
+    """
+    out = []
+    for i in range(d):
+        ind = np.zeros(t * d)
+        ind[i::d] = 1.0
+        coef = np.linalg.lstsq(design, ind, rcond=None)[0]
+        if np.linalg.norm(ind - design @ coef) > 1e-8 * np.sqrt(t):
+            out.append(i)
+    return out
 
 
 def _check_names(names, p: int) -> tuple[str, ...]:
@@ -390,8 +473,11 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
 
     Parameters
     ----------
-    residuals : array_like of shape (N, n), or (N,) for n = 1
-        Samples of the noise, e.g. ``LinearFit.residuals``.
+    residuals : array_like of shape (N, n), or (N,) for n = 1, or LinearFit
+        Samples of the noise; or a least-squares fit of the dynamics, whose
+        ``noise_samples`` are then fitted and whose least squares every bootstrap
+        resample repeats (``LinearFit.refit_noise``), so that the box also covers the
+        error of the dynamics' estimate.
     max_components : int, default 4
         Largest K tried; candidates with at least as many free parameters as samples
         are skipped.
@@ -440,7 +526,11 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
     - the covariances are not boxed: they are fixed at the estimate, because the
       mixture coupling of DESIGN §5.1 pairs components with equal covariances;
     - residuals of a least-squares fit stand in for the noise (see
-      :func:`fit_linear_in_parameters`).
+      :func:`fit_linear_in_parameters`). Given the fit itself, the bootstrap resamples
+      transitions and repeats the least squares before the mixture (a pairs
+      bootstrap), so that the means' box includes the error of θ̂ and of the intercept;
+      given only its residuals, it treats them as the noise and the box is too narrow
+      by that error.
 
     The weights' box is not constrained to the simplex: a point of Θ may have weights
     that do not sum to 1. The coupling of DESIGN §5.1 only uses each weight's smallest
@@ -465,6 +555,9 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
     if not isinstance(prefix, str) or (prefix and not prefix.isidentifier()):
         raise ModelError(f"prefix must be an identifier or empty, got {prefix!r}", argument="prefix")
     cov_type = _COVARIANCE_TYPES[covariance]
+    refit = None
+    if isinstance(residuals, LinearFit):
+        refit, residuals = residuals.refit_noise, residuals.noise_samples
     data = as_float_array(residuals, "residuals")
     if data.ndim == 1:
         data = data[:, None]
@@ -487,11 +580,11 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
     # (several times slower on a busy machine), so the fits run single-threaded.
     with threadpool_limits(limits=1):
         return _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init,
-                            prefix, gen)
+                            prefix, gen, refit)
 
 
 def _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init, prefix,
-                 gen) -> MixtureFit:
+                 gen, refit) -> MixtureFit:
     """Body of :func:`fit_noise_mixture`, on checked arguments."""
     n_samples, dim = data.shape
 
@@ -534,7 +627,8 @@ def _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init, p
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         for b in range(n_boot):
-            resample = data[gen.integers(0, n_samples, n_samples)]
+            rows = gen.integers(0, n_samples, n_samples)
+            resample = data[rows] if refit is None else refit(rows)
             model = SkMixture(n_components=k_best, covariance_type=cov_type,
                               weights_init=w_hat, means_init=mu_hat, precisions_init=prec_hat,
                               init_params="random_from_data",  # overridden by the *_init

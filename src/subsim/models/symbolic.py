@@ -461,6 +461,26 @@ class SymbolicDynamics:
             return _STRUCTURES[1]
         return _STRUCTURES[2]
 
+    def nonlinear_parameters(self) -> list[tuple[str, str]]:
+        r"""Pairs of parameters whose second derivative ``∂²f/∂θ_i∂θ_j`` sympy cannot prove zero.
+
+        Empty exactly when ``f(x, u; θ) = f(x, u; 0) + Σ_j θ_j g_j(x, u)`` for every x and
+        u, which least squares needs (DESIGN §9). The mixed pairs (i ≠ j) catch products
+        θ_iθ_j, which a check along one parameter axis at a time cannot see.
+
+        Returns
+        -------
+        list of (str, str)
+            ``(θ_i, θ_j)`` with i ≤ j, in declaration order; (θ, θ) for a parameter that
+            enters non-linearly on its own.
+        """
+        out = []
+        for i, pi in enumerate(self._p):
+            for pj in self._p[i:]:
+                if not all(_is_zero(sympy.diff(e, pi, pj)) for e in self.expressions if e.has(pi) and e.has(pj)):
+                    out.append((pi.name, pj.name))
+        return out
+
     def _free_of_parameters(self, exprs) -> bool:
         return all(_is_zero(sympy.diff(e, p)) for e in exprs for p in self._p if e.has(p))
 

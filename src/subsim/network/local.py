@@ -251,7 +251,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
                                       K=K_full, input_halfwidths=half)
             delta = np.minimum(delta1 + delta, 1.0)
             info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-        cert = Certification.of(nominal, grid, inputs.points, design.subcells, feedback=design.feedback,
+        cert = Certification.of(model, grid, inputs.points, design.subcells, feedback=design.feedback,
                                 external=ext)
         relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
                             certified_for=cert.with_gain(coupling.K, nominal.n_states),
@@ -264,7 +264,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     info["abstraction_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))
-    result = synthesize(ab, dfa, relation, horizon=horizon, hold=hold, progress=progress)
+    result = synthesize(ab, dfa, relation, horizon=horizon, hold=hold, progress=progress, model=model)
     info["synthesis_s"] = time.perf_counter() - t0
     info.update({"delta_max": relation.delta_max, "hold": hold, "n_cells": ab.n_cells,
                  "n_inputs": ab.n_inputs, "n_dfa_states": dfa.n_states, "residual": residual})

@@ -48,44 +48,75 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
                 rng=0) -> tuple:
     """Θ over the dynamics' parameters and a Gaussian-mixture noise, learned from transitions.
 
-    The dynamics must be linear in their parameters: ``f(x, u; θ) = f(x, u; 0) + Σ_j θ_j
-    g_j(x, u)``, checked on the data (``f(2e_j) − 2f(e_j) + f(0) = 0``). The parameters get
-    the least-squares box of :func:`~subsim.data.fit_linear_in_parameters`, the residuals a
-    mixture with diagonal covariances (what the separable grid operator needs) and bootstrap boxes on weights and means (:func:`~subsim.data.fit_noise_mixture`,
-    names ``w1, …`` and ``m1_0, …``), each at level ``1 − α/2`` so that both hold together
-    with confidence at least ``1 − α`` (Bonferroni); the mixture's level is bootstrap-
-    approximate (docs/soundness.md, "Θ learned from data").
+    The dynamics must be linear in their parameters, ``f(x, u; θ) = f(x, u; 0) + Σ_j θ_j
+    g_j(x, u)``, decided symbolically (every ``∂²f/∂θ_i∂θ_j`` is zero, products of two
+    parameters included). The parameters get the least-squares box of
+    :func:`~subsim.data.fit_linear_in_parameters` with a constant per state (the noise's
+    mean need not be zero; the mixture's means carry it), the noise a mixture with
+    diagonal covariances (what the separable grid operator needs) and bootstrap boxes on
+    its weights and means (:func:`~subsim.data.fit_noise_mixture` given the fit, so every
+    resample repeats the least squares; names ``w0, …`` and ``mu0_0, …``), each at level
+    ``1 − α/2`` so that both hold together with confidence at least ``1 − α`` (Bonferroni).
+    Which parts of that confidence are exact and which approximate is listed in
+    ``info["confidence_parts"]`` (docs/soundness.md, "Θ learned from data").
 
     Returns
     -------
     box : ParameterBox
     noise : ParametricMixture
     info : dict
-        ``transitions``, ``confidence``, the two fits' levels and whether each is approximate.
+        ``transitions``, ``confidence``, the two fits (level, whether approximate, the
+        estimate and the intercept) and ``confidence_parts``.
+
+    Raises
+    ------
+    ValueError
+        If the dynamics are not linear in their parameters.
     """
     names = list(dynamics.parameter_names)
+    nonlinear = dynamics.nonlinear_parameters()
+    if nonlinear:
+        i, j = nonlinear[0]
+        what = f"parameter {i!r} enters non-linearly" if i == j else f"the product of {i!r} and {j!r} appears"
+        raise ValueError(f"the dynamics are not linear in their parameters ({what}: d²f/d{i}d{j} is not zero); "
+                         "only linear-in-parameter dynamics can be learned from data")
     alpha = 1.0 - confidence
     zero = {k: 0.0 for k in names}
     base = dynamics(x, u, zero)
     features = np.empty(x.shape + (len(names),))
     for j, name in enumerate(names):
-        one = dynamics(x, u, {**zero, name: 1.0})
-        two = dynamics(x, u, {**zero, name: 2.0})
-        if not np.allclose(two - 2 * one + base, 0.0, atol=1e-9 * (1 + np.abs(base).max())):
-            raise ValueError(f"the dynamics are not linear in parameter {name!r}; only linear-in-parameter "
-                             "dynamics can be learned from data")
-        features[:, :, j] = one - base
+        features[:, :, j] = dynamics(x, u, {**zero, name: 1.0}) - base
     info = {"transitions": int(len(x)), "confidence": confidence}
+    parts = []
     if names:
         lin = fit_linear_in_parameters(features, x_next - base, names=names, confidence=1 - alpha / 2)
-        residuals = lin.residuals
         info["dynamics"] = {"level": 1 - alpha / 2, "approximate": bool(lin.approximate),
-                            "estimate": lin.estimate}
+                            "estimate": lin.estimate, "intercept": lin.intercept.tolist(),
+                            "diagnostics": lin.diagnostics}
+        parts.append(
+            "dynamics: simultaneous Student-t box (Bonferroni over the parameters), exact only for i.i.d. Gaussian "
+            "residuals with one variance for all states and transitions from independent initial states; "
+            + ("these data reject that (a normality or equal-variance test at 5 %), so its level is asymptotic "
+               "(central limit theorem), not exact" if lin.approximate else
+               "these data did not reject it (which does not prove it)"))
+        noise_data = lin
     else:
-        lin, residuals = None, x_next - base
+        noise_data = x_next - base
     # diagonal covariances: the grid operator is separable along the state axes (DESIGN §4)
-    mix = fit_noise_mixture(residuals, max_components=max_components, rng=rng, confidence=1 - alpha / 2,
+    mix = fit_noise_mixture(noise_data, max_components=max_components, rng=rng, confidence=1 - alpha / 2,
                             covariance="diag", bootstrap=500)
-    info["noise"] = {"level": 1 - alpha / 2, "approximate": True, "components": int(mix.K)}
-    box = mix.box if lin is None else merge_boxes(lin.box, mix.box)
+    info["noise"] = {"level": 1 - alpha / 2, "approximate": True, "components": int(mix.K),
+                     "bic": {str(k): v for k, v in mix.bic.items()}}
+    parts += [
+        "noise weights and means: percentile bootstrap" + (" of the whole fit (least squares repeated on every "
+                                                           "resample)" if names else "")
+        + ", Bonferroni over the boxed quantities: approximate (asymptotic; measured coverage in "
+          "docs/benchmarks.md)",
+        f"noise components: K = {mix.K} chosen by BIC, an estimate; the box is conditional on it",
+        "noise covariances: fixed at their estimates (diagonal), not boxed: the statement covers the true "
+        "system only insofar as its covariances equal these",
+        "the two boxes combine by Bonferroni (exact given each box's level)",
+    ]
+    info["confidence_parts"] = parts
+    box = mix.box if not names else merge_boxes(lin.box, mix.box)
     return box, mix.parametric, info

@@ -25,7 +25,7 @@ from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
 from ..spec.dfa import to_dfa
 from ..synthesis.value_iteration import synthesize
 
-__all__ = ["relation_for", "run_case", "peak_rss_mb", "abstract_inputs", "COUPLINGS"]
+__all__ = ["relation_for", "run_case", "peak_rss_mb", "abstract_inputs", "holds_for", "COUPLINGS"]
 
 
 def peak_rss_mb() -> float:
@@ -206,7 +206,9 @@ def run_case(
         inputs = abstract_inputs(nominal, case.input_levels, k_set)
         vertices = m.parameters.vertices() if uncertain else []
         theta_inside = m.parameters.contains(true_theta) if uncertain else True
-        if not theta_inside:
+        if case.true_system is not None:
+            theta_inside = None
+        if theta_inside is False:
             log(f"{name}: WARNING the true parameters lie outside this set; its bound does not cover them")
         ab = None if search is None else search.abstraction  # one abstraction serves both couplings
         for cname in couplings:
@@ -229,7 +231,7 @@ def run_case(
             if search is not None and cname == chosen:
                 result, search.result, search.abstraction = search.result, None, None
             else:
-                result = synthesize(ab, dfa, relation, horizon=T, progress=progress)
+                result = synthesize(ab, dfa, relation, horizon=T, progress=progress, model=m)
                 timings["synthesis"] += time.perf_counter() - t
             log(f"{name}/{cname}: synthesis over {T} steps in {time.perf_counter() - t:.2f} s")
             controller = RefinedController.from_result(result)
@@ -237,14 +239,16 @@ def run_case(
             result.save(out / f"synthesis{suffix}")
             controller.save(out / f"controller{suffix}")
             bounds = result.lower_bound(points)
+            covered = holds_for(result.covers)
             rows = []
             for p, b in zip(points, bounds):
-                row = {"x0": p.tolist(), "lower_bound": float(b)}
+                row = {"x0": p.tolist(), "lower_bound": float(b), "holds_for": covered}
                 rows.append({"set": name, "coupling": cname, **row} if uncertain else row)
             point_rows.extend(rows)
             checks.append((name, cname, controller, vertices, theta_inside, rows))
             key = name if cname == chosen else f"{name}/{cname}"
             set_rows[key] = {
+                "covers": result.covers,
                 "coupling": info.get("coupling", cname),
                 "why": info.get("why", ""),
                 "epsilon": relation.epsilon,
@@ -295,18 +299,17 @@ def run_case(
         "iterations": sum(r["iterations"] for r in set_rows.values()),
         "points": point_rows,
     }
-    summary["sets"] = {key: {**row, "parameters": sets[key.split("/")[0]].parameters.to_dict() if uncertain
-                             else None} for key, row in set_rows.items()}
+    summary["sets"] = set_rows
     if case.theta_source:
         src = case.theta_source
         # name every part whose level is only approximate: then "at least" is not proven
         rough = [part for part in ("dynamics", "noise") if src.get(part, {}).get("approximate")]
         summary["theta_from_data"] = {**src, "statement": (
             f"with confidence {src['confidence']} over the data, Θ contains the true parameters, and then every "
-            "bound holds" + (f"; the level of the {' and '.join(rough)} fit is approximate (see "
-                             "docs/problem-files.md), so the confidence is not a proven lower bound" if rough else
-                             " (the confidence is a lower bound by Bonferroni)"))}
-    if uncertain:
+            "bound holds" + (f"; the level of the {' and '.join(rough)} fit is approximate, so the confidence is "
+                             "nominal, not a proven lower bound (confidence_parts lists what is exact and what "
+                             "is not)" if rough else " (the confidence is a lower bound by Bonferroni)"))}
+    if uncertain and case.true_system is None:
         summary["true_theta"] = true_theta
         outside = [n for n, m in sets.items() if not m.parameters.contains(true_theta)]
         if outside:
@@ -324,6 +327,10 @@ def run_case(
                 # one task per system, each with its own seed: the same numbers serially or on a cluster
                 # a vertex of a learned weight box need not be a mixture (weights not summing to 1)
                 valid = [vtx for vtx in vertices if _is_model(model, vtx)]
+                outside = [vtx for vtx in valid if not controller.covers_parameters(vtx)]
+                if outside:  # the vertices of one set checked against another set's controller
+                    raise ModelError(f"{name}/{cname}: the controller's bounds hold for {controller.covers['parameters']},"
+                                     f" which does not contain the vertex {outside[0]}", argument="case")
                 systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in valid]
                 seeds = rng.integers(2**63, size=len(systems))
                 ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
@@ -331,7 +338,8 @@ def run_case(
                 est = ests[0]
                 row["mc"] = {"theta": true_theta, "theta_in_set": bool(theta_inside), **est.to_dict()}
                 if case.true_system is not None:
-                    row["mc"]["system"] = true_system.name
+                    # another file's model: whether Θ contains it is not known here
+                    row["mc"] = {"system": true_system.name, "theta_in_set": None, **est.to_dict()}
                 log(f"{name}/{cname}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC {est.estimate:.4f} "
                     f"[{est.ci95[0]:.4f}, {est.ci95[1]:.4f}]")
                 vertex_rows = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(valid, ests[1:])]
@@ -353,6 +361,14 @@ def run_case(
     summary["validation"] = {"status": "done" if runs > 0 else "skipped"}
     write_json(out / "summary.json", summary)
     return summary
+
+
+def holds_for(covers: dict | None) -> dict | None:
+    """What a bound is certified for, from its result (not from the loop that produced it)."""
+    if covers is None:
+        return None
+    params = covers.get("parameters")
+    return {"parameters": None if params is None else params["bounds"], "noise": covers["noise"]}
 
 
 def _is_model(model, theta) -> bool:

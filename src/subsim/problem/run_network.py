@@ -18,7 +18,7 @@ from ..models.uncertain import UncertainSystem
 from ..network.closed_loop import monte_carlo_network
 from ..network.local import synthesize_network
 from ..network.network import Network
-from .run import peak_rss_mb
+from .run import holds_for, peak_rss_mb
 
 __all__ = ["run_network_case", "split_state", "validation_thetas"]
 
@@ -164,7 +164,8 @@ def run_network_case(
             "cyclic": net.is_cyclic,
             "epsilon": nr.epsilon,
             "delta": nr.delta,
-            "subsystems": {n: {"coupling": loc.info["coupling"], "epsilon": loc.relation.epsilon,
+            "subsystems": {n: {"covers": loc.result.covers,
+                               "coupling": loc.info["coupling"], "epsilon": loc.relation.epsilon,
                                "output_precision": loc.info.get("output_precision"),
                                "delta_max": loc.relation.delta_max,
                                "delta2": loc.info["delta2"], "delta1_range": loc.info.get("delta1_range"),
@@ -186,7 +187,8 @@ def run_network_case(
                                "relations": {n: loc.info["coupling"] for n, loc in nr.locals.items()},
                                "x0": [float(v) for n in net.subsystems for v in p[n]],
                                "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
-                               "lower_bound": nr.lower_bound(p), "local_bounds": local})
+                               "lower_bound": nr.lower_bound(p), "local_bounds": local,
+                               "holds_for": {n: holds_for(loc.result.covers) for n, loc in nr.locals.items()}})
         rows.extend(set_points)
         pending.append((key, net, nr, thetas, set_points))
     summary = {

@@ -53,19 +53,25 @@ class SynthesisProblem:
     allow_uncertified : bool, default False
         Accept a relation without a certification (one built by hand). The bound is
         then only as sound as the user's own proof of that relation.
+    model : System or UncertainSystem, optional
+        The model class the bound is claimed for. If given, the relation must have been
+        certified for exactly this class (Θ, noise, dynamics); either way the result
+        records the class its relation covers (``SynthesisResult.covers``).
 
     Raises
     ------
     ModelError
         If the atoms are not regions, δ does not broadcast, the relation carries no
-        certification (and ``allow_uncertified`` is False), or it was certified for
-        another grid, sub-cell count, input set, nominal model or feedback.
+        certification (and ``allow_uncertified`` is False), it was certified for
+        another grid, sub-cell count, input set, nominal model or feedback, or for
+        another model class than ``model``.
     """
 
     abstraction: GridAbstraction
     dfa: DFA
     relation: Relation | GrowingRelation
     allow_uncertified: bool = False
+    model: object = None
 
     def __post_init__(self):
         missing = [a for a in self.dfa.atoms if a not in self.abstraction.system.regions]
@@ -95,6 +101,11 @@ class SynthesisProblem:
                     argument="relation")
         else:
             cert.check(self.abstraction, self.relation.K)
+        if self.model is not None:
+            if cert is None:
+                raise ModelError("the relation carries no certification, so nothing shows which model class it "
+                                 "holds for; do not pass model with a hand-built relation", argument="model")
+            cert.check_model(self.model)
 
 
 @dataclass(frozen=True)
@@ -178,6 +189,10 @@ class SynthesisResult:
         The controller's input choices (external components only).
     horizon : int or None
         The finite horizon, or None.
+    covers : dict or None
+        The model class the bound holds for, from the relation's certification
+        (:func:`~subsim.coupling.certificate.model_class`: Θ, the noise, the dynamics);
+        None for a hand-built relation.
     """
 
     grid: Grid
@@ -194,6 +209,7 @@ class SynthesisResult:
     horizon: int | None = None
     output_precision: np.ndarray | None = None
     halfwidths: np.ndarray | None = None
+    covers: dict | None = None
 
     @property
     def label_precision(self):
@@ -260,6 +276,7 @@ class SynthesisResult:
             "horizon": self.horizon,
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
             "reports": [asdict(r) for r in self.reports],
+            "covers": self.covers,
         }
         arrays = {"inputs": self.inputs, "D": self.D, **npz_fields("value", self.value),
                   **npz_fields("policy", self.policy)}
@@ -295,6 +312,7 @@ class SynthesisResult:
             horizon=meta.get("horizon"),
             output_precision=arrays.get("output_precision"),
             halfwidths=arrays.get("halfwidths"),
+            covers=meta.get("covers"),
         )
 
     def __repr__(self) -> str:
@@ -387,6 +405,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         horizon=algo.horizon,
         output_precision=None if relation.output_precision is None else np.array(relation.output_precision),
         halfwidths=np.array(relation.halfwidths) if growing else None,
+        covers=None if relation.certified_for is None else relation.certified_for.covers,
     )
 
 
@@ -532,13 +551,13 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
 
 
 def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,
-               allow_uncertified: bool = False, **options) -> SynthesisResult:
-    """Shortcut for ``solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified),
+               allow_uncertified: bool = False, model=None, **options) -> SynthesisResult:
+    """Shortcut for ``solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified, model),
     RobustValueIteration(**options))``.
 
     The abstraction's input set may carry adversarial levels (internal inputs of a
     network subsystem): the Bellman step then takes the min over them for each
     controller choice (DESIGN §7).
     """
-    return solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified),
+    return solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified, model),
                  RobustValueIteration(**options))

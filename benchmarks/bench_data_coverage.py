@@ -1,0 +1,79 @@
+"""Coverage of Θ learned from data when the noise has a non-zero mean (issue 14, DESIGN §9).
+
+Usage: python benchmarks/bench_data_coverage.py [--sets 40] [--transitions 400] [--seed 0]
+
+Issue 14's example: x⁺ = 0.9x + 0.5u + w with w a two-component mixture (weights 0.5, means
+0.2 and 0.6, std 0.05), x uniform on [0, 2], u on [0, 1]. For each data set, Θ is learned
+as a problem file's [data] table does it (subsim.problem.data.learn_theta, confidence 0.95:
+each box at 0.975) and the script counts how often the box holds the true (a, b), and the
+true (a, b, weights, means), next to the old estimator (least squares without an
+intercept). It then checks the shipped package-delivery-from-data Θ against the truth that
+made its CSV. Prints a table for docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from subsim import GaussianMixture
+from subsim.data import fit_linear_in_parameters
+from subsim.models.symbolic import SymbolicDynamics
+from subsim.problem.data import learn_theta
+
+NOISE = GaussianMixture([0.5, 0.5], [[0.2], [0.6]], [[0.05**2]])
+TRUTH = {"a": 0.9, "b": 0.5, "w0": 0.5, "w1": 0.5, "mu0_0": 0.2, "mu1_0": 0.6}
+
+
+def drift(sets: int, transitions: int, seed: int) -> None:
+    dyn = SymbolicDynamics(["a*x + b*u"], ["x"], ["u"], ["a", "b"])
+    rng = np.random.default_rng(seed)
+    counts = {"(a, b), intercept": 0, "(a, b), no intercept (before issue 14)": 0, "all of Θ": 0}
+    start = time.perf_counter()
+    for i in range(sets):
+        x, u = rng.uniform(0, 2, transitions), rng.uniform(0, 1, transitions)
+        nxt = 0.9 * x + 0.5 * u + NOISE.sample(transitions, rng)[:, 0]
+        box, _, _ = learn_theta(dyn, x[:, None], u[:, None], nxt[:, None], confidence=0.95, max_components=2,
+                                rng=i)
+        counts["(a, b), intercept"] += box.contains({"a": 0.9, "b": 0.5})
+        counts["all of Θ"] += set(box.names) == set(TRUTH) and box.contains(TRUTH)
+        old = fit_linear_in_parameters(np.column_stack([x, u]), nxt, names=["a", "b"], confidence=0.975,
+                                       intercept=False)
+        counts["(a, b), no intercept (before issue 14)"] += old.box.contains({"a": 0.9, "b": 0.5})
+    seconds = time.perf_counter() - start
+    print(f"drifting noise: {sets} data sets of {transitions} transitions, {seconds:.0f} s")
+    print("| box | nominal | holds the truth |")
+    print("|---|---|---|")
+    for what, k in counts.items():
+        nominal = "0.975" if "(a, b)" in what else "0.95"
+        print(f"| {what} | {nominal} | {k}/{sets} ({100 * k / sets:.1f} %) |")
+
+
+def package_delivery() -> None:
+    from subsim.cases import CASES
+
+    case = CASES["package-delivery-from-data"]
+    box = case.parameter_sets["Theta"]
+    # the true system that wrote the CSV (package-delivery at its [validation] true parameters),
+    # its components in the fit's order (sorted by mean, first coordinate first)
+    truth = {"theta": 1.0, "w0": 0.2, "w1": 0.8, "mu0_0": -0.8, "mu0_1": -0.8, "mu1_0": 0.0, "mu1_1": 0.8}
+    print(f"package-delivery-from-data: {box}")
+    print(f"  the truth {truth} is in Θ: {box.contains(truth)}")
+    for k, v in truth.items():
+        print(f"  {k}: [{box.lower[k]:.4f}, {box.upper[k]:.4f}] truth {v}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--sets", type=int, default=40)
+    p.add_argument("--transitions", type=int, default=400)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+    drift(args.sets, args.transitions, args.seed)
+    package_delivery()
+
+
+if __name__ == "__main__":
+    main()
