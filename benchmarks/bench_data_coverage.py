@@ -1,6 +1,6 @@
 """Coverage of Θ learned from data when the noise has a non-zero mean (issue 14, DESIGN §9).
 
-Usage: python benchmarks/bench_data_coverage.py [--sets 40] [--transitions 400] [--seed 0]
+Usage: python benchmarks/bench_data_coverage.py [--sets 40] [--transitions 400] [--seed 0] [--delivery-sets 0]
 
 Issue 14's example: x⁺ = 0.9x + 0.5u + w with w a two-component mixture (weights 0.5, means
 0.2 and 0.6, std 0.05), x uniform on [0, 2], u on [0, 1]. For each data set, Θ is learned
@@ -8,7 +8,9 @@ as a problem file's [data] table does it (subsim.problem.data.learn_theta, confi
 each box at 0.975) and the script counts how often the box holds the true (a, b), and the
 true (a, b, weights, means), next to the old estimator (least squares without an
 intercept). It then checks the shipped package-delivery-from-data Θ against the truth that
-made its CSV. Prints a table for docs/benchmarks.md.
+made its CSV, and with ``--delivery-sets N`` how often Θ holds that truth over N fresh data
+sets of the shipped size (1000 transitions, made as benchmarks/make_transitions.py does).
+Prints tables for docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -51,18 +53,40 @@ def drift(sets: int, transitions: int, seed: int) -> None:
         print(f"| {what} | {nominal} | {k}/{sets} ({100 * k / sets:.1f} %) |")
 
 
-def package_delivery() -> None:
+#: The true system of package-delivery-from-data (package-delivery at its [validation] true
+#: parameters), its components in the fit's order (sorted by mean, first coordinate first).
+DELIVERY_TRUTH = {"theta": 1.0, "w0": 0.2, "w1": 0.8, "mu0_0": -0.8, "mu0_1": -0.8, "mu1_0": 0.0, "mu1_1": 0.8}
+
+
+def package_delivery(sets: int, seed: int) -> None:
     from subsim.cases import CASES
 
     case = CASES["package-delivery-from-data"]
     box = case.parameter_sets["Theta"]
-    # the true system that wrote the CSV (package-delivery at its [validation] true parameters),
-    # its components in the fit's order (sorted by mean, first coordinate first)
-    truth = {"theta": 1.0, "w0": 0.2, "w1": 0.8, "mu0_0": -0.8, "mu0_1": -0.8, "mu1_0": 0.0, "mu1_1": 0.8}
-    print(f"package-delivery-from-data: {box}")
-    print(f"  the truth {truth} is in Θ: {box.contains(truth)}")
-    for k, v in truth.items():
-        print(f"  {k}: [{box.lower[k]:.4f}, {box.upper[k]:.4f}] truth {v}")
+    print(f"package-delivery-from-data (the shipped CSV): the truth is in Θ: {box.contains(DELIVERY_TRUTH)}")
+    for k, v in DELIVERY_TRUTH.items():
+        print(f"  {k}: [{box.lower[k]:.4f}, {box.upper[k]:.4f}] (estimate {box.nominal[k]:.4f}) truth {v}")
+    if not sets:
+        return
+    true_case = CASES["package-delivery"]
+    true = true_case.build_system().at(true_case.true_theta)
+    dyn = SymbolicDynamics(["0.9*x1 + 0.6*sin(0.1*x2) + 1.7*theta*u1", "0.9*x2 + 1.7*u2"], ["x1", "x2"],
+                           ["u1", "u2"], ["theta"])
+    rng = np.random.default_rng(seed)
+    hits, misses = 0, {}
+    start = time.perf_counter()
+    for i in range(sets):
+        x = true.state_space.lower + rng.random((1000, 2)) * true.state_space.widths
+        u = true.input_space.lower + rng.random((1000, 2)) * true.input_space.widths
+        learned, _, _ = learn_theta(dyn, x, u, true.step(x, u, rng), confidence=0.95, max_components=2, rng=i)
+        ok = set(learned.names) == set(DELIVERY_TRUTH) and learned.contains(DELIVERY_TRUTH)
+        hits += ok
+        for k in DELIVERY_TRUTH if not ok and set(learned.names) == set(DELIVERY_TRUTH) else ():
+            if not learned.lower[k] <= DELIVERY_TRUTH[k] <= learned.upper[k]:
+                misses[k] = misses.get(k, 0) + 1
+    print(f"package delivery, {sets} fresh data sets of 1000 transitions ({time.perf_counter() - start:.0f} s): "
+          f"Θ holds the truth in {hits}/{sets} ({100 * hits / sets:.1f} %, nominal 95 %); misses by parameter "
+          f"{misses}")
 
 
 def main() -> None:
@@ -70,9 +94,11 @@ def main() -> None:
     p.add_argument("--sets", type=int, default=40)
     p.add_argument("--transitions", type=int, default=400)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--delivery-sets", type=int, default=0)
     args = p.parse_args()
-    drift(args.sets, args.transitions, args.seed)
-    package_delivery()
+    if args.sets:
+        drift(args.sets, args.transitions, args.seed)
+    package_delivery(args.delivery_sets, args.seed)
 
 
 if __name__ == "__main__":

@@ -55,9 +55,26 @@ def test_simultaneous_box_covers_shared_parameter_over_two_outputs():
         phi[:, 0, 1], phi[:, 1, 2] = u, u
         y = phi @ theta + 0.2 * rng.standard_normal((6, 2))
         fit = fit_linear_in_parameters(phi, y, names=["a", "b", "c"], confidence=0.9)
-        assert fit.dof == 12 - 3 - 2 and fit.residuals.shape == (6, 2)  # an intercept per output
+        assert fit.dof == 12 - 3 - 2 and fit.residuals.shape == (6, 2)  # shared a: pooled, an intercept each
         hits += fit.box.contains(dict(zip(["a", "b", "c"], theta)))
     assert hits / 500 >= 0.87
+
+
+def test_each_output_keeps_its_own_variance():
+    # x1⁺ = a x1 + w1 (std 0.01), x2⁺ = b x2 + w2 (std 0.5): a pooled variance would make b's
+    # interval 0.71 times too narrow (marginal coverage about 0.84 at a nominal 0.95); per output
+    # the Student-t intervals are exact again.
+    rng = np.random.default_rng(8)
+    hits = np.zeros(2)
+    for _ in range(400):
+        x = rng.uniform(-1, 1, (20, 2))
+        phi = np.zeros((20, 2, 2))
+        phi[:, 0, 0], phi[:, 1, 1] = x[:, 0], x[:, 1]
+        y = phi @ np.array([0.6, 0.3]) + rng.standard_normal((20, 2)) * [0.01, 0.5]
+        fit = fit_linear_in_parameters(phi, y, names=["a", "b"], confidence=0.9)
+        hits += [fit.box.lower[n] <= v <= fit.box.upper[n] for n, v in (("a", 0.6), ("b", 0.3))]
+    assert fit.dof == 20 - 2 and fit.residual_variance.shape == (2,) and "equal_variance" not in fit.diagnostics
+    assert np.all(hits / 400 >= 0.92) and np.all(hits / 400 <= 0.98)
 
 
 def test_large_sample_estimate_and_box():

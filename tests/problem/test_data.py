@@ -13,6 +13,19 @@ from subsim import GaussianMixture
 from subsim.problem.file import load_problem
 from subsim.problem.run import run_case
 
+COMMON = '''
+[spaces]
+state = [[-1, 3]]
+input = [[0, 1]]
+
+[regions]
+goal = GOAL
+
+[specification]
+formula = "F goal"
+horizon = 6
+'''
+
 TRUE = '''
 name = "drift-true"
 states = ["x"]
@@ -30,18 +43,7 @@ std = [0.05]
 weight = 0.5
 mean = [0.6]
 std = [0.05]
-
-[spaces]
-state = [[-1, 3]]
-input = [[0, 1]]
-
-[regions]
-goal = GOAL
-
-[specification]
-formula = "F goal"
-horizon = 6
-'''
+''' + COMMON
 
 LEARNED = '''
 name = "drift-learned"
@@ -56,18 +58,7 @@ csv = "transitions.csv"
 parameters = ["a", "b"]
 confidence = 0.95
 components = 2
-
-[spaces]
-state = [[-1, 3]]
-input = [[0, 1]]
-
-[regions]
-goal = GOAL
-
-[specification]
-formula = "F goal"
-horizon = 6
-
+''' + COMMON + '''
 [initial]
 states = [[0.5], [0.1], [1.0], [1.6]]
 

@@ -73,8 +73,9 @@ class GrowingRelation:
     model. Every relation that recursion builds grows, ``h_{t+1} ≥ h_t``: ``h_1 ≥ b ≥ h_0``
     (the residual b is at least half a cell) and the recursion is monotone in h, so the
     step from ``h_0`` to ``h_1`` repeats (from a larger given ``h_0`` it keeps the box
-    instead of shrinking it). A shrinking sequence was therefore not built by it; the likely mistake, boxes in reverse order, would label step t with a box smaller
-    than the error there, which is optimistic.
+    instead of shrinking it). A shrinking sequence was therefore not built by it; the
+    likely mistake, boxes in reverse order, would label step t with a box smaller than
+    the error there, which is optimistic.
     """
 
     halfwidths: np.ndarray

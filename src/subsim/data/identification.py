@@ -112,14 +112,17 @@ class LinearFit:
     covariance : ndarray of shape (p, p)
         Estimated covariance of θ̂ (the parameters' block of ``s² (XᵀX)⁻¹``, X the
         regressors with the intercept columns).
-    residual_variance : float
-        ``s² = RSS / (T·d − p − c)``, c the number of intercepts.
+    residual_variance : ndarray of shape (d,)
+        The residual variance of each output: ``RSS_i / (T − k_i)`` with k_i the output's
+        own unknowns when every parameter enters one output only; otherwise the pooled
+        ``RSS / (T·d − p − c)`` (c intercepts) for every output.
     dof : int
-        Degrees of freedom ``T·d − p − c``.
+        Degrees of freedom of the Student-t quantiles (the smallest over the parameters).
     diagnostics : dict of str to float
-        p-values of the residual checks: ``"normality"`` (Shapiro–Wilk on the pooled
-        residuals, D'Agostino–Pearson above 5000 of them) and, for d > 1,
-        ``"equal_variance"`` (Levene across outputs); NaN where a check cannot run.
+        p-values of the residual checks: ``"normality"`` (Shapiro–Wilk on the residuals,
+        each output scaled by its spread, D'Agostino–Pearson above 5000 of them) and, when
+        a parameter is shared by several outputs (pooled variance), ``"equal_variance"``
+        (Levene across outputs); NaN where a check cannot run.
     approximate : bool
         True when a diagnostic rejects its assumption at level
         :data:`DIAGNOSTIC_LEVEL`: the box's coverage is then only approximate.
@@ -137,7 +140,7 @@ class LinearFit:
         self._targets = targets  # (T·d,)
         self.confidence = float(confidence)
         self.covariance = covariance
-        self.residual_variance = float(residual_variance)
+        self.residual_variance = np.asarray(residual_variance, dtype=float)
         self.dof = int(dof)
         self.diagnostics = dict(diagnostics)
         self.approximate = any(p < DIAGNOSTIC_LEVEL for p in self.diagnostics.values()
@@ -196,7 +199,12 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     :math:`\alpha = 1 - \text{confidence}`. Each interval is the Student-t interval at
     level :math:`1 - \alpha/p`, so by Bonferroni all p hold at once with probability at
     least :math:`1 - \alpha`. The constants are not boxed: they are the noise's mean,
-    which the noise mixture carries (DESIGN §9).
+    which the noise mixture carries (DESIGN §9). When every parameter enters one output
+    only (each state's equation has parameters of its own, the usual case), each output
+    is fitted with its own variance :math:`s_i^2` and degrees of freedom :math:`T - k_i`
+    (the same estimate, since the stacked least squares then decouples), so the states'
+    noise variances may differ; a parameter shared by several outputs needs the pooled
+    :math:`s^2` above.
 
     Parameters
     ----------
@@ -232,17 +240,19 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     Notes
     -----
     The coverage is exact when, conditionally on the regressors, the residuals
-    :math:`e_t` are i.i.d. :math:`\mathcal N(0, \sigma^2)` — independent across time
-    *and* across outputs, with **one variance shared by all outputs** — and the
-    regressors do not depend on the noise. Departures, and what they cost:
+    :math:`e_t` are i.i.d. Gaussian over time with mean 0, each output with its own
+    variance where each parameter enters one output only, and with **one variance shared
+    by all outputs** where a parameter is shared, and the regressors do not depend on the
+    noise. Departures, and what they cost:
 
     - Non-Gaussian residuals, in particular a Gaussian *mixture* (the noise model of
       DESIGN §2): θ̂ is still unbiased and the intervals are asymptotically valid
       (central limit theorem), but for finite T the coverage is only approximate.
       ``LinearFit.approximate`` flags residuals that a normality test rejects.
-    - Different noise variances per output: the pooled :math:`s^2` is wrong for
-      each output and the coverage can be off in either direction; flagged by a
-      Levene test for d > 1. Fit the outputs separately in that case.
+    - Different noise variances per output with a shared parameter: the pooled
+      :math:`s^2` is wrong for each output and the coverage can be off in either
+      direction; flagged by a Levene test. (Without shared parameters each output has
+      its own variance and nothing is lost.)
     - Regressors from one trajectory (:math:`\Phi_t` contains :math:`x_t`, which
       depends on earlier noise): the intervals are asymptotically valid for stable
       dynamics, not exact. Transitions from independent initial states are exact.
@@ -329,13 +339,34 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     theta = coef[:p]
     offset = np.zeros(d)
     offset[fitted] = coef[p:]
-    dof = n_obs - full.shape[1]
-    s2 = float(resid @ resid) / dof
-    cov = (s2 * (vt.T / sing**2) @ vt)[:p, :p]
+    blocks = _output_blocks(full, d)
+    if blocks is None:
+        # a parameter shared by several outputs: one pooled variance (flagged if they differ)
+        dofs = np.full(p, n_obs - full.shape[1])
+        s2 = np.full(d, float(resid @ resid) / dofs[0])
+        cov = (s2[0] * (vt.T / sing**2) @ vt)[:p, :p]
+    else:
+        # each output has its own parameters: its own variance and degrees of freedom, so the
+        # Student-t intervals stay exact when the states' noise variances differ
+        dofs, s2, cov = np.zeros(p, dtype=int), np.zeros(d), np.zeros((p, p))
+        for i, cols in enumerate(blocks):
+            dof_i = t - len(cols)
+            if dof_i < 1:
+                raise ModelError(
+                    f"too few samples: {t} transitions for the {len(cols)} unknowns of output {i}; least "
+                    "squares needs more transitions than unknowns per output", argument="features")
+            X_i, r_i = full[i::d][:, cols], resid[i::d]
+            s2[i] = float(r_i @ r_i) / dof_i
+            mine = [j for j in cols if j < p]
+            inv = np.linalg.inv(X_i.T @ X_i)
+            pos = [cols.index(j) for j in mine]
+            cov[np.ix_(mine, mine)] = s2[i] * inv[np.ix_(pos, pos)]
+            dofs[mine] = dof_i
     se = np.sqrt(np.diag(cov))
     alpha = 1.0 - conf
-    q = float(stats.t.ppf(1.0 - alpha / (2 * p), dof))
+    q = stats.t.ppf(1.0 - alpha / (2 * p), dofs)
     lo, hi = theta - q * se, theta + q * se
+    dof = int(dofs.min())
     estimate = dict(zip(names, theta.tolist()))
     box = ParameterBox({n: (a, b) for n, a, b in zip(names, lo.tolist(), hi.tolist())},
                        nominal=estimate)
@@ -345,9 +376,19 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
         arr.setflags(write=False)
     return LinearFit(
         names=names, estimate=estimate, box=box, residuals=residuals, intercept=offset, confidence=conf,
-        covariance=cov, residual_variance=s2, dof=dof, diagnostics=_diagnostics(residuals),
-        regressors=full, targets=obs,
+        covariance=cov, residual_variance=s2, dof=dof,
+        diagnostics=_diagnostics(residuals, pooled=blocks is None), regressors=full, targets=obs,
     )
+
+
+def _output_blocks(full: np.ndarray, d: int) -> list[list[int]] | None:
+    """The columns of each output if every column enters one output only, else None."""
+    if d == 1:
+        return [list(range(full.shape[1]))]
+    touched = np.stack([np.any(full[i::d] != 0, axis=0) for i in range(d)])  # (d, columns)
+    if np.any(touched.sum(axis=0) != 1):
+        return None
+    return [np.flatnonzero(touched[i]).tolist() for i in range(d)]
 
 
 def _intercept_outputs(design: np.ndarray, t: int, d: int) -> list[int]:
@@ -381,20 +422,23 @@ def _check_names(names, p: int) -> tuple[str, ...]:
     return names
 
 
-def _diagnostics(residuals: np.ndarray) -> dict[str, float]:
-    """p-values of the normality and (d > 1) equal-variance checks on the residuals."""
-    pooled = residuals.ravel()
+def _diagnostics(residuals: np.ndarray, pooled: bool) -> dict[str, float]:
+    """p-values of the normality check and, for a pooled variance over d > 1 outputs, the
+    equal-variance check on the residuals (each output scaled by its own spread for the first,
+    so that unequal variances do not read as non-normality)."""
+    scale = residuals.std(axis=0)
+    standard = (residuals / np.where(scale > 0, scale, 1.0)).ravel()
     out = {"normality": float("nan")}
-    if pooled.size >= 3 and np.ptp(pooled) > 0:
+    if standard.size >= 3 and np.ptp(standard) > 0:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if pooled.size <= 5000:
-                out["normality"] = float(stats.shapiro(pooled).pvalue)
+            if standard.size <= 5000:
+                out["normality"] = float(stats.shapiro(standard).pvalue)
             else:
-                out["normality"] = float(stats.normaltest(pooled).pvalue)
-    if residuals.shape[1] > 1:
+                out["normality"] = float(stats.normaltest(standard).pvalue)
+    if pooled and residuals.shape[1] > 1:
         out["equal_variance"] = float("nan")
-        if residuals.shape[0] >= 2 and np.ptp(pooled) > 0:
+        if residuals.shape[0] >= 2 and np.ptp(residuals) > 0:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 out["equal_variance"] = float(stats.levene(*residuals.T).pvalue)
