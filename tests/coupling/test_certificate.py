@@ -67,11 +67,11 @@ def test_feedback_gain_cannot_be_dropped_and_inputs_must_leave_room():
     ab = abstract(system, (40, 40), inputs)
     dfa = to_dfa("F goal", system.atoms)
     dropped = Relation(relation.epsilon, relation.D, relation.delta, certified_for=relation.certified_for)
-    with pytest.raises(ModelError, match="gain K differs"):
+    with pytest.raises(ModelError, match="numbers .* are not the ones its certification was issued for"):
         synthesize(ab, dfa, dropped, progress=False)
     changed = Relation(relation.epsilon, relation.D, relation.delta, K=0.5 * relation.K,
                        certified_for=relation.certified_for)
-    with pytest.raises(ModelError, match="gain K differs"):
+    with pytest.raises(ModelError, match="numbers .* are not the ones its certification was issued for"):
         synthesize(ab, dfa, changed, progress=False)
     assert synthesize(ab, dfa, relation, progress=False).K is not None
     with pytest.raises(ModelError, match="leave the input space"):
@@ -221,3 +221,105 @@ def test_a_relation_for_one_theta_is_refused_for_another(tmp_path):
     fixed_noise = _uncertain(0.49, 0.51, noise_mean=0.0)
     with pytest.raises(ModelError, match="noise"):
         synthesize(ab, dfa, relation, horizon=3, progress=False, model=fixed_noise)
+
+
+# --------------------------------------------------------------------------- review of issue 14
+
+
+def test_to_relation_refuses_a_system_the_coupling_was_not_solved_for():
+    from subsim.coupling import gridding_coupling
+
+    system = _system()
+    ab = abstract(system, (40, 40), 3, subcells=3)
+    quiet = LinearSystem(system.A, system.B, GaussianMixture([1.0], [[0.0, 0.0]], 4e-4 * np.eye(2)),
+                         system.state_space, system.input_space, regions=system.regions)
+    c = gridding_coupling(system.A, system.B, ab.residual_halfwidths(), system.noise.cholesky[:1], 0.1)
+    with pytest.raises(ModelError, match="another noise"):
+        c.to_relation(abstraction=abstract(quiet, (40, 40), 3, subcells=3))
+    other = LinearSystem(0.7 * np.eye(2), system.B, system.noise, system.state_space, system.input_space,
+                         regions=system.regions)
+    with pytest.raises(ModelError, match=r"another dynamics \(A, B\)"):
+        c.to_relation(abstraction=abstract(other, (40, 40), 3, subcells=3))
+
+
+def test_to_relation_refuses_nonlinear_models(nonlinear_relation):
+    from subsim.coupling.nonlinear import nonlinear_gridding_coupling
+
+    system, inputs, _ = nonlinear_relation
+    dynamics, theta = system.symbolic
+    grid = Grid(system.state_space, (GRID,))
+    c, _ = nonlinear_gridding_coupling(dynamics, theta, grid, 1, system.input_space.lower, system.input_space.upper,
+                                       system.noise.cholesky[:1], 0.3)
+    with pytest.raises(ModelError, match="LinearSystem only"):
+        c.to_relation(abstraction=abstract(system, (GRID,), inputs))
+
+
+def test_symbolic_dynamics_decide_their_affine_form_themselves():
+    from subsim import System
+    from subsim.models.symbolic import SymbolicDynamics
+
+    with pytest.raises(ModelError, match="affine is decided from symbolic dynamics"):
+        System(SymbolicDynamics(["0.5*x + 0.5*u"], ["x"], ["u"]), GaussianMixture([1.0], [[0.0]], [[0.01]]),
+               Box([-2], [2]), Box([-1], [1]), affine=(np.eye(1), np.eye(1), np.array([1.2])))
+
+
+def test_an_input_set_with_other_adversarial_levels_is_refused(certified):
+    from subsim.abstraction import InputSet
+
+    system, inputs, relation = certified
+    # the same nine input vectors, but the second component now an adversary's
+    adversarial = InputSet(inputs, adversarial=3, external=[0])
+    ab = abstract(system, (40, 40), adversarial, subcells=3)
+    with pytest.raises(ModelError, match="adversarial level"):
+        synthesize(ab, to_dfa("F goal", system.atoms), relation, progress=False)
+
+
+def test_a_certificate_reused_with_other_numbers_is_refused(certified):
+    import dataclasses
+
+    from subsim.coupling import growing_relation
+
+    system, inputs, relation = certified
+    ab = abstract(system, (40, 40), inputs, subcells=3)
+    dfa = to_dfa("F goal", system.atoms)
+    for forged in (Relation(relation.epsilon, relation.D, 0.0, K=relation.K, certified_for=relation.certified_for),
+                   Relation(0.5 * relation.epsilon, relation.D, relation.delta, K=relation.K,
+                            certified_for=relation.certified_for)):
+        with pytest.raises(ModelError, match="numbers .* are not the ones"):
+            synthesize(ab, dfa, forged, progress=False)
+    # composing with an identity relation only adds δ: the result stays certified
+    wider = relation.compose(Relation(0.0, relation.D, 0.01))
+    assert synthesize(ab, dfa, wider, progress=False).lower_bound([1.5, 0.0]) > 0.5
+    grown = growing_relation(system, Grid(system.state_space, (40, 40)), inputs, 3, 4)
+    ab_g = abstract(system, (40, 40), inputs, subcells=3)
+    assert synthesize(ab_g, dfa, grown, horizon=4, progress=False).horizon == 4
+    smaller = dataclasses.replace(grown, halfwidths=0.5 * grown.halfwidths)
+    with pytest.raises(ModelError, match="numbers .* are not the ones"):
+        synthesize(ab_g, dfa, smaller, horizon=4, progress=False)
+
+
+def test_the_model_class_includes_the_output_map_and_the_spaces(tmp_path):
+    from subsim.controller.refined import RefinedController
+
+    model = _uncertain(0.49, 0.51)
+    inputs = abstract_inputs(model.nominal, (3,))
+    relation, _ = relation_for(model, Grid(model.state_space, (GRID,)), inputs, 1, 0.3)
+    ab = abstract(model.nominal, (GRID,), inputs)
+    result = synthesize(ab, to_dfa("F goal", model.atoms), relation, horizon=3, progress=False, model=model)
+    controller = RefinedController.from_result(result)
+    from subsim import UncertainSystem
+
+    def variant(**changes):
+        args = dict(regions=model.regions, output_matrix=model.output_matrix)
+        spaces = {"state_space": model.state_space, "input_space": model.input_space}
+        spaces.update({k: v for k, v in changes.items() if k in spaces})
+        args.update({k: v for k, v in changes.items() if k == "output_matrix"})
+        return UncertainSystem(model.dynamics, model.noise, spaces["state_space"], spaces["input_space"],
+                               model.parameters, **args)
+
+    for what, other in (("output map", variant(output_matrix=[[-1.0]])),
+                        ("input space", variant(input_space=Box([-0.1], [0.1]))),
+                        ("state space", variant(state_space=Box([-3], [3])))):
+        with pytest.raises(ModelError, match=what):
+            controller.check_model(other)
+    controller.check_model(variant())

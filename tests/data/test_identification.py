@@ -120,13 +120,27 @@ def test_box_with_intercept_matches_simple_regression():
 
 
 def test_a_constant_parameter_takes_the_place_of_the_intercept():
-    # x⁺ = a x + k + w: k already spans the constant, so no intercept is added (and no collinearity)
+    # x⁺ = a x + k + w with E[w] = 0.4: k spans the constant, so no intercept is added (and no
+    # collinearity), and k's box is then for k + E[w] (only the sum is identifiable)
     rng = np.random.default_rng(4)
     x = rng.uniform(0, 2, 300)
-    y = 0.9 * x + 0.3 + 0.1 * rng.standard_normal(300)
+    y = 0.9 * x + 0.3 + 0.4 + 0.1 * rng.standard_normal(300)
     fit = fit_linear_in_parameters(np.column_stack([x, np.ones(300)]), y, names=["a", "k"])
-    assert fit.dof == 298 and fit.intercept.tolist() == [0.0]
-    assert fit.box.contains({"a": 0.9, "k": 0.3})
+    assert fit.dof == 298 and fit.intercept.tolist() == [0.0] and not fit.intercept_fitted[0]
+    assert fit.box.contains({"a": 0.9, "k": 0.7}) and not fit.box.contains({"a": 0.9, "k": 0.3})
+
+
+def test_a_constant_shared_by_two_outputs_replaces_one_intercept():
+    # x1⁺ = a x1 + k + w1, x2⁺ = b x2 + k + w2: k spans the sum of the two constants, so one
+    # intercept is added (greedily), not two (which would be collinear with k)
+    rng = np.random.default_rng(6)
+    x = rng.uniform(0, 2, (300, 2))
+    phi = np.zeros((300, 2, 3))
+    phi[:, 0, 0], phi[:, 1, 1], phi[:, :, 2] = x[:, 0], x[:, 1], 1.0
+    y = phi @ np.array([0.9, 0.8, 0.3]) + np.array([0.1, 0.5]) + 0.05 * rng.standard_normal((300, 2))
+    fit = fit_linear_in_parameters(phi, y, names=["a", "b", "k"])
+    assert fit.intercept_fitted.tolist() == [True, False]
+    assert fit.box.contains({"a": 0.9, "b": 0.8, "k": 0.8})  # k carries the second output's mean
 
 
 def _drifting_transitions(rng, t):

@@ -205,6 +205,8 @@ def test_theta_learned_from_a_csv(tmp_path):
     (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*a*x1 + 0.5*u1"'), "parameter 'a' enters non-linearly"),
     # linear along each parameter axis, not jointly: probing one axis at a time misses it (issue 14)
     (('x1 = "a*x1 + 0.5*u1"', 'x1 = "a*x1 + a*b*u1"'), "the product of 'a' and 'b' appears"),
+    # a constant parameter is the noise's mean in disguise: its box would not hold its value
+    (('x1 = "a*x1 + 0.5*u1"', 'x1 = "0.9*x1 + 0.5*u1 + a"'), "enters the equation of 'x1' as a constant"),
     (("[data]", "[parameters]\nk = { range = [0, 1], nominal = 0.5 }\n\n[data]"), "learned from"),
 ])
 def test_bad_data_tables(change, message, tmp_path):

@@ -20,6 +20,8 @@ callable has no such record; no relation can be certified for it.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import hashlib
 import json
 from collections.abc import Mapping
@@ -29,7 +31,7 @@ import numpy as np
 
 from ..errors import ModelError
 
-__all__ = ["Certification", "model_identity", "model_class", "check_covers"]
+__all__ = ["Certification", "model_identity", "model_class", "check_covers", "relation_digest"]
 
 #: Tolerances of the comparisons of the grid and the inputs (the same numbers computed
 #: twice agree far better).
@@ -97,6 +99,35 @@ def model_identity(system) -> dict[str, str] | None:
     return {part: _digest(rec) for part, rec in records.items()}
 
 
+def relation_digest(relation) -> str:
+    """SHA-256 of a relation's own numbers: ε, D, δ, K, the output precisions, the growing boxes.
+
+    The certification a construction issues is sealed with it (:meth:`Certification.seal`),
+    so that a relation that reuses a certification with other numbers (a smaller δ, say) is
+    refused.
+    """
+    h = hashlib.sha256()
+    for name in ("epsilon", "D", "delta", "K", "output_precision", "halfwidths"):
+        value = getattr(relation, name, None)
+        h.update(name.encode())
+        if value is None:
+            h.update(b"none")
+            continue
+        arr = np.ascontiguousarray(np.asarray(value, dtype=np.float64))
+        h.update(repr(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def _adversarial(points: np.ndarray, external: tuple) -> int:
+    """Adversarial levels per controller choice of inputs ordered controller-major."""
+    if len(external) == points.shape[1]:
+        return 1
+    ctrl = points[:, list(external)]
+    same = np.all(ctrl == ctrl[0], axis=1)
+    return int(np.argmin(same)) if not np.all(same) else len(points)
+
+
 def model_class(model) -> dict:
     """The class of models a relation holds for, JSON-ready: Θ, the noise and the dynamics.
 
@@ -111,7 +142,7 @@ def model_class(model) -> dict:
         ``noise``: the (parametric) mixture, parameter names where its weights or means
         are uncertain; ``dynamics``: the expressions (symbolic dynamics) or None, and
         ``dynamics_digest``, the digest of the exact record of the dynamics with their
-        parameters free.
+        parameters free; ``output_matrix``, ``state_space`` and ``input_space``.
     """
     from ..models.uncertain import UncertainSystem
 
@@ -126,6 +157,10 @@ def model_class(model) -> dict:
         out = {"parameters": None, "noise": model.noise.to_dict(),
                "dynamics": record["expressions"] if record and record["kind"] == "symbolic" else None,
                "dynamics_digest": None if record is None else _digest(record)}
+    nominal = getattr(model, "nominal", model)
+    out["output_matrix"] = np.asarray(nominal.output_matrix, dtype=float).tolist()
+    out["state_space"] = [nominal.state_space.lower.tolist(), nominal.state_space.upper.tolist()]
+    out["input_space"] = [nominal.input_space.lower.tolist(), nominal.input_space.upper.tolist()]
     # through JSON once, so that a class recorded in memory equals one loaded from a file
     return json.loads(json.dumps(out))
 
@@ -153,8 +188,13 @@ class Certification:
         The bounds on ``|K e|`` per external input the coupling was solved with.
     external : tuple of int
         Components of the input vector the controller sets.
+    adversarial : int
+        Adversarial levels (internal inputs) per controller choice.
     gain : ndarray of shape (m_ext, n) or None
         The certified interface gain K (zeros for none); None if it was not recorded.
+    sealed : str or None
+        :func:`relation_digest` of the relation the construction issued this certification
+        with (:meth:`seal`); None until then.
     """
 
     lower: np.ndarray
@@ -166,12 +206,28 @@ class Certification:
     covers: dict
     feedback: np.ndarray | None = None
     external: tuple = ()
+    adversarial: int = 1
     gain: np.ndarray | None = None
+    sealed: str | None = None
 
     def with_gain(self, K, n: int) -> Certification:
         """The same certification with the interface gain the coupling certified (None: K = 0)."""
         gain = np.zeros((len(self.external), n)) if K is None else np.array(K, dtype=float)
         return replace(self, gain=gain)
+
+    def seal(self, relation):
+        """``relation`` carrying this certification, sealed with the relation's own numbers.
+
+        Only a relation construction calls this, once it has certified exactly these numbers
+        (ε, D, δ, K, precisions, growing boxes); :meth:`check` then refuses a relation whose
+        numbers differ from the sealed ones. Returns a copy; the argument is not changed.
+        """
+        sealed = replace(self, sealed=relation_digest(relation))
+        if dataclasses.is_dataclass(relation):
+            return replace(relation, certified_for=sealed)
+        out = copy.copy(relation)
+        out.certified_for = sealed
+        return out
 
     @classmethod
     def of(cls, model, grid, inputs, subcells: int, feedback=None, external=None) -> Certification:
@@ -216,18 +272,33 @@ class Certification:
                     "share (subsim.problem.run.abstract_inputs does this)", argument="inputs")
         return cls(lower=np.array(grid.box.lower), upper=np.array(grid.box.upper),
                    counts=tuple(int(c) for c in grid.counts), subcells=int(subcells), inputs=pts.copy(),
-                   model=identity, covers=model_class(model), feedback=kmax, external=ext)
+                   model=identity, covers=model_class(model), feedback=kmax, external=ext,
+                   adversarial=_adversarial(pts, ext))
 
-    def check(self, abstraction, K) -> None:
-        """Refuse an abstraction (or a feedback gain) this relation was not certified for.
+    def check(self, abstraction, relation) -> None:
+        """Refuse an abstraction, or a relation's numbers, this certification was not issued for.
+
+        Parameters
+        ----------
+        abstraction : GridAbstraction
+        relation : Relation or GrowingRelation
+            The relation that carries this certification.
 
         Raises
         ------
         ModelError
-            Naming the first thing that differs: grid box, cell counts, sub-cells, the
-            abstract inputs, a part of the nominal model (dynamics, noise, output map,
-            spaces), or the interface feedback.
+            Naming the first thing that differs: the relation's sealed numbers, grid box,
+            cell counts, sub-cells, the abstract inputs (their values, which components the
+            controller sets, the adversarial levels), a part of the nominal model (dynamics,
+            noise, output map, spaces), or the interface feedback.
         """
+        if self.sealed is None or relation_digest(relation) != self.sealed:
+            raise ModelError(
+                "the relation's numbers (epsilon, D, delta, K, precisions or boxes) are not the ones its "
+                "certification was issued for" + (" (the certification was never sealed)" if self.sealed is None
+                                                  else " (a relation rebuilt around another one's certificate?)")
+                + "; build it with subsim.relation_for(...) or coupling.to_relation(...)", argument="relation")
+        K = relation.K
         grid = abstraction.grid
         if tuple(grid.counts) != self.counts:
             raise ModelError(f"the relation was certified for a grid of {list(self.counts)} cells, the "
@@ -245,6 +316,12 @@ class Certification:
             raise ModelError(f"the relation was certified for other abstract inputs ({self.inputs.shape[0]} "
                              f"of dimension {self.inputs.shape[1]}); the abstraction has {pts.shape[0]} of "
                              f"dimension {pts.shape[1]}", argument="relation")
+        inputs = abstraction.inputs
+        if tuple(inputs.external) != tuple(self.external) or int(inputs.adversarial) != self.adversarial:
+            raise ModelError(
+                f"the relation was certified with the controller setting input components {list(self.external)} "
+                f"against {self.adversarial} adversarial level(s) per choice; the abstraction's input set has "
+                f"{list(inputs.external)} and {inputs.adversarial}", argument="relation")
         identity = model_identity(abstraction.system)
         if identity is None:
             raise ModelError("the abstraction's system has dynamics given as a Python callable, which cannot "
@@ -291,8 +368,8 @@ class Certification:
                 "subcells": self.subcells, "inputs": self.inputs.tolist(), "model": dict(self.model),
                 "covers": self.covers,
                 "feedback": None if self.feedback is None else self.feedback.tolist(),
-                "external": list(self.external),
-                "gain": None if self.gain is None else self.gain.tolist()}
+                "external": list(self.external), "adversarial": self.adversarial,
+                "gain": None if self.gain is None else self.gain.tolist(), "sealed": self.sealed}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
@@ -305,8 +382,9 @@ class Certification:
                        inputs=np.atleast_2d(np.asarray(data["inputs"], float)),
                        model=dict(data["model"]), covers=dict(data["covers"]),
                        feedback=None if data.get("feedback") is None else np.asarray(data["feedback"], float),
-                       external=tuple(data.get("external", ())),
-                       gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)))
+                       external=tuple(data.get("external", ())), adversarial=int(data.get("adversarial", 1)),
+                       gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)),
+                       sealed=data.get("sealed"))
         except KeyError as exc:
             raise ModelError(f"certification dictionary lacks the key {exc}", argument="data") from exc
 
@@ -325,7 +403,8 @@ def check_covers(covers: Mapping, model, argument: str) -> None:
     Raises
     ------
     ModelError
-        Naming what differs: Θ (both sets shown), the noise (both shown), or the dynamics.
+        Naming what differs: Θ (both sets shown), the noise (both shown), the dynamics,
+        the output map or a space.
     """
     given = model_class(model)
     if given["parameters"] != covers.get("parameters"):
@@ -337,6 +416,11 @@ def check_covers(covers: Mapping, model, argument: str) -> None:
     if given["dynamics_digest"] != covers.get("dynamics_digest"):
         raise ModelError(f"the {argument} holds for the dynamics {covers.get('dynamics')}, not for the model's "
                          f"{given['dynamics']}", argument=argument)
+    for key, label in (("output_matrix", "output map"), ("state_space", "state space"),
+                       ("input_space", "input space")):
+        if given[key] != covers.get(key):
+            raise ModelError(f"the {argument} holds for the {label} {covers.get(key)}, not for the model's "
+                             f"{given[key]}", argument=argument)
 
 
 def _describe(parameters) -> str:

@@ -28,6 +28,7 @@ from scipy.special import ndtr
 
 from .._validation import as_float_array, check_positive, check_positive_int
 from ..errors import InfeasibleCouplingError, ModelError
+from ..models.system import LinearSystem
 from .certificate import Certification
 from .relation import Relation, _jsonable
 
@@ -161,14 +162,16 @@ class GriddingCoupling:
             delta = self.delta[idx][:, None]
         K = self.K if np.any(self.K) else None
         info = {"coupling": "gridding", "r": self.r.tolist(), "lam": self.lam}
-        cert = None
-        if abstraction is not None:
-            cert = self._certification(abstraction)
-        return Relation(self.epsilon, self.D, delta, K=K, info=info,
-                        certified_for=None if cert is None else cert.with_gain(K, self.n),
-                        output_precision=self.info.get("output_precision"))
+        relation = Relation(self.epsilon, self.D, delta, K=K, info=info,
+                            output_precision=self.info.get("output_precision"))
+        if abstraction is None:
+            return relation
+        return self._certification(abstraction).with_gain(K, self.n).seal(relation)
 
     def _certification(self, abstraction) -> Certification:
+        """The certification of a linear coupling for ``abstraction``, after checking that the
+        coupling was solved for exactly its system: A, B, the noise and C as recorded at solve
+        time, and a residual box that covers the abstraction's."""
         residual = self.info.get("residual")
         needed = abstraction.residual_halfwidths()
         if residual is None or np.any(np.min(np.atleast_2d(residual), axis=0) < needed * (1 - 1e-12)):
@@ -176,13 +179,22 @@ class GriddingCoupling:
                 f"the coupling was solved for the residual half-widths {residual}, smaller than the "
                 f"abstraction's {needed.tolist()} (other cells or sub-cells)", argument="abstraction")
         system = abstraction.system
-        A, B = getattr(system, "A", None), getattr(system, "B", None)
-        if A is not None and self.info.get("A") is not None:
-            B_ext = np.asarray(B)[:, list(abstraction.inputs.external)]
-            if not (np.allclose(self.info["A"], A) and np.shape(self.info["B"]) == B_ext.shape
-                    and np.allclose(self.info["B"], B_ext)):
-                raise ModelError("the coupling was solved for other dynamics (A, B) than the "
-                                 "abstraction's system", argument="abstraction")
+        if not isinstance(system, LinearSystem) or self.info.get("A") is None or \
+                self.info.get("coupling") == "nonlinear gridding":
+            raise ModelError("to_relation certifies a linear coupling for the abstraction of a LinearSystem only; "
+                             "for other models (nonlinear, uncertain) build the relation with subsim.relation_for, "
+                             "which solves the coupling for the abstraction's own model", argument="abstraction")
+        B_ext = system.B[:, list(abstraction.inputs.external)]
+        chol = np.unique(system.noise.cholesky, axis=0)
+        solved = {"dynamics (A, B)": (self.info["A"], system.A, self.info["B"], B_ext),
+                  "noise": (None if self.info.get("noise_cholesky") is None else
+                            np.unique(np.asarray(self.info["noise_cholesky"], dtype=float), axis=0), chol),
+                  "output map C": (self.info.get("C"), system.output_matrix)}
+        for what, pairs in solved.items():
+            for recorded, actual in zip(pairs[::2], pairs[1::2]):
+                if recorded is None or not np.array_equal(np.asarray(recorded, dtype=float), actual):
+                    raise ModelError(f"the coupling was solved for another {what} than the abstraction's system",
+                                     argument="abstraction")
         return Certification.of(system, abstraction.grid, abstraction.inputs.points, abstraction.subcells,
                                 feedback=self.info.get("feedback"), external=abstraction.inputs.external)
 
@@ -832,6 +844,9 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
         "center": prob.center.tolist(),
         "feedback": None if prob.kmax is None else prob.kmax.tolist(),
         "output_precision": precision,
+        # what the coupling was solved for, so that to_relation can refuse another system
+        "noise_cholesky": prob.chol.tolist(),
+        "C": prob.C.tolist(),
     }
     if prob.p == 1:
         info["A"], info["B"] = prob.A[0].tolist(), prob.B[0].tolist()

@@ -316,4 +316,4 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
             "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
             "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
     K_rel = K if np.any(K) else None
-    return GrowingRelation(h, np.full(H, delta_step), K_rel, cert.with_gain(K_rel, n), info)
+    return cert.with_gain(K_rel, n).seal(GrowingRelation(h, np.full(H, delta_step), K_rel, None, info))

@@ -473,9 +473,9 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         "seconds": time.perf_counter() - start,
     }
     K_rel = design.K if np.any(design.K) else None
-    relation = Relation(radius, design.D, delta, K=K_rel, certified_for=cert.with_gain(K_rel, n),
-                        output_precision=precision,
-                        info={k: v for k, v in info.items() if k != "gridding"})
+    relation = cert.with_gain(K_rel, n).seal(
+        Relation(radius, design.D, delta, K=K_rel, output_precision=precision,
+                 info={k: v for k, v in info.items() if k != "gridding"}))
     return relation, info
 
 

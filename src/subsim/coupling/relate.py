@@ -124,9 +124,9 @@ def relation_for(
         delta = np.minimum(delta1 + delta2, 1.0)
         info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
     info["delta_range"] = [float(np.min(delta)), float(np.max(delta))]
-    relation = Relation(grid_coupling.epsilon, grid_coupling.D, delta, K=grid_coupling.K,
-                        certified_for=cert.with_gain(grid_coupling.K, nominal.n_states),
-                        info={"coupling": info["coupling"], "why": why})
+    relation = cert.with_gain(grid_coupling.K, nominal.n_states).seal(
+        Relation(grid_coupling.epsilon, grid_coupling.D, delta, K=grid_coupling.K,
+                 info={"coupling": info["coupling"], "why": why}))
     return relation, info
 
 

@@ -205,8 +205,11 @@ class Relation:
                 f"delta shapes {self.delta.shape} and {other.delta.shape} do not broadcast",
                 argument="other") from exc
         info = {"composed": [self.info, other.info]}
-        return Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info,
-                        certified_for=self.certified_for, output_precision=self.output_precision)
+        out = Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info,
+                       output_precision=self.output_precision)
+        # δ only grows (ε, D, K are this relation's): what this certification covers, the
+        # composition covers too, so it is sealed again with the new numbers
+        return out if self.certified_for is None else self.certified_for.seal(out)
 
     # ---------------------------------------------------------------- saving
 

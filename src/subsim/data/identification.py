@@ -107,6 +107,9 @@ class LinearFit:
     intercept : ndarray of shape (d,)
         The fitted constant of each output (0 where none was fitted): the mean of the
         noise, which the mixture's means then carry.
+    intercept_fitted : ndarray of bool of shape (d,)
+        Which outputs got a constant; False where a parameter already spans it (that
+        parameter's estimate then includes the noise mean of that output).
     confidence : float
         Level 1 − α of the box.
     covariance : ndarray of shape (p, p)
@@ -129,13 +132,14 @@ class LinearFit:
         False means the data did not contradict the assumptions, not that they hold.
     """
 
-    def __init__(self, *, names, estimate, box, residuals, intercept, confidence, covariance,
-                 residual_variance, dof, diagnostics, regressors, targets):
+    def __init__(self, *, names, estimate, box, residuals, intercept, intercept_fitted, confidence,
+                 covariance, residual_variance, dof, diagnostics, regressors, targets):
         self.names = tuple(names)
         self.estimate = dict(estimate)
         self.box = box
         self.residuals = residuals
         self.intercept = intercept
+        self.intercept_fitted = intercept_fitted
         self._regressors = regressors  # (T·d, p + c): the parameters' columns first
         self._targets = targets  # (T·d,)
         self.confidence = float(confidence)
@@ -167,7 +171,11 @@ class LinearFit:
         p = len(self.names)
         obs = (np.asarray(rows)[:, None] * d + np.arange(d)).ravel()
         X, y = self._regressors[obs], self._targets[obs]
-        coef = np.linalg.lstsq(X, y, rcond=None)[0]
+        coef, _, rank, _ = np.linalg.lstsq(X, y, rcond=None)
+        if rank < X.shape[1]:
+            # a minimum-norm split between collinear columns would not be a refit of the same model
+            raise ModelError(f"a resample of {len(rows)} transitions leaves the regressors collinear; the data "
+                             "are too few or too little excited for a bootstrap of this fit", argument="rows")
         return (y - X[:, :p] @ coef[:p]).reshape(len(rows), d)
 
     @property
@@ -221,8 +229,9 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
         Fit a constant per output. Without it a noise with non-zero mean biases θ̂
         whenever the regressors are not centred, and the box misses the truth however
         much data there is. An output whose regressors already span the constant (a
-        parameter that enters as a constant term) gets none: that parameter then carries
-        the noise's mean, which describes the same system.
+        parameter k that enters as a constant term) gets none: k's estimate and box are
+        then for k plus that output's noise mean (only the sum is identifiable), which
+        describes the same system but not the same k (``intercept_fitted`` says where).
 
     Returns
     -------
@@ -375,7 +384,8 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     for arr in (residuals, cov, offset, full, obs):
         arr.setflags(write=False)
     return LinearFit(
-        names=names, estimate=estimate, box=box, residuals=residuals, intercept=offset, confidence=conf,
+        names=names, estimate=estimate, box=box, residuals=residuals, intercept=offset,
+        intercept_fitted=np.isin(np.arange(d), fitted), confidence=conf,
         covariance=cov, residual_variance=s2, dof=dof,
         diagnostics=_diagnostics(residuals, pooled=blocks is None), regressors=full, targets=obs,
     )
@@ -392,17 +402,21 @@ def _output_blocks(full: np.ndarray, d: int) -> list[list[int]] | None:
 
 
 def _intercept_outputs(design: np.ndarray, t: int, d: int) -> list[int]:
-    """The outputs that get a constant: those whose constant the regressors do not span yet.
+    """The outputs that get a constant: those whose constant the regressors (and the constants
+    chosen so far) do not span yet.
 
     Rows of ``design`` are ordered transition-major (output i of transition k is row k·d + i).
+    Greedy, so that a parameter that enters several outputs as the same constant takes the
+    place of one constant, not of none.
     """
-    out = []
+    out, span = [], design
     for i in range(d):
         ind = np.zeros(t * d)
         ind[i::d] = 1.0
-        coef = np.linalg.lstsq(design, ind, rcond=None)[0]
-        if np.linalg.norm(ind - design @ coef) > 1e-8 * np.sqrt(t):
+        coef = np.linalg.lstsq(span, ind, rcond=None)[0]
+        if np.linalg.norm(ind - span @ coef) > 1e-8 * np.sqrt(t):
             out.append(i)
+            span = np.column_stack([span, ind])
     return out
 
 

@@ -71,9 +71,13 @@ class System:
                                  argument="dynamics")
             symbolic = (dynamics, {})
         if symbolic is not None:
+            if affine is not None:
+                # the abstraction would compute the means from a form the expressions (which the
+                # certificate records) might contradict
+                raise ModelError("affine is decided from symbolic dynamics themselves; do not pass it with them",
+                                 argument="affine")
             sym, theta = symbolic
-            if affine is None:
-                affine = lambda: sym.affine_form(theta)  # noqa: E731 - decided on first use
+            affine = lambda: sym.affine_form(theta)  # noqa: E731 - decided on first use
 
             def dynamics(x, u, _f=sym, _theta=dict(theta)):
                 return _f(x, u, _theta)

@@ -253,9 +253,9 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
             info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
         cert = Certification.of(model, grid, inputs.points, design.subcells, feedback=design.feedback,
                                 external=ext)
-        relation = Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
-                            certified_for=cert.with_gain(coupling.K, nominal.n_states),
-                            output_precision=coupling.info.get("output_precision"))
+        relation = cert.with_gain(coupling.K, nominal.n_states).seal(
+            Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
+                     output_precision=coupling.info.get("output_precision")))
         residual = np.asarray(residual).tolist()
     info["coupling_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -71,7 +71,8 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
     Raises
     ------
     ValueError
-        If the dynamics are not linear in their parameters.
+        If the dynamics are not linear in their parameters, or a parameter enters a state's
+        equation as a constant (it cannot be told apart from the noise's mean).
     """
     names = list(dynamics.parameter_names)
     nonlinear = dynamics.nonlinear_parameters()
@@ -90,12 +91,19 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
     parts = []
     if names:
         lin = fit_linear_in_parameters(features, x_next - base, names=names, confidence=1 - alpha / 2)
+        if not np.all(lin.intercept_fitted):
+            state = dynamics.state_names[int(np.argmin(lin.intercept_fitted))]
+            raise ValueError(f"a parameter enters the equation of {state!r} as a constant term, like the noise's "
+                             "mean: from data only their sum is identifiable, so a box for the parameter would "
+                             "not hold its true value; remove the constant parameter (the learned noise mean "
+                             "carries the offset)")
         info["dynamics"] = {"level": 1 - alpha / 2, "approximate": bool(lin.approximate),
                             "estimate": lin.estimate, "intercept": lin.intercept.tolist(),
                             "diagnostics": lin.diagnostics}
         parts.append(
             "dynamics: simultaneous Student-t box (Bonferroni over the parameters), exact only for i.i.d. Gaussian "
-            "residuals with one variance for all states and transitions from independent initial states; "
+            "residuals (one variance per state, or one for all where a parameter is shared) and transitions "
+            "from independent initial states; "
             + ("these data reject that (a normality or equal-variance test at 5 %), so its level is asymptotic "
                "(central limit theorem), not exact" if lin.approximate else
                "these data did not reject it (which does not prove it)"))

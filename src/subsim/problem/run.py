@@ -323,14 +323,12 @@ def run_case(
         for name, cname, controller, vertices, theta_inside, rows in checks:
             if runs == 0:
                 break
+            # the vertices tried below are this set's: the controller must hold for exactly it
+            controller.check_model(sets[name])
             for row, p in zip(rows, points):
                 # one task per system, each with its own seed: the same numbers serially or on a cluster
                 # a vertex of a learned weight box need not be a mixture (weights not summing to 1)
                 valid = [vtx for vtx in vertices if _is_model(model, vtx)]
-                outside = [vtx for vtx in valid if not controller.covers_parameters(vtx)]
-                if outside:  # the vertices of one set checked against another set's controller
-                    raise ModelError(f"{name}/{cname}: the controller's bounds hold for {controller.covers['parameters']},"
-                                     f" which does not contain the vertex {outside[0]}", argument="case")
                 systems = [(true_system, runs)] + [(model.at(vtx), n_vertex_runs) for vtx in valid]
                 seeds = rng.integers(2**63, size=len(systems))
                 ests = run_tasks(client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in

@@ -216,12 +216,8 @@ def run_network_case(
         for key, net, nr, thetas, set_points in pending:
             if runs == 0:
                 break
-            for th in thetas:  # each local controller must hold for its subsystem's part of every θ tried
-                bad = [n for n, v in th.items() if not nr.controllers[n].covers_parameters(v)]
-                if bad:
-                    raise ModelError(f"{key}: the controller of {bad[0]!r} holds for "
-                                     f"{nr.controllers[bad[0]].covers['parameters']}, not for {th[bad[0]]}",
-                                     argument="case")
+            for n, controller in nr.controllers.items():  # each holds for its subsystem's class, θ tried from it
+                controller.check_model(net.subsystems[n].model)
             for p, row in zip(points, set_points):
                 est = monte_carlo_network(net, nr.controllers, p, runs=runs, horizon=case.horizon,
                                           theta=true_theta, rng=rng)

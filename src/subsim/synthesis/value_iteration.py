@@ -100,7 +100,7 @@ class SynthesisProblem:
                     "or pass allow_uncertified=True if you have proven it yourself",
                     argument="relation")
         else:
-            cert.check(self.abstraction, self.relation.K)
+            cert.check(self.abstraction, self.relation)
         if self.model is not None:
             if cert is None:
                 raise ModelError("the relation carries no certification, so nothing shows which model class it "
