@@ -5,7 +5,7 @@ Usage: python benchmarks/bench_pipeline.py [CASE] [--grid N1 N2] [--epsilon E] [
                                            [--repeat R]
 
 Synthesis over the case's horizon (time-indexed, as the case runs do). ``--search`` also times
-the ε/feedback search (subsim.design.choose_design) and prints its cost next to one synthesis.
+the ε/feedback search (subsim.synthesis.design.choose_design) and prints its cost next to one synthesis.
 Defaults for a case whose ε or feedback is "auto": ε = 0.19 and 0.06 (package delivery, Θ and Θ̄,
 the search's choices), feedback 0.08.
 
@@ -26,7 +26,7 @@ import time
 from subsim.abstraction import Grid, abstract, estimate_memory
 from subsim.cases import CASES
 from subsim.coupling import relation_for
-from subsim.design import abstract_inputs, choose_design
+from subsim.synthesis.design import abstract_inputs, choose_design
 from subsim.models.uncertain import UncertainSystem
 from subsim.problem.run import peak_rss_mb
 from subsim.spec import to_dfa

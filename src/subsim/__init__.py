@@ -42,7 +42,7 @@ from .coupling import (
 from .synthesis import RobustValueIteration, SynthesisProblem, SynthesisResult, synthesize
 
 # Design choices made for the user: ε and the feedback share
-from .design import abstract_inputs, choose_design
+from .synthesis.design import abstract_inputs, choose_design
 
 # Controller: refinement, closed loop, Monte Carlo validation
 from .controller import MonteCarloEstimate, RefinedController, clopper_pearson, monte_carlo, simulate

@@ -7,6 +7,7 @@ import pytest
 
 from subsim import Box, GaussianMixture, LinearSystem, System
 from subsim.abstraction import Grid, InputSet, abstract, estimate_memory
+from subsim.abstraction.grid import residual_halfwidths
 from subsim.abstraction.related import RelatedCells
 from subsim.errors import DynamicsError, GridTooLargeError, ModelError
 
@@ -115,3 +116,12 @@ def test_related_cells_against_brute_force():
             assert b == values[rel].max() and values[cell] == b
         else:
             assert cell == -1 and b == 0
+
+
+def test_residual_halfwidths():
+    np.testing.assert_allclose(residual_halfwidths([0.2, 1.0], 1), [0.2, 1.0])
+    np.testing.assert_allclose(residual_halfwidths([0.2, 1.0], 4), [0.125, 0.625])
+    with pytest.raises(ModelError, match="cell_widths"):
+        residual_halfwidths([0.2, 0.0], 1)
+    with pytest.raises(ModelError, match="subcells"):
+        residual_halfwidths([0.2], 0)

@@ -1,5 +1,7 @@
 """A relation is used only with the abstraction it was certified for (issue: API hole)."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,8 @@ from subsim.abstraction.grid import Grid
 from subsim.coupling import Relation
 from subsim.coupling.certificate import Certification
 from subsim.errors import ModelError
-from subsim.problem.run import abstract_inputs, relation_for
+from subsim.coupling.relate import relation_for
+from subsim.synthesis.design import abstract_inputs
 
 
 def _system(a=0.8):
@@ -323,3 +326,22 @@ def test_the_model_class_includes_the_output_map_and_the_spaces(tmp_path):
         with pytest.raises(ModelError, match=what):
             controller.check_model(other)
     controller.check_model(variant())
+
+
+def test_compose_does_not_launder_a_forged_relation(certified):
+    _, _, relation = certified
+    forged = Relation(0.01, relation.D, 0.0, K=relation.K, certified_for=relation.certified_for)
+    with pytest.raises(ModelError, match="numbers .* are not the ones"):
+        forged.compose(Relation.identity(2, 0.0))
+
+
+def test_a_number_changed_after_the_check_is_refused_by_solve(certified):
+    from subsim.synthesis.value_iteration import RobustValueIteration, SynthesisProblem, solve
+
+    system, inputs, relation = certified
+    ab = abstract(system, (40, 40), inputs, subcells=3)
+    mine = copy.copy(relation)  # the fixture's relation stays intact
+    problem = SynthesisProblem(ab, to_dfa("F goal", system.atoms), mine)
+    mine.epsilon = 0.5 * relation.epsilon
+    with pytest.raises(ModelError, match="changed after it was checked"):
+        solve(problem, RobustValueIteration(horizon=3, progress=False))

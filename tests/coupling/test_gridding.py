@@ -11,7 +11,6 @@ from subsim.coupling import (
     Relation,
     feasible_epsilon_range,
     gridding_coupling,
-    residual_halfwidths,
 )
 from subsim.errors import InfeasibleCouplingError, ModelError
 
@@ -217,15 +216,6 @@ def test_to_relation_per_piece():
     np.testing.assert_array_equal(rel.delta, c.delta[[0, 1, 1]][:, None])
     with pytest.raises(ModelError, match="pieces"):
         c.to_relation(np.array([0, 2]))
-
-
-def test_residual_halfwidths():
-    np.testing.assert_allclose(residual_halfwidths([0.2, 1.0], 1), [0.2, 1.0])
-    np.testing.assert_allclose(residual_halfwidths([0.2, 1.0], 4), [0.125, 0.625])
-    with pytest.raises(ModelError, match="cell_widths"):
-        residual_halfwidths([0.2, 0.0], 1)
-    with pytest.raises(ModelError, match="subcells"):
-        residual_halfwidths([0.2], 0)
 
 
 # --------------------------------------------------------------------------- bad input

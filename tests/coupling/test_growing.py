@@ -11,7 +11,7 @@ from subsim.controller.simulate import monte_carlo
 from subsim.coupling.growing import growing_relation
 from subsim.errors import ModelError
 from subsim.models.uncertain import ParametricMixture
-from subsim.problem.run import abstract_inputs
+from subsim.synthesis.design import abstract_inputs
 from subsim.synthesis import synthesize
 
 

@@ -10,7 +10,7 @@ from subsim.coupling.joint import deviation_hull, joint_epsilon_min, joint_relat
 from subsim.coupling.parametric import parametric_delta
 from subsim.errors import InfeasibleCouplingError, ModelError
 from subsim.models.uncertain import ParametricMixture
-from subsim.problem.run import abstract_inputs
+from subsim.synthesis.design import abstract_inputs
 
 SIGMA = 0.3
 
@@ -172,10 +172,10 @@ def test_a_constant_internal_gain_enters_as_before(expression):
 
 def test_no_other_path_takes_a_nonlinear_subsystem_with_internal_inputs():
     from subsim.coupling.growing import growing_relation
-    from subsim.network.local import _affine_parts
+    from subsim.network.local import affine_parts
 
     model, grid, inputs, half = _with_internal_input(STATE_GAIN)
     with pytest.raises(ModelError, match="affine"):
-        _affine_parts(model)  # local_synthesis's first step
+        affine_parts(model)  # local_synthesis's first step
     with pytest.raises(ModelError, match="affine"):
         growing_relation(model, grid, inputs, 1, 3, external=[0], input_halfwidths=[0.0, half])

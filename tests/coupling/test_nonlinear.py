@@ -13,8 +13,8 @@ from subsim.coupling import (
     gridding_coupling,
     nonlinear_epsilon_min,
     nonlinear_gridding_coupling,
-    residual_halfwidths,
 )
+from subsim.abstraction.grid import residual_halfwidths
 from subsim.errors import InfeasibleCouplingError, ModelError
 from subsim.models import SymbolicDynamics
 

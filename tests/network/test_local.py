@@ -1,5 +1,7 @@
 """Local synthesis with internal inputs, the global bound, and Monte Carlo of the network."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -206,3 +208,12 @@ def test_the_checked_epsilon_floor_is_where_the_local_coupling_becomes_feasible(
     r = local_synthesis(net, "a", dataclasses.replace(case.designs["a"], epsilon=floor * 1.05), horizon=3,
                         source_epsilon=source)
     assert r.relation.epsilon == pytest.approx(floor * 1.05)
+
+
+@pytest.mark.parametrize("relation", ["stationary", "growing"])
+def test_repeated_controller_levels_keep_their_adversarial_structure(relation):
+    # a feedback share that uses up the whole input range leaves one controller level, repeated:
+    # the certification takes the adversarial count from the input set, not from the order of rows
+    design = dataclasses.replace(DESIGN, grid=(60,), feedback=(0.4,), epsilon=0.3, relation=relation)
+    result = local_synthesis(cascade(), "follower", design, horizon=5)
+    assert result.relation.certified_for.adversarial == DESIGN.internal_levels

@@ -1,9 +1,10 @@
 """Finite grid abstraction: grid, transition operator, robust labels, export."""
 
-from .abstraction import GridAbstraction, abstract, estimate_memory
+from .abstraction import GridAbstraction, abstract
 from .export import read_drn, write_drn, write_prism
 from .grid import Grid, InputSet
 from .labels import RobustLabelling
+from .memory import check_memory, estimate_memory
 from .operator import TransitionOperator
 
 __all__ = [
@@ -14,6 +15,7 @@ __all__ = [
     "GridAbstraction",
     "abstract",
     "estimate_memory",
+    "check_memory",
     "write_drn",
     "read_drn",
     "write_prism",

@@ -2,115 +2,19 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import fft
 
 from .._validation import check_positive_int
-from ..errors import GridTooLargeError, ModelError
+from ..errors import ModelError
 from ..models.system import System
-from .grid import Grid, InputSet
+from .grid import Grid, InputSet, residual_halfwidths
 from .labels import RobustLabelling
-from .operator import MEANS_CHUNK_BYTES, TransitionOperator, kernel_bandwidth
+from .memory import check_memory
+from .operator import TransitionOperator
 
-__all__ = ["GridAbstraction", "abstract", "estimate_memory", "check_memory", "available_memory"]
-
-
-def available_memory() -> int:
-    """Bytes of memory currently available (MemAvailable), or 4 GiB if unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 4 * 2**30
-
-
-def estimate_memory(
-    system: System,
-    counts: Sequence[int],
-    n_inputs: int,
-    *,
-    subcells: int = 1,
-    tail_tolerance: float = 1e-9,
-    n_dfa_states: int = 4,
-    horizon: int | None = None,
-    pair_delta: bool = True,
-) -> int:
-    """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
-
-    Counts one chunk of successor means and their snapping temporaries, the int32
-    gather index, the kernel spectra, the FFT work arrays, and the synthesis arrays:
-    δ per (cell, input), one stage of working rows, and the stored values and int8
-    policy of the varying DFA rows per step for a finite horizon (float32 where the
-    synthesis's ``value_storage="auto"`` would choose it).
-    """
-    counts = np.asarray(counts, dtype=np.int64)
-    N = int(np.prod(counts))
-    n = counts.size
-    widths = system.state_space.widths / counts
-    band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
-    padded = counts + 2 * band
-    fft_cells = int(np.prod([fft.next_fast_len(int(p), real=True) for p in padded]))
-    combos = subcells**n
-    pairs = N * n_inputs
-    # one chunk of x, u and f(x, u) per pair with its snapping temporaries (rel, idx, sub, positions)
-    chunk_pairs = min(pairs, max(n_inputs, MEANS_CHUNK_BYTES // (8 * n)))
-    means = 9 * chunk_pairs * n * 8 + chunk_pairs * system.n_inputs * 8
-    gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
-    spectra = combos * fft_cells * 8
-    fft_work = combos * int(np.prod(padded)) * 8 + 4 * fft_cells * 8
-    # δ per (cell, input), the previous stage, W, the new row
-    synthesis = pairs * 8 * bool(pair_delta) + (n_dfa_states + 4) * N * 8
-    if horizon is None:
-        synthesis += n_dfa_states * N * 9
-    else:
-        from ..synthesis.value_iteration import AUTO_FLOAT32_BYTES
-
-        # stored stages (DESIGN §4.1): the varying rows only (at least the accepting one is constant)
-        rows = max(n_dfa_states - 1, 1)
-        value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
-        synthesis += (horizon + 1) * rows * N * (value_bytes + 1)
-    return int(means + gather + spectra + fft_work + synthesis)
-
-
-def check_memory(
-    system: System,
-    counts: Sequence[int],
-    n_inputs: int,
-    *,
-    subcells: int = 1,
-    tail_tolerance: float = 1e-9,
-    n_dfa_states: int = 4,
-    horizon: int | None = None,
-    memory_limit: int | None = None,
-    pair_delta: bool = True,
-) -> int:
-    """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
-
-    Returns the estimate in bytes. The default budget is 80 % of the memory available now.
-
-    Raises
-    ------
-    GridTooLargeError
-    """
-    limit = int(0.8 * available_memory()) if memory_limit is None else int(memory_limit)
-    need = estimate_memory(system, counts, n_inputs, subcells=subcells, tail_tolerance=tail_tolerance,
-                           n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta)
-    if need > limit:
-        raise GridTooLargeError(
-            f"grid {tuple(counts)} with {n_inputs} inputs and s={subcells} is too large",
-            required_bytes=need,
-            limit_bytes=limit,
-        )
-    return need
+__all__ = ["GridAbstraction", "abstract"]
 
 
 class GridAbstraction:
@@ -147,8 +51,6 @@ class GridAbstraction:
 
     def residual_halfwidths(self) -> np.ndarray:
         """Half-widths ``(g/2)(1 + 1/s)`` of the projection-plus-snapping residual box (DESIGN §4)."""
-        from ..coupling.gridding import residual_halfwidths
-
         return residual_halfwidths(self.grid.widths, self.subcells)
 
     def labelling(self, epsilon: float, atoms=None) -> RobustLabelling:

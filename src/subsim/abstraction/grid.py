@@ -11,7 +11,7 @@ from .._validation import as_float_array, check_positive_int
 from ..errors import ModelError
 from ..geometry import Box
 
-__all__ = ["Grid", "InputSet"]
+__all__ = ["Grid", "InputSet", "level_grid", "residual_halfwidths"]
 
 
 class Grid:
@@ -148,7 +148,7 @@ class InputSet:
     @classmethod
     def from_levels(cls, box: Box, levels: int | Sequence[int]) -> "InputSet":
         """Evenly spaced levels per axis of ``box`` (endpoints included), all combinations."""
-        return cls(_level_grid(box, levels))
+        return cls(level_grid(box, levels))
 
     @classmethod
     def product(cls, controller_points, adversary_points, external, internal) -> "InputSet":
@@ -186,10 +186,53 @@ class InputSet:
         return f"InputSet({len(self)} inputs of dimension {self.dim}{adv})"
 
 
-def _level_grid(box: Box, levels) -> np.ndarray:
+def level_grid(box: Box, levels) -> np.ndarray:
+    """The product grid of ``levels[d]`` evenly spaced values per axis of ``box`` (its centre for 1).
+
+    Parameters
+    ----------
+    box : Box
+    levels : int or sequence of int
+        Values per axis (one number for all axes).
+
+    Returns
+    -------
+    ndarray of shape (prod(levels), box.dim)
+        Rows in C order (last axis fastest).
+    """
     lv = np.broadcast_to(np.atleast_1d(levels), (box.dim,))
     axes = []
     for d, k in enumerate(lv.tolist()):
         k = check_positive_int(k, "input levels")
         axes.append(np.array([box.center[d]]) if k == 1 else np.linspace(box.lower[d], box.upper[d], k))
     return np.array(list(product(*axes)), dtype=float)
+
+
+def residual_halfwidths(cell_widths, subcells: int) -> np.ndarray:
+    r"""Half-widths of the abstraction's residual box (DESIGN §4).
+
+    .. math:: b_d = \tfrac{g_d}{2} \left(1 + \tfrac{1}{s}\right)
+
+    (projection to the cell plus snapping of the mean to the sub-cell lattice).
+
+    Parameters
+    ----------
+    cell_widths : array_like of shape (n,)
+        Cell widths g_d, positive.
+    subcells : int
+        Sub-cell lattice points per cell per axis, s ≥ 1.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+
+    Examples
+    --------
+    >>> residual_halfwidths([0.5, 1.0], 1).tolist()
+    [0.5, 1.0]
+    """
+    g = as_float_array(cell_widths, "cell_widths", ndim=1)
+    if np.any(g <= 0):
+        raise ModelError("cell_widths must be positive", argument="cell_widths")
+    s = check_positive_int(subcells, "subcells")
+    return 0.5 * g * (1.0 + 1.0 / s)

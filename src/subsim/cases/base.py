@@ -32,7 +32,7 @@ class Case:
         Input levels per axis.
     epsilon : float or "auto"
         Output precision ε of the relation; "auto" lets
-        :func:`~subsim.design.choose_design` pick it.
+        :func:`~subsim.synthesis.design.choose_design` pick it.
     subcells : int
         Sub-cell snapping factor s.
     x0 : list of tuple of float

@@ -12,7 +12,7 @@ from ..abstraction.related import RelatedCells
 from ..coupling.certificate import check_covers
 from ..errors import ModelError
 from ..geometry import Region, letters
-from ..io import write_json, write_npz
+from ..io import check_header, header, write_json, write_npz
 from ..synthesis.staged import StagedArray, npz_fields
 
 __all__ = ["RefinedController"]
@@ -200,6 +200,7 @@ class RefinedController:
         """Write the controller to ``path`` (.npz arrays and .json metadata)."""
         path = Path(path)
         meta = {
+            **header("RefinedController"),
             "grid": self.grid.to_dict(),
             "epsilon": self.epsilon,
             "initial": self.initial,
@@ -219,6 +220,7 @@ class RefinedController:
         """Read a controller written by :meth:`save`."""
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
+        check_header(meta, "RefinedController", path.with_suffix(".json"))
         with np.load(path.with_suffix(".npz")) as data:
             a = {k: data[k] for k in data.files}
         regions = {k: Region.from_dict(r) for k, r in meta["regions"].items()}

@@ -11,7 +11,7 @@ carrying the :class:`Certification` of the abstraction it holds for;
 :func:`relation_for` builds the one a model needs.
 """
 
-from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_coupling, residual_halfwidths
+from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_coupling
 from .mixture import component_overlap, coupling_delta, mahalanobis_shift, robust_coupling_delta
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
@@ -25,7 +25,6 @@ __all__ = [
     "GriddingCoupling",
     "gridding_coupling",
     "feasible_epsilon_range",
-    "residual_halfwidths",
     "nonlinear_gridding_coupling",
     "nonlinear_epsilon_min",
     "component_overlap",

@@ -230,7 +230,8 @@ class Certification:
         return out
 
     @classmethod
-    def of(cls, model, grid, inputs, subcells: int, feedback=None, external=None) -> Certification:
+    def of(cls, model, grid, inputs, subcells: int, feedback=None, external=None,
+           adversarial: int | None = None) -> Certification:
         """Record the abstraction of ``model``'s nominal model on ``grid`` and the class of ``model``.
 
         Parameters
@@ -243,6 +244,10 @@ class Certification:
         subcells : int
         feedback : array_like of shape (m_ext,), optional
         external : sequence of int, optional
+        adversarial : int, optional
+            Adversarial levels per controller choice (``InputSet.adversarial``); derived
+            from the order of ``inputs`` (controller-major) if omitted, which is exact
+            unless controller levels repeat.
 
         Raises
         ------
@@ -273,7 +278,7 @@ class Certification:
         return cls(lower=np.array(grid.box.lower), upper=np.array(grid.box.upper),
                    counts=tuple(int(c) for c in grid.counts), subcells=int(subcells), inputs=pts.copy(),
                    model=identity, covers=model_class(model), feedback=kmax, external=ext,
-                   adversarial=_adversarial(pts, ext))
+                   adversarial=_adversarial(pts, ext) if adversarial is None else int(adversarial))
 
     def check(self, abstraction, relation) -> None:
         """Refuse an abstraction, or a relation's numbers, this certification was not issued for.
@@ -292,12 +297,7 @@ class Certification:
             controller sets, the adversarial levels), a part of the nominal model (dynamics,
             noise, output map, spaces), or the interface feedback.
         """
-        if self.sealed is None or relation_digest(relation) != self.sealed:
-            raise ModelError(
-                "the relation's numbers (epsilon, D, delta, K, precisions or boxes) are not the ones its "
-                "certification was issued for" + (" (the certification was never sealed)" if self.sealed is None
-                                                  else " (a relation rebuilt around another one's certificate?)")
-                + "; build it with subsim.relation_for(...) or coupling.to_relation(...)", argument="relation")
+        self.check_seal(relation)
         K = relation.K
         grid = abstraction.grid
         if tuple(grid.counts) != self.counts:
@@ -348,6 +348,25 @@ class Certification:
                              "the refined controller would not apply u = û + K e; build the relation "
                              "with coupling.to_relation(...) or subsim.relation_for", argument="relation")
 
+    def check_seal(self, relation) -> None:
+        """Refuse a relation whose numbers are not the ones this certification was sealed with.
+
+        The seal catches mistakes (a relation rebuilt around another one's certification, a
+        number changed after the check); it is not a defence against deliberate forgery,
+        since :meth:`seal` is public.
+
+        Raises
+        ------
+        ModelError
+        """
+        if self.sealed is None or relation_digest(relation) != self.sealed:
+            raise ModelError(
+                "the relation's numbers (epsilon, D, delta, K, precisions or boxes) are not the ones its "
+                "certification was issued for" + (" (the certification was never sealed)" if self.sealed is None
+                                                  else " (a relation rebuilt around another one's certificate, or "
+                                                       "changed after it was checked?)")
+                + "; build it with subsim.relation_for(...) or coupling.to_relation(...)", argument="relation")
+
     def check_model(self, model) -> None:
         """Refuse a model class (Θ, noise, dynamics) other than the one this relation holds for.
 
@@ -373,6 +392,9 @@ class Certification:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
+        if "sealed" not in data:
+            raise ModelError("this relation was certified by an older subsim (before relations were sealed with "
+                             "their numbers); certify it again", argument="data")
         if "model" not in data and "fingerprint" in data:
             raise ModelError("this relation was certified by an older subsim, which recorded the nominal model "
                              "only at probe points; certify it again", argument="data")

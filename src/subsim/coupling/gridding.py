@@ -26,13 +26,13 @@ from scipy.linalg import LinAlgError, cholesky, eigh, solve_triangular
 from scipy.optimize import minimize_scalar
 from scipy.special import ndtr
 
-from .._validation import as_float_array, check_positive, check_positive_int
+from .._validation import as_float_array, check_positive
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem
 from .certificate import Certification
 from .relation import Relation, _jsonable
 
-__all__ = ["GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "residual_halfwidths"]
+__all__ = ["GriddingCoupling", "gridding_coupling", "feasible_epsilon_range"]
 
 ADVICE = "increase epsilon, refine the grid, or increase the number of sub-cells"
 
@@ -353,36 +353,6 @@ def _validate(A, B, residual, noise_cholesky, C, feedback, center=None, weights=
         raise ModelError("every output precision must be positive", argument="epsilon")
     return _Problem(A=np.array(A), B=np.array(B), residual=np.array(res), chol=L,
                     C=np.array(C), kmax=kmax, center=center, weights=np.array(w))
-
-
-def residual_halfwidths(cell_widths, subcells: int) -> np.ndarray:
-    r"""Half-widths of the abstraction's residual box (DESIGN §4).
-
-    .. math:: b_d = \tfrac{g_d}{2} \left(1 + \tfrac{1}{s}\right)
-
-    (projection to the cell plus snapping of the mean to the sub-cell lattice).
-
-    Parameters
-    ----------
-    cell_widths : array_like of shape (n,)
-        Cell widths g_d, positive.
-    subcells : int
-        Sub-cell lattice points per cell per axis, s ≥ 1.
-
-    Returns
-    -------
-    ndarray of shape (n,)
-
-    Examples
-    --------
-    >>> residual_halfwidths([0.5, 1.0], 1).tolist()
-    [0.5, 1.0]
-    """
-    g = as_float_array(cell_widths, "cell_widths", ndim=1)
-    if np.any(g <= 0):
-        raise ModelError("cell_widths must be positive", argument="cell_widths")
-    s = check_positive_int(subcells, "subcells")
-    return 0.5 * g * (1.0 + 1.0 / s)
 
 
 # --------------------------------------------------------------------------- the program

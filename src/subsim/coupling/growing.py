@@ -29,11 +29,10 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .._validation import as_float_array, check_positive_int
-from ..abstraction.grid import Grid
+from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import ModelError
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
-from .gridding import residual_halfwidths
 from .joint import deviation_hull, split_inputs
 from .mixture import robust_coupling_delta
 
@@ -183,7 +182,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         Dynamics affine in (x, u) at θ̂ (symbolic for an UncertainSystem; a LinearSystem, or
         a System whose symbolic dynamics are affine with a constant term), output y = x.
     grid : Grid
-    inputs : array_like of shape (U, m)
+    inputs : InputSet, or array_like of shape (U, m)
         Abstract input vectors (internal levels included).
     subcells : int
     horizon : int
@@ -224,7 +223,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     start = time.perf_counter()
     H = check_positive_int(horizon, "horizon")
     uncertain = isinstance(model, UncertainSystem)
-    nominal = model.nominal if uncertain else model
+    nominal = model.nominal
     n = nominal.n_states
     C = nominal.output_matrix
     if C is not None and not np.array_equal(np.asarray(C, dtype=float), np.eye(n)):
@@ -235,7 +234,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     else:
         # a constant term c of f = A x + B u + c is the same for x and x̂: it leaves the error
         form = nominal.affine_form()
-    pts, m, ext, internal, h_int, kmax = split_inputs(inputs, external, input_halfwidths, feedback)
+    pts, m, ext, internal, h_int, kmax, adversarial = split_inputs(inputs, external, input_halfwidths, feedback)
     input_spread = np.zeros((n, n))
     if form is None and not uncertain and nominal.symbolic is not None and not np.any(kmax) and not len(internal):
         # f = A(u) x + g(u): with u = û (no feedback) e⁺ = A(û) e exactly, and A(û) lies in the
@@ -253,7 +252,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                          "without feedback, dynamics f = A(u) x + g(u) whose state Jacobian is free of x",
                          argument="model")
     A, B = np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float)
-    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
     b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
     h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.array(as_float_array(initial, "initial",
                                                                                           shape=(n,)))

@@ -31,12 +31,12 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.special import ndtr
 
-from ..abstraction.grid import Grid
+from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.uncertain import UncertainSystem
 from . import nonlinear as _nl
 from .certificate import Certification
-from .gridding import ADVICE, _precision, _validate, certify_pieces, gridding_coupling, residual_halfwidths
+from .gridding import ADVICE, _precision, _validate, certify_pieces, gridding_coupling
 from .mixture import robust_coupling_delta
 from .parametric import parametric_delta, vertex_model
 from .relation import Relation
@@ -124,14 +124,22 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
 
 
 def split_inputs(inputs, external, input_halfwidths, feedback):
-    """``(points, m, external, internal, internal half-spacings, feedback bounds)`` as arrays."""
+    """``(points, m, external, internal, internal half-spacings, feedback bounds, adversarial)``.
+
+    ``inputs`` is an :class:`~subsim.abstraction.grid.InputSet` (its external components and
+    adversarial levels then win over ``external``) or the input vectors (adversarial None:
+    :meth:`Certification.of` derives it from their order).
+    """
+    adversarial = None
+    if isinstance(inputs, InputSet):
+        inputs, external, adversarial = inputs.points, inputs.external, inputs.adversarial
     pts = np.atleast_2d(np.asarray(inputs, dtype=float))
     m = pts.shape[1]
     ext = list(range(m)) if external is None else [int(i) for i in external]
     internal = [i for i in range(m) if i not in ext]
     h = np.zeros(m) if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
     kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
-    return pts, m, ext, internal, h, kmax
+    return pts, m, ext, internal, h, kmax, adversarial
 
 
 def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: np.ndarray, regions, pts: np.ndarray,
@@ -235,11 +243,11 @@ def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, 
     if error_box.shape != (n,):
         raise ModelError(f"epsilon needs one precision per output axis ({n}), got {error_box.size}",
                          argument="epsilon")
-    pts, m, ext, internal, h, kmax = split_inputs(inputs, external, input_halfwidths, feedback)
+    pts, m, ext, internal, h, kmax, adversarial = split_inputs(inputs, external, input_halfwidths, feedback)
     spread = h.copy()
     if kmax is not None:
         spread[ext] += kmax
-    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
     A, B, base, hulls, piece, internal_term = _base_pieces(model, grid, subcells, error_box, regions, pts,
                                                            internal, h, kmax is not None)
     p, U = A.shape[0], pts.shape[0]
@@ -333,7 +341,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         Symbolic dynamics with output ``y = x``.
     grid : Grid
         The abstraction's grid.
-    inputs : array_like of shape (U, m)
+    inputs : InputSet, or array_like of shape (U, m)
         Abstract input vectors (internal levels included for a network subsystem).
     subcells : int
         Sub-cell snapping factor s.

@@ -22,10 +22,10 @@ from fractions import Fraction
 import numpy as np
 
 from .._validation import as_float_array, check_positive, check_positive_int
-from ..abstraction.grid import Grid
+from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.symbolic import SymbolicDynamics
-from .gridding import ADVICE, GriddingCoupling, gridding_coupling, residual_halfwidths
+from .gridding import ADVICE, GriddingCoupling, gridding_coupling
 
 __all__ = ["nonlinear_gridding_coupling", "nonlinear_epsilon_min"]
 
@@ -310,7 +310,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
               \le \varepsilon \sum_j \max(|J_{lo} - A_i|, |J_{hi} - A_i|)_{dj},
 
     which is added (rounded up, in exact rational arithmetic) to the abstraction's
-    half-widths ``(g_d/2)(1 + 1/s)`` (:func:`~subsim.coupling.residual_halfwidths`).
+    half-widths ``(g_d/2)(1 + 1/s)`` (:func:`~subsim.abstraction.grid.residual_halfwidths`).
 
     *Why the box [−ε, ε]ⁿ.* The remainder must hold for every e in the relation set
     ``R = {eᵀ D e ≤ ε²}``, and D is what the LMIs are solving for. With ``C = I`` the

@@ -11,12 +11,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..abstraction.grid import Grid
+from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
-from .gridding import gridding_coupling, residual_halfwidths
+from .gridding import gridding_coupling
 from .parametric import parametric_delta
 from .relation import Relation
 
@@ -80,7 +80,7 @@ def relation_for(
     if coupling not in COUPLINGS:
         raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     uncertain = model if isinstance(model, UncertainSystem) else None
-    nominal = model.nominal if uncertain else model
+    nominal = model.nominal
     cert = Certification.of(model, grid, inputs, subcells, feedback=feedback)
     why = "the model has no uncertain parameters: the gridding coupling alone" if uncertain is None else \
         "requested: the paper's construction (DESIGN §5.3)"

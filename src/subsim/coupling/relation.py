@@ -10,7 +10,7 @@ import numpy as np
 from scipy.linalg import LinAlgError, cholesky
 
 from .._validation import as_float_array
-from ..io import write_npz
+from ..io import check_header, header, write_npz
 from ..errors import ModelError
 from .certificate import Certification
 
@@ -207,9 +207,13 @@ class Relation:
         info = {"composed": [self.info, other.info]}
         out = Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info,
                        output_precision=self.output_precision)
+        if self.certified_for is None:
+            return out
         # δ only grows (ε, D, K are this relation's): what this certification covers, the
-        # composition covers too, so it is sealed again with the new numbers
-        return out if self.certified_for is None else self.certified_for.seal(out)
+        # composition covers too, so it is sealed again, but only if this relation is the one
+        # it was sealed for (else compose would launder a forged relation)
+        self.certified_for.check_seal(self)
+        return self.certified_for.seal(out)
 
     # ---------------------------------------------------------------- saving
 
@@ -259,6 +263,7 @@ class Relation:
             path += ".npz"
         write_npz(
             path,
+            format=np.array(json.dumps(header("Relation"))),
             epsilon=np.float64(self.epsilon),
             D=self.D,
             delta=self.delta,
@@ -276,6 +281,7 @@ class Relation:
         if not os.path.exists(path) and os.path.exists(path + ".npz"):
             path += ".npz"
         with np.load(path, allow_pickle=False) as f:
+            check_header(json.loads(str(f["format"])) if "format" in f.files else {}, "Relation", path)
             K = f["K"] if bool(f["has_K"]) else None
             cert = json.loads(str(f["certified_for"])) if "certified_for" in f.files else None
             prec = json.loads(str(f["output_precision"])) if "output_precision" in f.files else None

@@ -127,6 +127,11 @@ class System:
             self.regions[key] = region
 
     @property
+    def nominal(self) -> "System":
+        """The model itself: a known system is its own nominal model (as ``UncertainSystem.nominal``)."""
+        return self
+
+    @property
     def n_states(self) -> int:
         return self.state_space.dim
 
@@ -190,6 +195,18 @@ class System:
         if callable(self._affine):
             self._affine = self._affine()
         return self._affine
+
+    def narrowest_region_widths(self) -> np.ndarray:
+        """Per axis, the width of the narrowest labelled box (the state space's if narrower).
+
+        The scale against which a growing relation's precision is weighed (regions are in
+        output coordinates; with y = x, the growing relations' case, they are the state's).
+        """
+        widths = np.array(self.state_space.widths, dtype=float)
+        for region in self.regions.values():
+            for box in region.boxes:
+                widths = np.minimum(widths, np.maximum(box.widths, 1e-12))
+        return widths
 
     def output(self, x) -> np.ndarray:
         """Outputs ``y = C x`` for states of shape (..., n)."""

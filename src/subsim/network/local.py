@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..abstraction.abstraction import abstract, check_memory
-from ..abstraction.grid import Grid, InputSet, _level_grid
+from ..abstraction.abstraction import abstract
+from ..abstraction.grid import Grid, InputSet, level_grid, residual_halfwidths
+from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
-from ..coupling.gridding import gridding_coupling, residual_halfwidths
+from ..coupling.gridding import gridding_coupling
 from ..coupling.growing import growing_relation
 from ..coupling.joint import joint_relation
 from ..coupling.certificate import Certification
@@ -31,14 +32,14 @@ from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..parallel import as_client, run_tasks
 from ..geometry import Box
-from ..models.system import LinearSystem, System
+from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from ..spec.dfa import to_dfa
 from ..synthesis.value_iteration import SynthesisResult, synthesize
 from .network import Network, compose_delta, compose_epsilon, global_lower_bound
 
-__all__ = ["LocalDesign", "LocalResult", "NetworkResult", "internal_levels", "internal_input_levels",
-           "local_synthesis", "synthesize_network"]
+__all__ = ["LocalDesign", "LocalResult", "NetworkResult", "affine_parts", "internal_levels",
+           "internal_input_levels", "local_synthesis", "synthesize_network"]
 
 
 @dataclass(frozen=True)
@@ -113,30 +114,21 @@ def internal_levels(lower: float, upper: float, n: int) -> tuple[np.ndarray, flo
     return lower + (np.arange(n) + 0.5) * width, width / 2
 
 
-def _narrowest(system: System) -> np.ndarray:
-    """Per axis, the narrowest labelled box (the state space's width if narrower): the scale
-    against which a growing relation's precision is weighed."""
-    widths = np.array(system.state_space.widths, dtype=float)
-    for region in system.regions.values():
-        for box in region.boxes:
-            widths = np.minimum(widths, np.maximum(box.widths, 1e-12))
-    return widths
+def affine_parts(model: System | UncertainSystem) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of a network subsystem's nominal dynamics, which must be affine in (x, u).
 
-
-def _affine_parts(model: System | UncertainSystem) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(model, UncertainSystem):
-        form = None
-        if hasattr(model.dynamics, "affine_form"):
-            form = model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal))
-        if form is None:
-            raise ModelError("network subsystems need dynamics that are affine in (x, u) at the nominal "
-                             "parameters (the gridding coupling with internal inputs is linear)",
-                             argument="model")
-        return form[0], form[1]
-    if isinstance(model, LinearSystem):
-        return model.A, model.B
-    raise ModelError("network subsystems need a LinearSystem or an UncertainSystem with symbolic affine "
-                     "dynamics", argument="model")
+    Raises
+    ------
+    ModelError
+        If the nominal dynamics are not affine (the gridding coupling with internal inputs
+        is linear).
+    """
+    form = model.nominal.affine_form()
+    if form is None:
+        raise ModelError("network subsystems need dynamics that are affine in (x, u) at the nominal parameters "
+                         "(the gridding coupling with internal inputs is linear): a LinearSystem, or symbolic "
+                         "dynamics", argument="model")
+    return form[0], form[1]
 
 
 def internal_input_levels(network: Network, name: str, design: LocalDesign,
@@ -188,7 +180,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     sub = network.subsystems[name]
     model = sub.model
     nominal = sub.nominal
-    A, B = _affine_parts(model)
+    A, B = affine_parts(model)
     ext, internal = list(sub.external), list(sub.internal)
     bounds, level_sets, half = internal_input_levels(network, name, design, source_epsilon)
     space = nominal.input_space
@@ -206,7 +198,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     if design.feedback is not None:
         k = np.asarray(design.feedback, dtype=float)
         lo, hi = lo + k, hi - k
-    controller_points = _level_grid(Box(lo, hi), design.input_levels)
+    controller_points = level_grid(Box(lo, hi), design.input_levels)
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
     grid = Grid(nominal.state_space, design.grid)
@@ -218,14 +210,14 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     if design.relation not in ("stationary", "growing"):
         raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
     if design.relation == "growing":
-        relation = growing_relation(model, grid, inputs.points, design.subcells, horizon, feedback=design.feedback,
-                                    external=ext, input_halfwidths=half, region_widths=_narrowest(nominal))
+        relation = growing_relation(model, grid, inputs, design.subcells, horizon, feedback=design.feedback,
+                                    external=ext, input_halfwidths=half, region_widths=nominal.narrowest_region_widths())
         info = {"coupling": "growing", "epsilon": relation.epsilon,
                 "output_precision": relation.halfwidths.max(axis=0).tolist(),
                 "halfwidths": relation.halfwidths.tolist(), "delta2": relation.delta_max}
         residual = relation.info["residual"]
     elif isinstance(model, UncertainSystem) and design.coupling == "joint":
-        relation, cinfo = joint_relation(model, grid, inputs.points, design.subcells, design.epsilon,
+        relation, cinfo = joint_relation(model, grid, inputs, design.subcells, design.epsilon,
                                          feedback=design.feedback, external=ext, input_halfwidths=half)
         info = {"coupling": "joint", "epsilon": relation.epsilon,
                 "output_precision": None if relation.output_precision is None else relation.output_precision.tolist(),
@@ -252,7 +244,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
             delta = np.minimum(delta1 + delta, 1.0)
             info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
         cert = Certification.of(model, grid, inputs.points, design.subcells, feedback=design.feedback,
-                                external=ext)
+                                external=ext, adversarial=inputs.adversarial)
         relation = cert.with_gain(coupling.K, nominal.n_states).seal(
             Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
                      output_precision=coupling.info.get("output_precision")))

@@ -152,7 +152,7 @@ class Subsystem:
     @property
     def nominal(self) -> System:
         """The model at the nominal parameters (the model itself if it is a System)."""
-        return self.model.nominal if isinstance(self.model, UncertainSystem) else self.model
+        return self.model.nominal
 
     def __repr__(self) -> str:
         return (f"Subsystem({self.name!r}, n={self.model.n_states}, external={self.external}, "

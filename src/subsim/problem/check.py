@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..abstraction.abstraction import available_memory, estimate_memory
+from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
 from ..cases.base import Case, NetworkCase
 from ..models.system import LinearSystem
@@ -22,9 +22,9 @@ SECONDS_PER_PAIR = 5e-8
 
 def _epsilon_floor(model, grid: Grid, case: Case) -> tuple[float, str]:
     """The smallest feasible ε of the relation the run will build, and how it was found."""
-    from ..design import abstract_inputs, epsilon_floor
+    from ..synthesis.design import abstract_inputs, epsilon_floor
 
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    nominal = model.nominal
     share = None if case.feedback in (None, "auto") else case.feedback
     return epsilon_floor(model, grid, abstract_inputs(nominal, case.input_levels, share), case.subcells,
                          case.coupling_regions, share)
@@ -49,7 +49,7 @@ def check_problem(case: Case) -> str:
         return check_network(case)
     model = case.build_system()
     uncertain = isinstance(model, UncertainSystem)
-    nominal = model.nominal if uncertain else model
+    nominal = model.nominal
     dfa = to_dfa(case.spec, nominal.atoms)
     grid = Grid(nominal.state_space, case.grid)
     n_inputs = int(np.prod(case.input_levels))
@@ -125,8 +125,9 @@ def check_network(case: NetworkCase) -> str:
 
 def _local_epsilon_floor(net, name: str, designs) -> str:
     """One line on the feasible ε of a subsystem's stationary relation (see :func:`check_network`)."""
-    from ..coupling.gridding import feasible_epsilon_range, residual_halfwidths
-    from ..network.local import _affine_parts, internal_input_levels
+    from ..abstraction.grid import residual_halfwidths
+    from ..coupling.gridding import feasible_epsilon_range
+    from ..network.local import affine_parts, internal_input_levels
 
     design, sub = designs[name], net.subsystems[name]
     if design.relation == "growing":
@@ -134,7 +135,7 @@ def _local_epsilon_floor(net, name: str, designs) -> str:
     if any(designs[w.source].relation == "growing" for w in net.incoming(name).values()):
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
     nominal = sub.nominal
-    A, B = _affine_parts(sub.model)
+    A, B = affine_parts(sub.model)
     _, _, half = internal_input_levels(net, name, design, {n: d.epsilon for n, d in designs.items()})
     residual = residual_halfwidths(Grid(nominal.state_space, design.grid).widths, design.subcells) + np.abs(B) @ half
     chol = np.unique(nominal.noise.cholesky, axis=0)

@@ -593,7 +593,7 @@ def _network(top: _Table, path: str) -> NetworkCase:
 
 
 def _output_matrix(system) -> np.ndarray:
-    return (system.nominal if isinstance(system, UncertainSystem) else system).output_matrix
+    return system.nominal.output_matrix
 
 
 def _index_or_name(names: list[str], count: int, what: str):

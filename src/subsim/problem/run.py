@@ -9,13 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..abstraction.abstraction import abstract, check_memory
+from ..abstraction.abstraction import abstract
+from ..abstraction.memory import check_memory
 from ..abstraction.grid import Grid
 from ..cases.base import Case
 from ..controller.refined import RefinedController
 from ..controller.simulate import monte_carlo, simulate
 from ..coupling.relate import COUPLINGS, relation_for
-from ..design import abstract_inputs, choose_design, choose_growing
+from ..synthesis.design import abstract_inputs, choose_design, choose_growing
 from ..errors import ModelError
 from ..io import write_json
 from ..models.system import System
@@ -25,7 +26,7 @@ from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
 from ..spec.dfa import to_dfa
 from ..synthesis.value_iteration import synthesize
 
-__all__ = ["relation_for", "run_case", "peak_rss_mb", "abstract_inputs", "holds_for", "COUPLINGS"]
+__all__ = ["run_case", "peak_rss_mb", "holds_for"]
 
 
 def peak_rss_mb() -> float:
@@ -87,13 +88,13 @@ def run_case(
     controller is time-indexed, see docs/soundness.md.
 
     ``epsilon`` and ``feedback`` override the case's settings; where the case (or the
-    argument) says ``"auto"`` they are chosen by :func:`~subsim.design.choose_design`
+    argument) says ``"auto"`` they are chosen by :func:`~subsim.synthesis.design.choose_design`
     and the summary lists the candidates and the cost of the search. ``coupling`` is
     ``"joint"`` (DESIGN §5.4) or ``"transitive"`` (the paper's); ``compare`` (default:
     the case's ``compare_couplings``) also runs the other one at the same (ε, K) for the
     side-by-side figure. ``relation="growing"`` (default: the case's) uses box relations
     that grow over the horizon (DESIGN §5.5, affine models; the feedback share is then
-    chosen by :func:`~subsim.design.choose_growing` when "auto", and ε is not used).
+    chosen by :func:`~subsim.synthesis.design.choose_growing` when "auto", and ε is not used).
 
     Writes ``summary.json`` (DESIGN §8 fields; uncertain cases add ``"set"`` and
     ``"coupling"`` to each point and a ``"sets"`` block with ε, the feedback, the δ
@@ -117,7 +118,7 @@ def run_case(
         raise ModelError(f"--relation must be 'stationary' or 'growing', got {relation_kind!r}", argument="relation")
     model = case.build_system()
     uncertain = isinstance(model, UncertainSystem)
-    base = model.nominal if uncertain else model
+    base = model.nominal
     counts = tuple(case.grid if grid is None else grid)
     if len(counts) != base.n_states:
         raise ModelError(f"--grid needs {base.n_states} cell counts, got {len(counts)}", argument="grid")
@@ -188,7 +189,7 @@ def run_case(
                 f"{search.seconds['total']:.1f} s")
         else:
             # an infeasible epsilon is reported here, before any long step
-            nominal = m.nominal if uncertain else m
+            nominal = m.nominal
             t = time.perf_counter()
             pre = relation_for(m, grid_obj, abstract_inputs(nominal, case.input_levels, share), s, eps,
                                regions=case.coupling_regions, feedback=share, coupling=coupling)
@@ -201,7 +202,7 @@ def run_case(
     true_system = case.true_system() if case.true_system is not None else (
         model.at(true_theta) if uncertain else model)
     for name, m in sets.items():
-        nominal = m.nominal if uncertain else m
+        nominal = m.nominal
         e_set, k_set, search, pre = designs[name]
         inputs = abstract_inputs(nominal, case.input_levels, k_set)
         vertices = m.parameters.vertices() if uncertain else []

@@ -13,6 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import SpecificationError
+from ..io import FORMAT_VERSION, header
 from .progression import (
     _DNF_FALSE,
     _DNF_TRUE,
@@ -31,8 +32,8 @@ MAX_ATOMS = 12
 #: Most states :func:`to_dfa` explores before giving up.
 MAX_STATES = 10_000
 
-_DICT_TYPE = "subsim.DFA"
-_DICT_VERSION = 1
+_DICT_TYPE = header("DFA")["type"]
+_DICT_VERSION = FORMAT_VERSION
 
 
 def _check_atoms(atoms) -> tuple[str, ...]:

@@ -12,18 +12,17 @@ from tqdm.auto import tqdm
 
 from ..abstraction.abstraction import GridAbstraction
 from ..abstraction.grid import Grid
+from ..abstraction.memory import AUTO_FLOAT32_BYTES
 from ..abstraction.related import RelatedCells
 from ..coupling.growing import GrowingRelation
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..geometry import Region, letters
-from ..io import write_json, write_npz
+from ..io import check_header, header, write_json, write_npz
 from ..spec.dfa import DFA
 from .bellman import robust_step, successor_worst
 from .staged import StagedArray, npz_fields
 
-#: Above this many bytes of float64 per-stage values, "auto" stores them in float32.
-AUTO_FLOAT32_BYTES = 128 * 2**20
 
 __all__ = [
     "AUTO_FLOAT32_BYTES",
@@ -270,6 +269,7 @@ class SynthesisResult:
         """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata)."""
         path = Path(path)
         meta = {
+            **header("SynthesisResult"),
             "grid": self.grid.to_dict(),
             "dfa": self.dfa.to_dict(),
             "epsilon": self.epsilon,
@@ -295,6 +295,7 @@ class SynthesisResult:
     def load(cls, path: str | Path) -> "SynthesisResult":
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
+        check_header(meta, "SynthesisResult", path.with_suffix(".json"))
         with np.load(path.with_suffix(".npz")) as data:
             arrays = {k: data[k] for k in data.files}
         return cls(
@@ -364,6 +365,8 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
     dfa = problem.dfa
     N, U = ab.n_cells, ab.n_inputs
     relation = problem.relation
+    if relation.certified_for is not None:
+        relation.certified_for.check_seal(relation)  # again: a number may have changed since the problem was built
     growing = isinstance(relation, GrowingRelation)
     if growing and algo.horizon != relation.horizon:
         raise ModelError(f"the growing relation is for a horizon of {relation.horizon} steps, the synthesis for "

@@ -15,17 +15,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .abstraction.abstraction import GridAbstraction, abstract
-from .abstraction.grid import Grid
-from .coupling.gridding import residual_halfwidths
-from .coupling.joint import joint_epsilon_min
-from .coupling.relation import Relation
-from .errors import InfeasibleCouplingError, ModelError
-from .models.system import LinearSystem, System
-from .models.uncertain import UncertainSystem
-from .parallel import run_tasks
-from .spec.dfa import DFA
-from .synthesis.value_iteration import SynthesisResult, synthesize
+from ..abstraction.abstraction import GridAbstraction, abstract
+from ..abstraction.grid import Grid, residual_halfwidths
+from ..coupling.joint import joint_epsilon_min
+from ..coupling.relation import Relation
+from ..errors import InfeasibleCouplingError, ModelError
+from ..models.system import LinearSystem, System
+from ..models.uncertain import UncertainSystem
+from ..parallel import run_tasks
+from ..spec.dfa import DFA
+from .value_iteration import SynthesisResult, synthesize
 
 __all__ = ["Design", "DesignSearch", "choose_design", "choose_growing", "abstract_inputs"]
 
@@ -42,8 +41,8 @@ def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = N
     abstract inputs lie in ``[lo_j + k_j, hi_j − k_j]`` so that every applied input
     stays in U.
     """
-    from .abstraction.grid import InputSet
-    from .geometry import Box
+    from ..abstraction.grid import InputSet
+    from ..geometry import Box
 
     box = system.input_space
     if feedback is not None:
@@ -98,17 +97,17 @@ def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share) -> t
     for other symbolic dynamics, the residual's output norm (closed form,
     :func:`~subsim.coupling.feasible_epsilon_range`) for a linear system; ``inf`` if none.
     """
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    nominal = model.nominal
     if isinstance(model, UncertainSystem):
         return joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share), \
             "joint coupling (DESIGN §5.4)"
     if isinstance(nominal, LinearSystem):
-        from .coupling.gridding import feasible_epsilon_range
+        from ..coupling.gridding import feasible_epsilon_range
 
         chol = np.unique(nominal.noise.cholesky, axis=0)
         return feasible_epsilon_range(nominal.A, nominal.B, residual_halfwidths(grid.widths, subcells), chol,
                                       C=nominal.output_matrix)[0], "gridding coupling"
-    from .coupling.nonlinear import nonlinear_epsilon_min
+    from ..coupling.nonlinear import nonlinear_epsilon_min
 
     dynamics, theta = nominal.symbolic
     return nonlinear_epsilon_min(dynamics, theta, grid, subcells, nominal.input_space.lower,
@@ -119,7 +118,7 @@ def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share) -> t
 def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
     """Where the search's ε candidates start: :func:`epsilon_floor`, or the residual's norm."""
     base = float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    nominal = model.nominal
     if coupling == "joint" and isinstance(model, UncertainSystem):
         try:
             floor = epsilon_floor(model, grid, inputs, subcells, regions, share)[0]
@@ -136,7 +135,7 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
 def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: str, short: int, points,
                ab: GridAbstraction, eps: float, share):
     """One candidate's surrogate: (mean bound over ``short`` steps, δ max, coupling), or why it is infeasible."""
-    from .coupling.relate import relation_for
+    from ..coupling.relate import relation_for
 
     try:
         rel, info = relation_for(model, grid, ab.inputs.points, subcells, eps, regions=regions, feedback=share,
@@ -204,10 +203,10 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     best of them after looking at the bounds keeps each sound, because the statement is
     made for the controller of the chosen design only.
     """
-    from .coupling.relate import relation_for
+    from ..coupling.relate import relation_for
 
     start = time.perf_counter()
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    nominal = model.nominal
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     grid_obj = Grid(nominal.state_space, grid)
     m = nominal.n_inputs
@@ -280,12 +279,10 @@ def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_l
     rows : list of dict
         Per candidate: ``feedback``, ``growth`` and the final half-widths ``hH``.
     """
-    from .coupling.growing import growing_relation
-    from .network.local import _narrowest
-
-    nominal = model.nominal if isinstance(model, UncertainSystem) else model
+    from ..coupling.growing import growing_relation
+    nominal = model.nominal
     grid_obj = Grid(nominal.state_space, grid)
-    widths = _narrowest(nominal) if region_widths is None else np.asarray(region_widths, dtype=float)
+    widths = nominal.narrowest_region_widths() if region_widths is None else np.asarray(region_widths, dtype=float)
     m = nominal.n_inputs
     rows, best = [], None
     for share in FEEDBACK_SHARES if feedbacks is None else feedbacks:
