@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/compare_runs.py run OUT [--scale 0.25] [--mc-runs 100] [NAME ...]
-    python benchmarks/compare_runs.py diff A B
+    python benchmarks/compare_runs.py diff A B [--ignore KEY,KEY]
 
 ``run`` writes OUT/NAME/ for each case (every built-in case but the slow from-data one, and
 every file in benchmarks/arch/), with each grid axis scaled by ``--scale`` (at least 8 cells)
@@ -69,25 +69,25 @@ def run(out: Path, scale: float, mc_runs: int, names) -> None:
         print(f"{name}: done at scale {factor:g}", flush=True)
 
 
-def _walk(a, b, path: str, out: list) -> None:
+def _walk(a, b, path: str, out: list, skip: set) -> None:
     if isinstance(a, dict) and isinstance(b, dict):
         for key in sorted(set(a) | set(b)):
-            if key in VOLATILE:
+            if key in skip:
                 continue
             if key not in a or key not in b:
                 out.append(f"{path}/{key}: only in {'B' if key not in a else 'A'}")
             else:
-                _walk(a[key], b[key], f"{path}/{key}", out)
+                _walk(a[key], b[key], f"{path}/{key}", out, skip)
     elif isinstance(a, list) and isinstance(b, list):
         if len(a) != len(b):
             out.append(f"{path}: {len(a)} items against {len(b)}")
         for i, (x, y) in enumerate(zip(a, b)):
-            _walk(x, y, f"{path}[{i}]", out)
+            _walk(x, y, f"{path}[{i}]", out, skip)
     elif a != b and not (isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b)):
         out.append(f"{path}: {a!r} against {b!r}")
 
 
-def diff(a: Path, b: Path) -> int:
+def diff(a: Path, b: Path, ignore=()) -> int:
     problems = []
     files = sorted({p.relative_to(a) for p in a.rglob("*") if p.suffix in (".json", ".npz")}
                    | {p.relative_to(b) for p in b.rglob("*") if p.suffix in (".json", ".npz")})
@@ -97,7 +97,7 @@ def diff(a: Path, b: Path) -> int:
             problems.append(f"{rel}: only in {'B' if not pa.exists() else 'A'}")
             continue
         if rel.suffix == ".json":
-            _walk(json.loads(pa.read_text()), json.loads(pb.read_text()), str(rel), problems)
+            _walk(json.loads(pa.read_text()), json.loads(pb.read_text()), str(rel), problems, VOLATILE | set(ignore))
             continue
         with np.load(pa) as fa, np.load(pb) as fb:
             for key in sorted(set(fa.files) | set(fb.files)):
@@ -122,11 +122,12 @@ def main() -> None:
     d = sub.add_parser("diff")
     d.add_argument("a", type=Path)
     d.add_argument("b", type=Path)
+    d.add_argument("--ignore", default="", help="comma-separated keys to leave out of the comparison")
     args = p.parse_args()
     if args.command == "run":
         run(args.out, args.scale, args.mc_runs, args.names)
     else:
-        sys.exit(diff(args.a, args.b))
+        sys.exit(diff(args.a, args.b, [k for k in args.ignore.split(",") if k]))
 
 
 if __name__ == "__main__":

@@ -32,7 +32,8 @@ MIXTURES = {
 }
 
 
-@pytest.mark.parametrize("name", list(MIXTURES))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n.endswith("3d") else n
+                                  for n in MIXTURES])
 @pytest.mark.parametrize("subcells", [1, 2, 3])
 def test_expectation_matches_dense(name, subcells):
     gm, n = MIXTURES[name]

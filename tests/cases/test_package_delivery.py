@@ -9,6 +9,9 @@ import pytest
 from subsim.cases import CASES
 from subsim.problem.run import run_case
 
+#: the whole module runs the pipeline end to end: the slow step of CI
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def reduced_run(tmp_path_factory):

@@ -16,6 +16,7 @@ def test_list(capsys):
     assert "carpark2d" in out and "package-delivery-lti" in out
 
 
+@pytest.mark.slow
 def test_small_run_writes_summary_and_figures(tmp_path):
     out = tmp_path / "run"
     code = main(["run", "package-delivery-lti", "--out", str(out), "--grid", "60", "60", "--mc-runs", "200",
@@ -85,6 +86,7 @@ def test_network_case_run_and_its_refusals(tmp_path, capsys):
         assert not bad.exists()
 
 
+@pytest.mark.slow
 def test_show_check_and_run_a_problem_file(tmp_path, capsys):
     from subsim.cases import problem_text
 

@@ -145,6 +145,7 @@ def test_package_delivery_certificate(pd_results, key):
                       np.array(U_LO, float), np.array(U_HI, float))
 
 
+@pytest.mark.slow
 def test_certificate_strong_nonlinearity_and_feedback():
     f = SymbolicDynamics(["0.5*x1 + 0.4*sin(x2) + u1", "0.6*x2 + 0.1*x1**2 + u2"],
                          ["x1", "x2"], ["u1", "u2"])
@@ -234,6 +235,7 @@ def test_no_feasible_epsilon_is_said_as_such():
     assert "inf" not in str(err.value).split("regions:")[0]
 
 
+@pytest.mark.slow
 def test_too_large_an_epsilon_gets_the_feasible_range():
     # Van der Pol: the remainder over a region grown by epsilon outgrows epsilon from some size on
     dyn = SymbolicDynamics(["x1 + 0.1*x2", "x2 + 0.1*(-x1 + (1 - x1**2)*x2) + u1"], ["x1", "x2"], ["u1"], [])

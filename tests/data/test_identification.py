@@ -165,6 +165,7 @@ def test_noise_with_nonzero_mean_is_covered():
     assert biased <= 2  # the reason for the intercept: the old estimator misses the truth
 
 
+@pytest.mark.slow
 def test_pairs_bootstrap_covers_the_estimation_error_of_the_dynamics():
     # The mixture fitted to a LinearFit resamples transitions and refits the least squares:
     # its means' box is wider than the one fitted to the noise samples alone, and holds the truth.

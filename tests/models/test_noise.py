@@ -24,6 +24,7 @@ def test_constructor_invalid(weights, means, covs, match):
         GaussianMixture(weights, means, covs)
 
 
+@pytest.mark.slow
 def test_pdf_integrates_to_one_and_box_probability_matches_quadrature():
     gm = GaussianMixture([0.3, 0.7], [[0.5, -0.2], [-0.4, 0.3]],
                          [[[0.2, 0.05], [0.05, 0.1]], [[0.1, 0.0], [0.0, 0.3]]])

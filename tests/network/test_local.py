@@ -123,6 +123,7 @@ def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
     assert all(r.info["delta1_range"][1] > 0 for r in nr.locals.values())
 
 
+@pytest.mark.slow
 def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
     import dataclasses
 

@@ -13,6 +13,9 @@ from subsim import GaussianMixture
 from subsim.problem.file import load_problem
 from subsim.problem.run import run_case
 
+#: the whole module runs the pipeline end to end: the slow step of CI
+pytestmark = pytest.mark.slow
+
 COMMON = '''
 [spaces]
 state = [[-1, 3]]

@@ -224,6 +224,7 @@ def test_an_unreadable_csv_names_the_column(tmp_path):
     assert err.value.key == "data.csv"
 
 
+@pytest.mark.slow
 def test_a_learned_problem_solves_and_its_summary_carries_the_confidence(tmp_path):
     from subsim import solve
 

@@ -3,6 +3,7 @@
 import pytest
 
 
+@pytest.mark.slow
 def test_growing_relation_for_a_monolithic_case(tmp_path):
     import dataclasses
 

@@ -322,6 +322,7 @@ def check_well_formed(dfa, atoms):
 # --------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(formula_and_atoms())
 def test_dfa_accepts_exactly_good_prefixes(fa):
@@ -345,6 +346,7 @@ def test_dfa_accepts_exactly_good_prefixes(fa):
         assert dfa.rejecting == 0 and dfa.n_states == 2
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(st.data())
 def test_dfa_on_long_words_and_lassos(data):
@@ -373,6 +375,7 @@ def test_labels_describe_states(data):
             assert sub.accepts(word) == (dfa.run(word, start=q) == dfa.accepting)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(st.data())
 def test_normalize_and_progress_preserve_semantics(data):

@@ -57,6 +57,7 @@ def dense_robust_vi(ab, dfa, eps, delta, policy=None, iters=5000):
     return V
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", ["!p2 U p1", "F(p1 & (!p2 U p3))", "p3 | X(!p2 U (p1 & X p3))"])
 def test_matches_dense_value_iteration(spec):
     system = delivery_system()
