@@ -34,3 +34,52 @@ def test_nonlinear_coupling_refuses_a_non_identity_output_map():
     grid = Grid(m.state_space, (40, 40))
     with pytest.raises(ModelError, match="C"):
         relation_for(m, grid, abstract_inputs(m.nominal, (3, 3)), 1, 0.5)
+
+
+def test_a_new_construction_plugs_in_by_registering_it():
+    # a trivial construction (the gridding relation with δ raised to 1: sound, and useless), added
+    # without touching any module: relation_for, relate and floor find it by name
+    from subsim import Box, GaussianMixture, LinearSystem, abstract, synthesize, to_dfa
+    from subsim.coupling import relate as registry
+    from subsim.coupling.relation import Relation
+
+    class Pessimist:
+        name = "pessimist"
+
+        def floor(self, setup):
+            return registry.floor(setup, "gridding")
+
+        def relate(self, setup, epsilon, **options):
+            base, info = registry.relate(setup, epsilon, "gridding")
+            relation = setup.certification().with_gain(base.K, setup.nominal.n_states).seal(
+                Relation(base.epsilon, base.D, 1.0, K=base.K))
+            return relation, {**info, "coupling": self.name}
+
+    system = LinearSystem(0.8 * np.eye(2), np.eye(2), GaussianMixture([1.0], [[0.0, 0.0]], 0.04 * np.eye(2)),
+                          Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]), regions={"goal": Box([1, -0.5], [2, 0.5])})
+    registry.register(Pessimist())
+    try:
+        grid = Grid(system.state_space, (20, 20))
+        inputs = abstract_inputs(system, (3, 3))
+        relation, info = relation_for(system, grid, inputs, 1, 0.4, coupling="pessimist")
+        assert info["coupling"] == "pessimist" and relation.delta_max == 1.0
+        setup = registry.CouplingSetup(system, grid, registry.InputSet(inputs), 1)
+        assert registry.floor(setup, "pessimist") == registry.floor(setup, "gridding")
+        result = synthesize(abstract(system, (20, 20), inputs), to_dfa("F goal", system.atoms), relation,
+                            horizon=3, progress=False)
+        assert result.lower_bound([1.5, 0.0]) == 1.0  # the goal itself; nowhere else
+        assert result.lower_bound([0.0, 0.0]) == 0.0
+        with pytest.raises(ModelError, match="registered already"):
+            registry.register(Pessimist())
+    finally:
+        registry.CONSTRUCTIONS.pop("pessimist", None)
+    with pytest.raises(ModelError, match="coupling must be one of"):
+        relation_for(system, Grid(system.state_space, (20, 20)), abstract_inputs(system, (3, 3)), 1, 0.4,
+                     coupling="pessimist")
+
+
+def test_the_gridding_construction_alone_is_refused_for_an_uncertain_model():
+    m = uncertain()
+    with pytest.raises(ModelError, match="known system"):
+        relation_for(m, Grid(m.state_space, (40, 40)), abstract_inputs(m.nominal, (3, 3)), 1, 0.3,
+                     coupling="gridding")

@@ -1,39 +1,313 @@
 """The relation between the grid abstraction of a nominal model and every model of the class.
 
-One entry point, :func:`relation_for`, over the constructions of DESIGN §5: the gridding
-coupling alone for a known system, the joint coupling for grid and parameters (§5.4), or
-the paper's transitive composition (§5.3).
+Every construction of DESIGN §5 plugs into one registry, :data:`CONSTRUCTIONS`, through one
+interface over one :class:`CouplingSetup` (the model, the grid, the abstract inputs, the
+sub-cells, the coupling regions, the feedback share and the internal inputs' half-spacing):
+
+- ``floor(setup) -> (ε_min, how)``: the smallest ε at which the construction can be
+  feasible, found without solving it (closed forms, interval enclosures);
+- ``relate(setup, ε, **options) -> (relation, info)``: the certified relation.
+
+The shipped constructions are ``"gridding"`` (a known system: the gridding coupling alone),
+``"transitive"`` (the paper's ε = ε1 + ε2, δ = δ1 + δ2), ``"joint"`` (one coupling for grid
+and parameters, §5.4) and ``"growing"`` (box relations that grow over a horizon, §5.5; ε is
+not used). :func:`relation_for`, the design search, the local syntheses of a network and
+``subsim check`` all go through :func:`relate` and :func:`floor`; a new construction is a
+class with these two methods, registered with :func:`register`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..abstraction.grid import Grid, residual_halfwidths
+from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
-from ..models.system import LinearSystem, System
+from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
-from .gridding import gridding_coupling
+from .gridding import feasible_epsilon_range, gridding_coupling
 from .parametric import parametric_delta
 from .relation import Relation
 
-__all__ = ["relation_for", "COUPLINGS"]
+__all__ = ["CouplingSetup", "CONSTRUCTIONS", "register", "relate", "floor", "relation_for", "COUPLINGS"]
 
-
-def _distinct_cholesky(system: System) -> np.ndarray:
-    return np.unique(system.noise.cholesky, axis=0)
-
-
+#: The couplings :func:`relation_for` offers an uncertain system by default; every name in
+#: :data:`CONSTRUCTIONS` is accepted.
 COUPLINGS = ("joint", "transitive")
+
+
+@dataclass(frozen=True, eq=False)
+class CouplingSetup:
+    """What every relation construction is built over.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+        The abstraction's grid.
+    inputs : InputSet
+        The abstract inputs: the controller's components (``external``) and, for a network
+        subsystem, the adversarial levels of the internal inputs.
+    subcells : int
+        Sub-cell snapping factor s.
+    regions : sequence of int, optional
+        Coupling regions per axis (piecewise linearisation of a nonlinear model).
+    feedback : sequence of float, optional
+        Bounds on ``|K e|`` per external input (the interface share).
+    input_halfwidths : array_like of shape (m,), optional
+        Half-spacing of each internal input's levels (0 for external inputs).
+    horizon : int, optional
+        The horizon of a growing relation.
+    region_widths : array_like of shape (n,), optional
+        The scale a growing relation's growth is weighed against.
+    """
+
+    model: System | UncertainSystem
+    grid: Grid
+    inputs: InputSet
+    subcells: int
+    regions: tuple | None = None
+    feedback: tuple | None = None
+    input_halfwidths: np.ndarray | None = None
+    horizon: int | None = None
+    region_widths: np.ndarray | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.inputs, InputSet):
+            raise ModelError(f"inputs must be an InputSet, got {type(self.inputs).__name__}", argument="inputs")
+        # what every construction's certificate will check (a recordable model, inputs that leave
+        # room for the feedback), refused here before any coupling is solved
+        object.__setattr__(self, "_certification", Certification.of(
+            self.model, self.grid, self.inputs.points, self.subcells, feedback=self.feedback,
+            external=self.inputs.external, adversarial=self.inputs.adversarial))
+
+    @property
+    def nominal(self) -> System:
+        return self.model.nominal
+
+    @property
+    def uncertain(self) -> bool:
+        return isinstance(self.model, UncertainSystem)
+
+    @property
+    def external(self) -> list[int]:
+        return list(self.inputs.external)
+
+    @property
+    def half(self) -> np.ndarray:
+        """The internal inputs' half-spacing per input component (zeros without)."""
+        m = self.inputs.points.shape[1]
+        return np.zeros(m) if self.input_halfwidths is None else np.asarray(self.input_halfwidths, dtype=float)
+
+    def certification(self) -> Certification:
+        """The abstraction and model class a relation built over this setup is certified for."""
+        return self._certification
+
+    def distinct_cholesky(self) -> np.ndarray:
+        """The nominal noise's distinct Cholesky factors (one shift constraint each)."""
+        return np.unique(self.nominal.noise.cholesky, axis=0)
+
+    def affine_parts(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(A, B)`` of the nominal model if it is affine in (x, u), else None."""
+        form = self.nominal.affine_form()
+        return None if form is None else (np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float))
+
+    def linear_residual(self, B: np.ndarray) -> np.ndarray:
+        """The grid residual plus what the internal inputs' levels leave: ``|B| h``."""
+        return residual_halfwidths(self.grid.widths, self.subcells) + np.abs(B) @ self.half
+
+
+#: The registered constructions, by name.
+CONSTRUCTIONS: dict = {}
+
+
+def register(construction) -> None:
+    """Add a construction (an object with ``name``, ``floor(setup)`` and ``relate(setup, ε, **options)``).
+
+    Raises
+    ------
+    ModelError
+        If the object lacks one of them, or the name is taken.
+    """
+    missing = [a for a in ("name", "floor", "relate") if not hasattr(construction, a)]
+    if missing:
+        raise ModelError(f"a relation construction needs {missing}", argument="construction")
+    if construction.name in CONSTRUCTIONS:
+        raise ModelError(f"a construction named {construction.name!r} is registered already",
+                         argument="construction")
+    CONSTRUCTIONS[construction.name] = construction
+
+
+def _construction(name: str):
+    if name not in CONSTRUCTIONS:
+        raise ModelError(f"coupling must be one of {sorted(CONSTRUCTIONS)}, got {name!r}", argument="coupling")
+    return CONSTRUCTIONS[name]
+
+
+def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, dict]:
+    """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own)."""
+    return _construction(coupling).relate(setup, epsilon, **options)
+
+
+def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
+    """The smallest feasible ε of the construction named ``coupling``, and how it was found."""
+    return _construction(coupling).floor(setup)
+
+
+class Gridding:
+    """The gridding coupling alone (DESIGN §5.2), for a known system.
+
+    Affine dynamics get the linear LMI (with the internal inputs' ``|B| h`` in the residual);
+    other symbolic dynamics the piecewise linearisation with its rigorous remainder (no
+    internal inputs).
+    """
+
+    name = "gridding"
+
+    def coupling(self, setup: CouplingSetup, epsilon):
+        """``(coupling, δ2 per cell or scalar, residual)`` of the nominal model."""
+        from .nonlinear import nonlinear_gridding_coupling
+
+        nominal, parts = setup.nominal, self._linear(setup)
+        if parts is not None:
+            A, B = parts
+            residual = setup.linear_residual(B)
+            c = gridding_coupling(A, B[:, setup.external], residual, setup.distinct_cholesky(), epsilon,
+                                  C=nominal.output_matrix, feedback=setup.feedback)
+            return c, np.array(c.delta_max), residual
+        dynamics, theta = nominal.symbolic
+        c, piece = nonlinear_gridding_coupling(
+            dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower, nominal.input_space.upper,
+            setup.distinct_cholesky(), epsilon, regions=tuple(setup.regions or (1,) * setup.grid.dim),
+            C=nominal.output_matrix, feedback=setup.feedback)
+        return c, np.asarray(c.delta)[piece][:, None], c.info["residual"]
+
+    @staticmethod
+    def _linear(setup: CouplingSetup):
+        """``(A, B)`` where the linear LMI applies, None where the piecewise one must be used."""
+        from ..models.system import LinearSystem
+
+        # a network subsystem (internal inputs) is affine by requirement; elsewhere only a
+        # LinearSystem takes the linear LMI, symbolic dynamics the piecewise linearisation
+        if isinstance(setup.nominal, LinearSystem) or len(setup.external) < setup.inputs.points.shape[1] \
+                or setup.input_halfwidths is not None:
+            parts = setup.affine_parts()
+            if parts is None:
+                raise ModelError("a subsystem with internal inputs needs dynamics affine in (x, u) at the nominal "
+                                 "parameters (the gridding coupling with internal inputs is linear)",
+                                 argument="model")
+            return parts
+        if getattr(setup.nominal, "symbolic", None) is None:
+            raise ModelError("subsim bounds the gridding coupling for linear systems and for symbolic dynamics; "
+                             "give the dynamics as SymbolicDynamics", argument="dynamics")
+        return None
+
+    def floor(self, setup: CouplingSetup) -> tuple[float, str]:
+        from .nonlinear import nonlinear_epsilon_min
+
+        nominal, parts = setup.nominal, self._linear(setup)
+        if parts is not None:
+            A, B = parts
+            return feasible_epsilon_range(A, B[:, setup.external], setup.linear_residual(B),
+                                          setup.distinct_cholesky(), C=nominal.output_matrix)[0], \
+                "gridding coupling" + (" with the internal inputs' residual" if np.any(setup.half) else "")
+        dynamics, theta = nominal.symbolic
+        return nonlinear_epsilon_min(dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower,
+                                     nominal.input_space.upper, regions=setup.regions), \
+            "piecewise-linear gridding coupling over the coupling regions"
+
+    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
+        if setup.uncertain:
+            # its δ would not pay for Θ, while the certificate would say it covers Θ
+            raise ModelError("the gridding coupling alone relates a known system; an uncertain one needs the "
+                             "'transitive' or the 'joint' construction", argument="coupling")
+        c, delta2, residual = self.coupling(setup, epsilon)
+        return self._relation(setup, c, delta2, residual, {"coupling": self.name, "why": why, "delta": delta2})
+
+    def _relation(self, setup, c, delta, residual, info):
+        relation = setup.certification().with_gain(c.K, setup.nominal.n_states).seal(
+            Relation(c.epsilon, c.D, delta, K=c.K, output_precision=c.info.get("output_precision"),
+                     info={"coupling": info["coupling"], "why": info.get("why", "")}))
+        delta2 = np.asarray(info.pop("delta"))
+        info.update({"gridding": c, "delta2_range": [float(delta2.min()), float(delta2.max())],
+                     "delta_range": [float(np.min(relation.delta)), float(np.max(relation.delta))],
+                     "residual": np.asarray(residual).tolist()})
+        return relation, info
+
+
+class Transitive(Gridding):
+    """The paper's construction (DESIGN §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
+
+    name = "transitive"
+
+    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
+        if np.ndim(epsilon) > 0:
+            raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
+        c, delta2, residual = self.coupling(setup, epsilon)
+        nominal = setup.nominal
+        K_full = np.zeros((nominal.n_inputs, nominal.n_states))
+        K_full[setup.external] = c.K
+        delta1 = parametric_delta(setup.model, setup.grid.centers(), setup.inputs.points, c.epsilon, c.D,
+                                  K=K_full if len(setup.external) < nominal.n_inputs else c.K,
+                                  input_halfwidths=setup.input_halfwidths)
+        relation, info = self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), residual,
+                                        {"coupling": self.name, "why": why or "requested: the paper's construction "
+                                         "(DESIGN §5.3)", "delta": delta2})
+        info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
+        return relation, info
+
+
+class Joint:
+    """One coupling for grid and parameters (DESIGN §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
+
+    name = "joint"
+
+    def floor(self, setup: CouplingSetup) -> tuple[float, str]:
+        from .joint import joint_epsilon_min
+
+        return joint_epsilon_min(setup.model, setup.grid, setup.inputs, setup.subcells, regions=setup.regions,
+                                 feedback=setup.feedback, input_halfwidths=setup.input_halfwidths), \
+            "joint coupling (DESIGN §5.4)"
+
+    def relate(self, setup: CouplingSetup, epsilon, carry="auto", tighten: bool = True,
+               **options) -> tuple[Relation, dict]:
+        from .joint import joint_relation
+
+        return joint_relation(setup.model, setup.grid, setup.inputs, setup.subcells, epsilon, regions=setup.regions,
+                              feedback=setup.feedback, input_halfwidths=setup.input_halfwidths, carry=carry,
+                              tighten=tighten)
+
+
+class Growing:
+    """Box relations that grow over a horizon (DESIGN §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
+
+    name = "growing"
+
+    def floor(self, setup: CouplingSetup) -> tuple[float, str]:
+        return float("nan"), "boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
+
+    def relate(self, setup: CouplingSetup, epsilon=None, **options):
+        from .growing import growing_relation
+
+        if setup.horizon is None:
+            raise ModelError("a growing relation needs the setup's horizon", argument="horizon")
+        relation = growing_relation(setup.model, setup.grid, setup.inputs, setup.subcells, setup.horizon,
+                                    feedback=setup.feedback, input_halfwidths=setup.input_halfwidths,
+                                    region_widths=setup.region_widths)
+        return relation, {**relation.info, "delta_range": [relation.delta_max, relation.delta_max]}
+
+
+for _c in (Gridding(), Transitive(), Joint(), Growing()):
+    register(_c)
 
 
 def relation_for(
     model: System | UncertainSystem,
     grid: Grid,
-    inputs: np.ndarray,
+    inputs,
     subcells: int,
     epsilon,
     *,
@@ -45,8 +319,8 @@ def relation_for(
 ) -> tuple[Relation, dict]:
     """The relation between the grid abstraction of the nominal model and every model.
 
-    For a known :class:`LinearSystem` this is the gridding relation (ε2, δ2) alone.
-    For an :class:`UncertainSystem`:
+    For a known system this is the gridding relation (ε2, δ2) alone, whatever ``coupling``
+    says of uncertain ones. For an :class:`UncertainSystem`:
 
     - ``coupling="joint"`` (default): one coupling for grid and parameters
       (:func:`~subsim.coupling.joint.joint_relation`, DESIGN §5.4), never worse than
@@ -54,17 +328,32 @@ def relation_for(
       (not symbolic, y ≠ x) the transitive construction is used and ``info["why"]``
       says why;
     - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
-      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3).
+      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3);
+    - any other name registered in :data:`CONSTRUCTIONS`.
 
     Only the grid geometry is needed, so this runs before the abstraction is built and
     an infeasible ε is reported at once.
 
-    ``feedback`` (bounds on ``|K e|`` per input) lets the coupling use the
-    interface ``u = û + K (x − x̂)``; the abstract inputs must then keep that share
-    of the input range free (see :func:`abstract_inputs`). ``epsilon`` may hold one
-    precision per output axis (DESIGN §5.6) for the joint coupling; ``carry`` is its
-    share of the deviation carried in the residual and ``tighten=False`` skips its
-    per-piece search for smaller shifts (cheaper, still sound).
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+    inputs : InputSet or array_like of shape (U, m)
+        The abstract inputs (an array: every component the controller's).
+    subcells : int
+    epsilon : float or array_like
+        The precision; one per output axis for the joint coupling (DESIGN §5.6).
+    regions : sequence of int, optional
+        Coupling regions per axis.
+    feedback : sequence of float, optional
+        Bounds on ``|K e|`` per input: the interface ``u = û + K (x − x̂)``; the abstract
+        inputs must keep that share of the input range free (see :func:`abstract_inputs`).
+    coupling : str, default "joint"
+    carry : "auto" or float
+        The joint coupling's share of the deviation carried in the residual.
+    tighten : bool, default True
+        False skips the joint coupling's per-piece search for smaller shifts (cheaper,
+        still sound).
 
     Returns
     -------
@@ -74,59 +363,22 @@ def relation_for(
         ``coupling`` (which construction was used), ``why``, the δ ranges, and the
         gridding coupling.
     """
-    from .joint import joint_relation
-    from .nonlinear import nonlinear_gridding_coupling
-
-    if coupling not in COUPLINGS:
-        raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
-    uncertain = model if isinstance(model, UncertainSystem) else None
-    nominal = model.nominal
-    cert = Certification.of(model, grid, inputs, subcells, feedback=feedback)
-    why = "the model has no uncertain parameters: the gridding coupling alone" if uncertain is None else \
-        "requested: the paper's construction (DESIGN §5.3)"
-    if uncertain is not None and coupling == "joint":
+    if coupling not in CONSTRUCTIONS:
+        raise ModelError(f"coupling must be one of {sorted(CONSTRUCTIONS)}, got {coupling!r}", argument="coupling")
+    inputs = inputs if isinstance(inputs, InputSet) else InputSet(np.atleast_2d(np.asarray(inputs, dtype=float)))
+    setup = CouplingSetup(model, grid, inputs, subcells, regions=None if regions is None else tuple(regions),
+                          feedback=None if feedback is None else tuple(feedback))
+    if not setup.uncertain and coupling in COUPLINGS:
+        if np.ndim(epsilon) > 0:
+            raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
+        return relate(setup, epsilon, "gridding", why="the model has no uncertain parameters: the gridding "
+                      "coupling alone")
+    if coupling == "joint":
         try:
-            relation, info = joint_relation(uncertain, grid, inputs, subcells, epsilon, regions=regions,
-                                            feedback=feedback, carry=carry, tighten=tighten)
-            return relation, info
+            return relate(setup, epsilon, "joint", carry=carry, tighten=tighten)
         except ModelError as exc:
             if isinstance(exc, InfeasibleCouplingError):
                 raise
-            why = f"the joint coupling does not apply ({exc}); transitive construction used"
-    if np.ndim(epsilon) > 0:
-        raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
-    chol = _distinct_cholesky(nominal)
-    residual = residual_halfwidths(grid.widths, subcells)
-    if isinstance(nominal, LinearSystem):
-        grid_coupling = gridding_coupling(nominal.A, nominal.B, residual, chol, epsilon,
-                                          C=nominal.output_matrix, feedback=feedback)
-        delta2 = np.array(grid_coupling.delta_max)
-    elif getattr(nominal, "symbolic", None) is not None:
-        dynamics, theta = nominal.symbolic
-        grid_coupling, piece = nonlinear_gridding_coupling(
-            dynamics, theta, grid, subcells,
-            nominal.input_space.lower, nominal.input_space.upper, chol, epsilon,
-            regions=tuple(regions or (1,) * grid.dim), C=nominal.output_matrix, feedback=feedback,
-        )
-        delta2 = np.asarray(grid_coupling.delta)[piece][:, None]
-    else:
-        raise ModelError(
-            "subsim bounds the gridding coupling for linear systems and for symbolic dynamics; "
-            "give the dynamics as SymbolicDynamics",
-            argument="dynamics",
-        )
-    delta = delta2
-    info = {"coupling": "gridding" if uncertain is None else "transitive", "why": why,
-            "gridding": grid_coupling, "delta2_range": [float(delta2.min()), float(delta2.max())]}
-    if uncertain is not None:
-        delta1 = parametric_delta(uncertain, grid.centers(), inputs, epsilon, grid_coupling.D,
-                                  K=grid_coupling.K)
-        delta = np.minimum(delta1 + delta2, 1.0)
-        info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-    info["delta_range"] = [float(np.min(delta)), float(np.max(delta))]
-    relation = cert.with_gain(grid_coupling.K, nominal.n_states).seal(
-        Relation(grid_coupling.epsilon, grid_coupling.D, delta, K=grid_coupling.K,
-                 info={"coupling": info["coupling"], "why": why}))
-    return relation, info
-
-
+            return relate(setup, epsilon, "transitive",
+                          why=f"the joint coupling does not apply ({exc}); transitive construction used")
+    return relate(setup, epsilon, coupling, carry=carry, tighten=tighten)

@@ -20,14 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..abstraction.abstraction import abstract
-from ..abstraction.grid import Grid, InputSet, level_grid, residual_halfwidths
+from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
-from ..coupling.gridding import gridding_coupling
-from ..coupling.growing import growing_relation
-from ..coupling.joint import joint_relation
-from ..coupling.certificate import Certification
-from ..coupling.parametric import parametric_delta
+from ..coupling.relate import CouplingSetup, relate
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..parallel import as_client, run_tasks
@@ -209,46 +205,31 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     t0 = time.perf_counter()
     if design.relation not in ("stationary", "growing"):
         raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
+    if design.relation == "stationary" and design.coupling not in ("joint", "transitive"):
+        raise ModelError(f"coupling must be 'joint' or 'transitive', got {design.coupling!r}", argument="designs")
+    setup = CouplingSetup(model, grid, inputs, design.subcells, feedback=design.feedback, input_halfwidths=half,
+                          horizon=horizon, region_widths=nominal.narrowest_region_widths())
     if design.relation == "growing":
-        relation = growing_relation(model, grid, inputs, design.subcells, horizon, feedback=design.feedback,
-                                    external=ext, input_halfwidths=half, region_widths=nominal.narrowest_region_widths())
+        relation, _ = relate(setup, None, "growing")
         info = {"coupling": "growing", "epsilon": relation.epsilon,
                 "output_precision": relation.halfwidths.max(axis=0).tolist(),
                 "halfwidths": relation.halfwidths.tolist(), "delta2": relation.delta_max}
         residual = relation.info["residual"]
-    elif isinstance(model, UncertainSystem) and design.coupling == "joint":
-        relation, cinfo = joint_relation(model, grid, inputs, design.subcells, design.epsilon,
-                                         feedback=design.feedback, external=ext, input_halfwidths=half)
-        info = {"coupling": "joint", "epsilon": relation.epsilon,
-                "output_precision": None if relation.output_precision is None else relation.output_precision.tolist(),
-                "delta2": cinfo["delta2_range"][1], "delta1_range": cinfo["delta1_range"],
-                "delta_joint_range": cinfo["delta_joint_range"], "choices": cinfo["choices"],
-                "carry": cinfo["carry"]}
-        residual = cinfo["gridding"].info["residual"]
     else:
-        if design.coupling not in ("joint", "transitive"):
-            raise ModelError(f"coupling must be 'joint' or 'transitive', got {design.coupling!r}",
-                             argument="designs")
-        residual = residual_halfwidths(grid.widths, design.subcells) + np.abs(B) @ half
-        chol = np.unique(nominal.noise.cholesky, axis=0)
-        coupling = gridding_coupling(A, B[:, ext], residual, chol, design.epsilon, C=nominal.output_matrix,
-                                     feedback=design.feedback)
-        delta = np.array(coupling.delta_max)
-        info = {"coupling": "transitive" if isinstance(model, UncertainSystem) else "gridding",
-                "epsilon": coupling.epsilon, "delta2": float(coupling.delta_max)}
-        if isinstance(model, UncertainSystem):
-            K_full = np.zeros((nominal.n_inputs, nominal.n_states))
-            K_full[ext] = coupling.K
-            delta1 = parametric_delta(model, grid.centers(), inputs.points, coupling.epsilon, coupling.D,
-                                      K=K_full, input_halfwidths=half)
-            delta = np.minimum(delta1 + delta, 1.0)
-            info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-        cert = Certification.of(model, grid, inputs.points, design.subcells, feedback=design.feedback,
-                                external=ext, adversarial=inputs.adversarial)
-        relation = cert.with_gain(coupling.K, nominal.n_states).seal(
-            Relation(coupling.epsilon, coupling.D, delta, K=coupling.K,
-                     output_precision=coupling.info.get("output_precision")))
-        residual = np.asarray(residual).tolist()
+        # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
+        construction = design.coupling if isinstance(model, UncertainSystem) else "gridding"
+        relation, cinfo = relate(setup, design.epsilon, construction)
+        info = {"coupling": cinfo["coupling"], "epsilon": relation.epsilon, "delta2": cinfo["delta2_range"][1]}
+        if construction == "joint":
+            info.update({"output_precision": None if relation.output_precision is None else
+                         relation.output_precision.tolist(), "delta1_range": cinfo["delta1_range"],
+                         "delta_joint_range": cinfo["delta_joint_range"], "choices": cinfo["choices"],
+                         "carry": cinfo["carry"]})
+            residual = cinfo["gridding"].info["residual"]
+        else:
+            if "delta1_range" in cinfo:
+                info["delta1_range"] = cinfo["delta1_range"]
+            residual = cinfo["residual"]
     info["coupling_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,

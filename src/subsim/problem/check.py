@@ -125,9 +125,9 @@ def check_network(case: NetworkCase) -> str:
 
 def _local_epsilon_floor(net, name: str, designs) -> str:
     """One line on the feasible ε of a subsystem's stationary relation (see :func:`check_network`)."""
-    from ..abstraction.grid import residual_halfwidths
-    from ..coupling.gridding import feasible_epsilon_range
-    from ..network.local import affine_parts, internal_input_levels
+    from ..abstraction.grid import InputSet
+    from ..coupling.relate import CouplingSetup, floor
+    from ..network.local import internal_input_levels
 
     design, sub = designs[name], net.subsystems[name]
     if design.relation == "growing":
@@ -135,12 +135,14 @@ def _local_epsilon_floor(net, name: str, designs) -> str:
     if any(designs[w.source].relation == "growing" for w in net.incoming(name).values()):
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
     nominal = sub.nominal
-    A, B = affine_parts(sub.model)
     _, _, half = internal_input_levels(net, name, design, {n: d.epsilon for n, d in designs.items()})
-    residual = residual_halfwidths(Grid(nominal.state_space, design.grid).widths, design.subcells) + np.abs(B) @ half
-    chol = np.unique(nominal.noise.cholesky, axis=0)
-    floor = feasible_epsilon_range(A, B[:, list(sub.external)], residual, chol, C=nominal.output_matrix)[0]
+    # the nominal model's floor (the joint and transitive couplings are infeasible below it too); the
+    # input points do not enter the gridding floor, only which components are external
+    inputs = InputSet(np.zeros((1, nominal.n_inputs)), external=sub.external)
+    setup = CouplingSetup(nominal, Grid(nominal.state_space, design.grid), inputs, design.subcells,
+                          input_halfwidths=half)
+    found = floor(setup, "gridding")[0]
     eps = design.epsilon
-    verdict = " (the file's epsilon is feasible)" if np.min(eps) > floor else \
+    verdict = " (the file's epsilon is feasible)" if np.min(eps) > found else \
         f" (the file's epsilon = {eps} is NOT feasible)"
-    return f"feasible epsilon: > {floor:.4g} (gridding coupling with the internal inputs' residual){verdict}"
+    return f"feasible epsilon: > {found:.4g} (gridding coupling with the internal inputs' residual){verdict}"

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..abstraction.abstraction import GridAbstraction, abstract
-from ..abstraction.grid import Grid, residual_halfwidths
-from ..coupling.joint import joint_epsilon_min
+from ..abstraction.grid import Grid, InputSet, residual_halfwidths
+from ..coupling.relate import CouplingSetup, floor
 from ..coupling.relation import Relation
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem, System
@@ -92,43 +92,34 @@ class DesignSearch:
 def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share) -> tuple[float, str]:
     """The smallest feasible ε of the relation :func:`~subsim.coupling.relation_for` builds, and how.
 
-    The joint coupling's (:func:`~subsim.coupling.joint_epsilon_min`) for an uncertain
-    model, the piecewise-linear coupling's (:func:`~subsim.coupling.nonlinear.nonlinear_epsilon_min`)
-    for other symbolic dynamics, the residual's output norm (closed form,
-    :func:`~subsim.coupling.feasible_epsilon_range`) for a linear system; ``inf`` if none.
+    The joint construction's floor for an uncertain model, the gridding construction's for a
+    known one (the residual's output norm for a linear system, the piecewise-linear coupling's
+    limit for other symbolic dynamics): :func:`~subsim.coupling.relate.floor`; ``inf`` if none.
     """
-    nominal = model.nominal
-    if isinstance(model, UncertainSystem):
-        return joint_epsilon_min(model, grid, inputs, subcells, regions=regions, feedback=share), \
-            "joint coupling (DESIGN §5.4)"
-    if isinstance(nominal, LinearSystem):
-        from ..coupling.gridding import feasible_epsilon_range
+    setup = _setup(model, grid, inputs, subcells, regions, share)
+    return floor(setup, "joint" if setup.uncertain else "gridding")
 
-        chol = np.unique(nominal.noise.cholesky, axis=0)
-        return feasible_epsilon_range(nominal.A, nominal.B, residual_halfwidths(grid.widths, subcells), chol,
-                                      C=nominal.output_matrix)[0], "gridding coupling"
-    from ..coupling.nonlinear import nonlinear_epsilon_min
 
-    dynamics, theta = nominal.symbolic
-    return nonlinear_epsilon_min(dynamics, theta, grid, subcells, nominal.input_space.lower,
-                                 nominal.input_space.upper, regions=regions), \
-        "piecewise-linear gridding coupling over the coupling regions"
+def _setup(model, grid: Grid, inputs, subcells: int, regions, share) -> CouplingSetup:
+    return CouplingSetup(model, grid, inputs if isinstance(inputs, InputSet) else InputSet(np.atleast_2d(inputs)),
+                         subcells, regions=None if regions is None else tuple(regions),
+                         feedback=None if share is None else tuple(share))
 
 
 def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
     """Where the search's ε candidates start: :func:`epsilon_floor`, or the residual's norm."""
     base = float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
-    nominal = model.nominal
-    if coupling == "joint" and isinstance(model, UncertainSystem):
+    setup = _setup(model, grid, inputs, subcells, regions, share)
+    if coupling == "joint" and setup.uncertain:
         try:
-            floor = epsilon_floor(model, grid, inputs, subcells, regions, share)[0]
+            found = floor(setup, "joint")[0]
         except ModelError:
             return base
         # a deviation too large to carry at any ε: the candidates then pay it (carry="auto")
-        return floor if np.isfinite(floor) else base
-    if not isinstance(nominal, LinearSystem) and getattr(nominal, "symbolic", None) is not None:
+        return found if np.isfinite(found) else base
+    if not isinstance(setup.nominal, LinearSystem) and getattr(setup.nominal, "symbolic", None) is not None:
         # the linearisation remainder raises the floor above the residual's norm
-        return epsilon_floor(nominal, grid, inputs, subcells, regions, share)[0]
+        return floor(_setup(setup.nominal, grid, inputs, subcells, regions, share), "gridding")[0]
     return base
 
 
