@@ -83,3 +83,40 @@ def test_the_gridding_construction_alone_is_refused_for_an_uncertain_model():
     with pytest.raises(ModelError, match="known system"):
         relation_for(m, Grid(m.state_space, (40, 40)), abstract_inputs(m.nominal, (3, 3)), 1, 0.3,
                      coupling="gridding")
+
+
+def test_only_a_construction_that_pays_for_theta_relates_an_uncertain_model():
+    from subsim.abstraction.grid import InputSet
+    from subsim.coupling import relate as registry
+
+    m = uncertain()
+    grid = Grid(m.state_space, (40, 40))
+    setup = registry.CouplingSetup(m, grid, InputSet(abstract_inputs(m.nominal, (3, 3))), 1)
+    with pytest.raises(ModelError, match="pays for Θ"):
+        registry.relate(setup, 0.3, "gridding")
+    known = registry.CouplingSetup(m.nominal, grid, InputSet(abstract_inputs(m.nominal, (3, 3))), 1)
+    with pytest.raises(ModelError, match="relates an uncertain model"):
+        registry.relate(known, 0.3, "transitive")
+    # internal inputs are only known near their levels: their half-spacing must be given
+    with pytest.raises(ModelError, match="input_halfwidths"):
+        registry.CouplingSetup(m, grid, InputSet(abstract_inputs(m.nominal, (3, 3)), adversarial=3, external=[0]), 1)
+
+
+def test_a_per_axis_epsilon_for_a_transitive_network_subsystem():
+    # the linear coupling of an affine subsystem takes one precision per output axis, as before
+    from subsim.models.uncertain import ParametricMixture
+    from subsim.network import Network, Subsystem
+    from subsim.network.local import LocalDesign, local_synthesis
+
+    dyn = SymbolicDynamics(["0.8*x + g*u"], ["x"], ["u"], ["g"])
+    box = ParameterBox({"g": (0.99, 1.01), "m": (-0.002, 0.002)}, {"g": 1.0, "m": 0.0})
+    model = UncertainSystem(dyn, ParametricMixture([1.0], [["m"]], [[0.05**2]]), Box([-1.0], [1.0]),
+                            Box([-0.4], [0.4]), box, regions={"goal": Box([0.4], [0.8])})
+    net = Network([Subsystem("a", model, "F goal")], [], {})
+    bounds = {}
+    for eps in (0.1, (0.1,)):
+        design = LocalDesign(grid=(200,), input_levels=(9,), epsilon=eps, feedback=(0.05,), coupling="transitive")
+        result = local_synthesis(net, "a", design, horizon=5)
+        assert result.info["coupling"] == "transitive"
+        bounds[np.ndim(eps)] = result.relation.delta_max
+    assert bounds[0] == pytest.approx(bounds[1], rel=1e-6)

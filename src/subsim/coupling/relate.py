@@ -78,6 +78,11 @@ class CouplingSetup:
     def __post_init__(self):
         if not isinstance(self.inputs, InputSet):
             raise ModelError(f"inputs must be an InputSet, got {type(self.inputs).__name__}", argument="inputs")
+        if len(self.inputs.external) < self.inputs.points.shape[1] and self.input_halfwidths is None:
+            # an internal input is only known to lie near its level: without the half-spacing the
+            # residual would leave out |B| h and the relation would claim too much
+            raise ModelError("inputs with internal components need input_halfwidths (the half-spacing of their "
+                             "levels); a network subsystem's setup comes from local_synthesis", argument="inputs")
         # what every construction's certificate will check (a recordable model, inputs that leave
         # room for the feedback), refused here before any coupling is solved
         object.__setattr__(self, "_certification", Certification.of(
@@ -127,6 +132,10 @@ CONSTRUCTIONS: dict = {}
 def register(construction) -> None:
     """Add a construction (an object with ``name``, ``floor(setup)`` and ``relate(setup, ε, **options)``).
 
+    A construction whose δ pays for the parameter set Θ says so with a true
+    ``covers_uncertainty`` attribute; :func:`relate` refuses an uncertain model to any other,
+    since the certification of a setup covers the whole class.
+
     Raises
     ------
     ModelError
@@ -148,8 +157,20 @@ def _construction(name: str):
 
 
 def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, dict]:
-    """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own)."""
-    return _construction(coupling).relate(setup, epsilon, **options)
+    """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own).
+
+    Raises
+    ------
+    ModelError
+        If no construction has that name, or the model is uncertain and the construction
+        does not pay for Θ (``covers_uncertainty``).
+    """
+    construction = _construction(coupling)
+    if setup.uncertain and not getattr(construction, "covers_uncertainty", False):
+        # its certificate would say it covers Θ while its δ does not pay for it
+        raise ModelError(f"the {coupling!r} construction relates a known system; an uncertain one needs a "
+                         "construction that pays for Θ ('transitive', 'joint', 'growing')", argument="coupling")
+    return construction.relate(setup, epsilon, **options)
 
 
 def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
@@ -166,6 +187,7 @@ class Gridding:
     """
 
     name = "gridding"
+    covers_uncertainty = False
 
     def coupling(self, setup: CouplingSetup, epsilon):
         """``(coupling, δ2 per cell or scalar, residual)`` of the nominal model."""
@@ -178,6 +200,9 @@ class Gridding:
             c = gridding_coupling(A, B[:, setup.external], residual, setup.distinct_cholesky(), epsilon,
                                   C=nominal.output_matrix, feedback=setup.feedback)
             return c, np.array(c.delta_max), residual
+        if np.ndim(epsilon) > 0:
+            raise ModelError("a per-axis epsilon needs the joint coupling, or dynamics affine in (x, u)",
+                             argument="epsilon")
         dynamics, theta = nominal.symbolic
         c, piece = nonlinear_gridding_coupling(
             dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower, nominal.input_space.upper,
@@ -220,10 +245,6 @@ class Gridding:
             "piecewise-linear gridding coupling over the coupling regions"
 
     def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
-        if setup.uncertain:
-            # its δ would not pay for Θ, while the certificate would say it covers Θ
-            raise ModelError("the gridding coupling alone relates a known system; an uncertain one needs the "
-                             "'transitive' or the 'joint' construction", argument="coupling")
         c, delta2, residual = self.coupling(setup, epsilon)
         return self._relation(setup, c, delta2, residual, {"coupling": self.name, "why": why, "delta": delta2})
 
@@ -242,10 +263,12 @@ class Transitive(Gridding):
     """The paper's construction (DESIGN §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
 
     name = "transitive"
+    covers_uncertainty = True
 
     def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
-        if np.ndim(epsilon) > 0:
-            raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
+        if not setup.uncertain:
+            raise ModelError("the transitive construction relates an uncertain model; a known one has the "
+                             "'gridding' construction", argument="coupling")
         c, delta2, residual = self.coupling(setup, epsilon)
         nominal = setup.nominal
         K_full = np.zeros((nominal.n_inputs, nominal.n_states))
@@ -264,6 +287,7 @@ class Joint:
     """One coupling for grid and parameters (DESIGN §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
 
     name = "joint"
+    covers_uncertainty = True
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
         from .joint import joint_epsilon_min
@@ -285,6 +309,7 @@ class Growing:
     """Box relations that grow over a horizon (DESIGN §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
 
     name = "growing"
+    covers_uncertainty = True
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
         return float("nan"), "boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
@@ -329,7 +354,8 @@ def relation_for(
       says why;
     - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
       ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3);
-    - any other name registered in :data:`CONSTRUCTIONS`.
+    - any other name registered in :data:`CONSTRUCTIONS` but ``"growing"``, which needs a
+      horizon (:func:`~subsim.coupling.growing.growing_relation`).
 
     Only the grid geometry is needed, so this runs before the abstraction is built and
     an infeasible ε is reported at once.
@@ -363,14 +389,16 @@ def relation_for(
         ``coupling`` (which construction was used), ``why``, the δ ranges, and the
         gridding coupling.
     """
-    if coupling not in CONSTRUCTIONS:
-        raise ModelError(f"coupling must be one of {sorted(CONSTRUCTIONS)}, got {coupling!r}", argument="coupling")
+    if coupling not in CONSTRUCTIONS or coupling == "growing":
+        raise ModelError(f"coupling must be one of {sorted(set(CONSTRUCTIONS) - {'growing'})}, got {coupling!r} "
+                         "(a growing relation comes from growing_relation, which takes the horizon)",
+                         argument="coupling")
+    if not isinstance(model, UncertainSystem) and np.ndim(epsilon) > 0:
+        raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
     inputs = inputs if isinstance(inputs, InputSet) else InputSet(np.atleast_2d(np.asarray(inputs, dtype=float)))
     setup = CouplingSetup(model, grid, inputs, subcells, regions=None if regions is None else tuple(regions),
                           feedback=None if feedback is None else tuple(feedback))
     if not setup.uncertain and coupling in COUPLINGS:
-        if np.ndim(epsilon) > 0:
-            raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
         return relate(setup, epsilon, "gridding", why="the model has no uncertain parameters: the gridding "
                       "coupling alone")
     if coupling == "joint":

@@ -117,6 +117,10 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
             return base
         # a deviation too large to carry at any ε: the candidates then pay it (carry="auto")
         return found if np.isfinite(found) else base
+    if coupling not in ("joint", "transitive"):
+        # a registered construction of its own: its floor, where it knows one
+        found = floor(setup, coupling)[0]
+        return found if np.isfinite(found) else base
     if not isinstance(setup.nominal, LinearSystem) and getattr(setup.nominal, "symbolic", None) is not None:
         # the linearisation remainder raises the floor above the residual's norm
         return floor(_setup(setup.nominal, grid, inputs, subcells, regions, share), "gridding")[0]
