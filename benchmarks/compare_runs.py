@@ -41,7 +41,7 @@ def _cases(names):
 
 
 def run(out: Path, scale: float, mc_runs: int, names) -> None:
-    from subsim.cases.base import NetworkCase
+    from subsim.problem.case import NetworkCase
     from subsim.problem.run import run_case
     from subsim.problem.run_network import run_network_case
 

@@ -65,3 +65,19 @@ def check_positive(value, name: str) -> float:
     if not (np.isfinite(v) and v > 0):
         raise ModelError(f"{name} must be a positive finite number, got {value!r}", argument=name)
     return v
+
+
+def as_rng(rng) -> np.random.Generator:
+    """``rng`` as a numpy Generator: one itself, or one seeded by it (an int, a SeedSequence or None).
+
+    Raises
+    ------
+    ModelError
+        If ``rng`` is neither.
+    """
+    if isinstance(rng, np.random.Generator):
+        return rng
+    try:
+        return np.random.default_rng(rng)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"rng must be a numpy Generator, a seed or None, got {rng!r}", argument="rng") from exc

@@ -123,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
-    from .cases.base import NetworkCase
+    from .problem.case import NetworkCase
     from .problem.run_network import run_network_case
     from .problem.run import run_case
 

@@ -165,8 +165,8 @@ def test_a_constant_internal_gain_enters_as_before(expression):
     np.testing.assert_allclose(info["internal_residual"], [[0.2 * half]], rtol=1e-11)
     st = _setup(model, grid, inputs, 1, 0.25, None, None, [0], [0.0, half], "auto")
     u = model.input_space
-    setup = nl._setup(model.dynamics, {}, grid, 1, u.lower, u.upper, None)
-    np.testing.assert_allclose(st["base"], nl._pieces(setup, np.array([0.25]))["residual"] + 0.2 * half,
+    setup = nl.region_setup(model.dynamics, {}, grid, 1, u.lower, u.upper, None)
+    np.testing.assert_allclose(st["base"], nl.region_pieces(setup, np.array([0.25]))["residual"] + 0.2 * half,
                                rtol=1e-11)
 
 

@@ -6,7 +6,8 @@ Every case is a problem file (DESIGN §11) shipped as package data in ``problems
 
 from importlib import resources
 
-from .base import Case, NetworkCase
+from ..problem.case import Case, NetworkCase
+from ..problem.file import parse_problem
 
 __all__ = ["Case", "NetworkCase", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
 
@@ -21,15 +22,13 @@ def problem_text(name: str) -> str:
 
 
 def _load(name: str) -> Case | NetworkCase:
-    from ..problem.file import parse_problem
-
     # the real path, so that a [data] csv next to the file is found
     return parse_problem(problem_text(name), path=str(resources.files(__package__).joinpath("problems",
                                                                                           f"{name}.toml")))
 
 
 def __getattr__(name: str):
-    # CASES is read from the problem files on first use: the loader imports this package
+    # CASES is read from the problem files on first use (the from-data case fits its Θ when read)
     if name == "CASES":
         globals()["CASES"] = {name: _load(name) for name in PROBLEM_FILES}
         return globals()["CASES"]

@@ -6,7 +6,8 @@ import copy
 import tomllib
 from importlib import resources
 
-from .base import NetworkCase
+from ..problem.case import NetworkCase
+from ..problem.file import problem_from_dict
 
 __all__ = ["platoon_problem"]
 
@@ -21,7 +22,6 @@ def platoon_problem(n_cars: int) -> NetworkCase:
     bound until the horizon, so its road is extended to s ∈ [0, 10] like the leader's.
     The file's initial states are kept for two cars only.
     """
-    from ..problem.file import problem_from_dict
 
     if n_cars < 2:
         raise ValueError(f"a platoon has at least two cars, got n_cars={n_cars}")

@@ -8,10 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from .._validation import check_positive_int
+from .._validation import as_rng, check_positive_int
 from ..errors import ModelError
 from ..geometry import Box
-from ..models.noise import _as_rng
 from ..models.system import System
 from .refined import RefinedController
 
@@ -91,7 +90,7 @@ def simulate(
     """
     horizon = check_positive_int(horizon, "horizon")
     runs = check_positive_int(runs, "runs")
-    rng = _as_rng(rng)
+    rng = as_rng(rng)
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (system.n_states,):
         raise ModelError(f"x0 must have shape ({system.n_states},), got {x0.shape}", argument="x0")
@@ -174,7 +173,7 @@ def monte_carlo(
     away (:func:`simulate`), all counted as not satisfied.
     """
     runs = check_positive_int(runs, "runs")
-    rng = _as_rng(rng)
+    rng = as_rng(rng)
     done, successes, stopped = 0, 0, 0
     while done < runs:
         k = min(chunk, runs - done)

@@ -30,7 +30,7 @@ from .._validation import as_float_array, check_positive
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem
 from .certificate import Certification
-from .relation import Relation, _jsonable
+from .relation import Relation, jsonable
 
 __all__ = ["GriddingCoupling", "gridding_coupling", "feasible_epsilon_range"]
 
@@ -208,7 +208,7 @@ class GriddingCoupling:
             "r": self.r.tolist(),
             "delta": self.delta.tolist(),
             "lam": self.lam,
-            "info": _jsonable(self.info),
+            "info": jsonable(self.info),
         }
 
     @classmethod
@@ -292,7 +292,7 @@ def _stacked(value, name: str, base_ndim: int, shape_hint: str):
                      argument=name)
 
 
-def _validate(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None) -> _Problem:
+def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None) -> _Problem:
     A, pA = _stacked(A, "A", 2, "(n, n) or (p, n, n)")
     n = A.shape[-1]
     if A.shape[-2] != n or n == 0:
@@ -611,7 +611,7 @@ def _attempt(prob: _Problem, epsilon: float, solver: str, floor: float, lambdas)
 # --------------------------------------------------------------------------- public API
 
 
-def _precision(epsilon):
+def split_precision(epsilon):
     """``(radius, weights, per-axis list or None)`` from a scalar or per-axis ε (DESIGN §5.6)."""
     eps = np.asarray(epsilon, dtype=float) if not isinstance(epsilon, (int, float)) else None
     if eps is None or eps.ndim == 0:
@@ -660,7 +660,7 @@ def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=N
     >>> round(lo, 12), hi
     (0.5, inf)
     """
-    prob = _validate(A, B, residual, noise_cholesky, C, feedback)
+    prob = validated_problem(A, B, residual, noise_cholesky, C, feedback)
     return prob.eps_min(), float("inf")
 
 
@@ -761,8 +761,8 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     >>> bool(np.isclose(c.r[0], max(0.0, (np.hypot(0.1, 0.1) - 0.5 * 0.3) / 0.2), atol=1e-4))
     True
     """
-    epsilon, weights, precision = _precision(epsilon)
-    prob = _validate(A, B, residual, noise_cholesky, C, feedback, center, weights)
+    epsilon, weights, precision = split_precision(epsilon)
+    prob = validated_problem(A, B, residual, noise_cholesky, C, feedback, center, weights)
     if not isinstance(solver, str) or solver.upper() not in _SOLVERS:
         raise ModelError(f"solver must be one of {_SOLVERS}, got {solver!r}", argument="solver")
     solver = solver.upper()
@@ -916,7 +916,7 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
     p, n = A.shape[0], A.shape[1]
     precision = coupling.info.get("output_precision")
     weights = None if precision is None else np.asarray(precision) / coupling.epsilon
-    prob = _validate(A, B, residual, noise_cholesky, C, coupling.info.get("feedback"), center, weights)
+    prob = validated_problem(A, B, residual, noise_cholesky, C, coupling.info.get("feedback"), center, weights)
     program = _FixedMetric(coupling.D, coupling.K, coupling.epsilon, prob.chol, solver) if tighten else None
     r = np.full(p, np.inf)
     F = np.zeros((p, n, n))

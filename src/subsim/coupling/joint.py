@@ -34,9 +34,9 @@ from scipy.special import ndtr
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.uncertain import UncertainSystem
-from . import nonlinear as _nl
+from .nonlinear import region_pieces, region_setup
 from .certificate import Certification
-from .gridding import ADVICE, _precision, _validate, certify_pieces, gridding_coupling
+from .gridding import ADVICE, split_precision, validated_problem, certify_pieces, gridding_coupling
 from .mixture import robust_coupling_delta
 from .parametric import parametric_delta, vertex_model
 from .relation import Relation
@@ -165,8 +165,8 @@ def _base_pieces(model: UncertainSystem, grid: Grid, subcells: int, error_box: n
     else:
         # the state Jacobian is enclosed over every input the model may see, internal ones
         # anywhere within the half-spacing of a level included
-        setup = _nl._setup(dyn, theta, grid, subcells, u_lower, u_upper, regions)
-        pieces = _nl._pieces(setup, error_box)
+        setup = region_setup(dyn, theta, grid, subcells, u_lower, u_upper, regions)
+        pieces = region_pieces(setup, error_box)
         A, base, hulls, piece = pieces["A"], pieces["residual"], setup.hull, setup.piece_of_cell
         gain = dyn.input_gain(theta)
         if gain is None and feedback:
@@ -238,7 +238,7 @@ def _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, 
                          "epsilon_d, which bounds the deviation independently of D)", argument="model")
     if not hasattr(model.dynamics, "affine_form"):
         raise ModelError("the joint coupling needs SymbolicDynamics", argument="model")
-    radius, _, precision = _precision(epsilon)
+    radius, _, precision = split_precision(epsilon)
     error_box = np.full(n, radius) if precision is None else np.asarray(precision, dtype=float)
     if error_box.shape != (n,):
         raise ModelError(f"epsilon needs one precision per output axis ({n}), got {error_box.size}",
@@ -279,7 +279,7 @@ def _design_box(st: dict, c: np.ndarray):
     Hlo, Hhi = st["rlo"].min(axis=1), st["rhi"].max(axis=1)
     center = c * (Hlo + Hhi) / 2
     half = st["base"] + c * (Hhi - Hlo) / 2
-    eps_min = _validate(st["A"], st["B"][:, :, st["ext"]], half, st["chol"], None, st["kmax"], center,
+    eps_min = validated_problem(st["A"], st["B"][:, :, st["ext"]], half, st["chol"], None, st["kmax"], center,
                         st["weights"]).eps_min()
     return center, half, eps_min
 

@@ -48,7 +48,7 @@ class _Setup:
     hull: np.ndarray  # (p, 2, n) hull of the cell centres of each region
 
 
-def _setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions) -> _Setup:
+def region_setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions) -> _Setup:
     if not isinstance(dynamics, SymbolicDynamics):
         raise ModelError("dynamics must be a SymbolicDynamics (the remainder bound needs its "
                          "interval Jacobian)", argument="dynamics")
@@ -110,7 +110,7 @@ def _round_up(q: Fraction) -> float:
     return float(np.nextafter(f, np.inf)) if Fraction(f) < q else f
 
 
-def _pieces(setup: _Setup, epsilon) -> dict:
+def region_pieces(setup: _Setup, epsilon) -> dict:
     """Linear pieces and enlarged residuals for a given ε (Notes of the public function).
 
     ``epsilon`` may be one bound per axis on ``|e_d|`` (DESIGN §5.6); the remainder of
@@ -159,10 +159,10 @@ def _eps_min(setup: _Setup) -> float:
     smaller one), so the iterates increase towards the smallest fixed point; if they grow
     without bound, or the Jacobian becomes unbounded, every ε is infeasible (inf).
     """
-    start = eps = _residual_norm(_pieces(setup, 0.0)["residual"])
+    start = eps = _residual_norm(region_pieces(setup, 0.0)["residual"])
     for _ in range(EPS_MIN_ITERATIONS):
         try:
-            nxt = _residual_norm(_pieces(setup, eps)["residual"])
+            nxt = _residual_norm(region_pieces(setup, eps)["residual"])
         except ModelError:  # unbounded Jacobian on the enlarged regions
             return float("inf")
         if nxt <= eps * (1 + 1e-12):
@@ -182,7 +182,7 @@ def _eps_max(setup: _Setup, eps_min: float, infeasible: float) -> float | None:
     """
     def feasible(e):
         try:
-            return e > _residual_norm(_pieces(setup, e)["residual"])
+            return e > _residual_norm(region_pieces(setup, e)["residual"])
         except ModelError:
             return False
     inside = None
@@ -235,7 +235,7 @@ def nonlinear_epsilon_min(dynamics: SymbolicDynamics, theta_nominal: Mapping[str
     float
         ``inf`` if the iteration diverges (the Jacobian varies too much per region).
     """
-    setup = _setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions)
+    setup = region_setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions)
     return _eps_min(setup)
 
 
@@ -340,7 +340,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
     >>> c.n_pieces, pieces.shape
     (2, (1600,))
     """
-    setup = _setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions)
+    setup = region_setup(dynamics, theta_nominal, grid, subcells, input_lower, input_upper, regions)
     epsilon = check_positive(epsilon, "epsilon")
     n = dynamics.n
     if C is not None:
@@ -354,7 +354,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
     if feedback is not None and gain is None:
         raise ModelError("inputs must enter affinely with a constant gain for the PWA coupling "
                          "with feedback (df/du must not depend on x or u)", argument="feedback")
-    pieces = _pieces(setup, epsilon)
+    pieces = region_pieces(setup, epsilon)
     if gain is not None:
         B = np.broadcast_to(gain, (len(setup.hull), n, dynamics.m))
     else:
@@ -372,7 +372,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
             + (_feasible_range_text(setup, eps_min, epsilon) if np.isfinite(eps_min) else
                "no epsilon is feasible with these coupling regions: the linearisation remainder over a region "
                f"grown by epsilon grows faster than epsilon (at epsilon -> 0 the residual norm is already "
-               f"{_residual_norm(_pieces(setup, 0.0)['residual']):.6g}); use more coupling regions per axis or "
+               f"{_residual_norm(region_pieces(setup, 0.0)['residual']):.6g}); use more coupling regions per axis or "
                "a finer grid"),
             epsilon=epsilon)
 

@@ -228,7 +228,7 @@ class Relation:
             "K": None if self.K is None else self.K.tolist(),
             "delta": float(self.delta) if self.delta.ndim == 0 else None,
             "delta_shape": list(self.delta.shape),
-            "info": _jsonable(self.info),
+            "info": jsonable(self.info),
             "certified_for": None if self.certified_for is None else self.certified_for.to_dict(),
             "output_precision": None if self.output_precision is None else self.output_precision.tolist(),
         }
@@ -297,11 +297,11 @@ class Relation:
                 f"delta_max={self.delta_max:.6g}{feedback})")
 
 
-def _jsonable(value):
+def jsonable(value):
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):

@@ -62,7 +62,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture as SkMixture
 from threadpoolctl import threadpool_limits
 
-from .._validation import as_float_array, check_positive_int, check_probability
+from .._validation import as_float_array, as_rng, check_positive_int, check_probability
 from ..errors import ModelError
 from ..models.noise import GaussianMixture
 from ..models.parameters import ParameterBox
@@ -633,7 +633,7 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
         )
     if np.all(np.ptp(data, axis=0) == 0):
         raise ModelError("residuals are all equal: there is no noise to fit", argument="residuals")
-    gen = _as_rng(rng)
+    gen = as_rng(rng)
     # The EM steps work on n×n matrices: multithreaded BLAS only adds overhead there
     # (several times slower on a busy machine), so the fits run single-threaded.
     with threadpool_limits(limits=1):
@@ -725,16 +725,6 @@ def _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init, p
         covariance=covariance, weight_samples=w_samples, mean_samples=mu_samples,
         n_unconverged=n_unconverged,
     )
-
-
-def _as_rng(rng) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    try:
-        return np.random.default_rng(rng)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"rng must be a numpy Generator, a seed or None, got {rng!r}",
-                         argument="rng") from exc
 
 
 def _seed(gen: np.random.Generator) -> int:

@@ -7,16 +7,12 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import special, stats
 
-from .._validation import as_float_array
+from .._validation import as_float_array, as_rng
 from ..errors import ModelError
 
 __all__ = ["GaussianMixture"]
 
 WEIGHT_TOLERANCE = 1e-9
-
-
-def _as_rng(rng) -> np.random.Generator:
-    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
 class GaussianMixture:
@@ -131,7 +127,7 @@ class GaussianMixture:
 
     def sample(self, size: int, rng=None) -> np.ndarray:
         """Draw ``size`` samples, array of shape (size, n)."""
-        rng = _as_rng(rng)
+        rng = as_rng(rng)
         comp = rng.choice(self.n_components, size=size, p=self.weights / self.weights.sum())
         z = rng.standard_normal((size, self.dim))
         return self.means[comp] + np.einsum("sij,sj->si", self.cholesky[comp], z)

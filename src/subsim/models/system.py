@@ -6,10 +6,10 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from .._validation import as_float_array
+from .._validation import as_float_array, as_rng
 from ..errors import DynamicsError, ModelError
 from ..geometry import Box, Region, as_region, letters
-from .noise import GaussianMixture, _as_rng
+from .noise import GaussianMixture
 
 __all__ = ["System", "LinearSystem"]
 
@@ -215,7 +215,7 @@ class System:
     def step(self, x, u, rng=None) -> np.ndarray:
         """One random transition for each row of ``x`` and ``u``."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        return self.mean(x, u) + self.noise.sample(x.shape[0], _as_rng(rng))
+        return self.mean(x, u) + self.noise.sample(x.shape[0], as_rng(rng))
 
     def letters(self, y) -> np.ndarray:
         """Letter index (bitmask over :attr:`atoms`) of each output in ``y`` (..., p)."""

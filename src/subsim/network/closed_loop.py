@@ -20,10 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import check_positive_int
+from .._validation import as_rng, check_positive_int
 from ..controller.simulate import MonteCarloEstimate, clopper_pearson
 from ..errors import ModelError
-from ..models.noise import _as_rng
 from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from .network import Network
@@ -266,7 +265,7 @@ def simulate_network(
     horizon = check_positive_int(horizon, "horizon")
     runs = check_positive_int(runs, "runs")
     return _run(network, _check_controllers(network, controllers), _check_x0(network, x0), horizon,
-                theta, runs, _as_rng(rng), record=True)
+                theta, runs, as_rng(rng), record=True)
 
 
 def monte_carlo_network(
@@ -313,7 +312,7 @@ def monte_carlo_network(
     chunk = check_positive_int(chunk, "chunk")
     controllers = _check_controllers(network, controllers)
     x0 = _check_x0(network, x0)
-    rng = _as_rng(rng)
+    rng = as_rng(rng)
     done, successes = 0, 0
     while done < runs:
         k = min(chunk, runs - done)

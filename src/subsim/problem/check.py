@@ -6,7 +6,7 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
-from ..cases.base import Case, NetworkCase
+from .case import Case, NetworkCase
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..spec.dfa import to_dfa

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cases.base import Case, NetworkCase
+from .case import Case, NetworkCase
 from ..errors import ModelError, ProblemFileError, SpecificationError
 from ..geometry import Box, Region
 from ..models.noise import GaussianMixture

@@ -76,7 +76,7 @@ def plot_value_maps(path, grid: Grid, panels: Sequence[dict], regions: Mapping[s
         ax.set_visible(False)
     fig.tight_layout()
     fig.colorbar(im, ax=axes.ravel().tolist(), label="lower bound on P(spec)", shrink=0.9)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_trajectories(path, states: np.ndarray, satisfied: np.ndarray, box, regions, *,
@@ -94,7 +94,7 @@ def plot_trajectories(path, states: np.ndarray, satisfied: np.ndarray, box, regi
     ax.set_ylabel(f"$x_{dims[1] + 1}$")
     ax.set_title(title)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_bound_comparison(path, point_rows: Sequence[dict], *, title: str = "") -> None:
@@ -128,10 +128,10 @@ def plot_bound_comparison(path, point_rows: Sequence[dict], *, title: str = "") 
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
-def _save(fig, path) -> None:
+def save_figure(fig, path) -> None:
     from ..io import atomic_path
 
     with atomic_path(path) as tmp:

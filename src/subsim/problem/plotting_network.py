@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plotting import _save, plt
+from .plotting import save_figure, plt
 
 __all__ = ["network_figures"]
 
@@ -77,7 +77,7 @@ def network_figures(out: Path, case, results: dict) -> None:
                f"{last} {states[free[0]]}", f"{last} {states[free[1]]}")
         fig.suptitle(f"{case.name} ({set_name}), horizon {nr.horizon}")
         fig.tight_layout()
-        _save(fig, Path(out) / f"bounds_{set_name}.png")
+        save_figure(fig, Path(out) / f"bounds_{set_name}.png")
 
 
 def _line_figure(out: Path, case, set_name: str, nr) -> None:
@@ -93,4 +93,4 @@ def _line_figure(out: Path, case, set_name: str, nr) -> None:
     ax.legend()
     ax.set_title(f"{case.name} ({set_name}), horizon {nr.horizon}")
     fig.tight_layout()
-    _save(fig, Path(out) / f"bounds_{set_name}.png")
+    save_figure(fig, Path(out) / f"bounds_{set_name}.png")

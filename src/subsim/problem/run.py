@@ -12,7 +12,7 @@ import numpy as np
 from ..abstraction.abstraction import abstract
 from ..abstraction.memory import check_memory
 from ..abstraction.grid import Grid
-from ..cases.base import Case
+from .case import Case
 from ..controller.refined import RefinedController
 from ..controller.simulate import monte_carlo, simulate
 from ..coupling.relate import COUPLINGS, relation_for

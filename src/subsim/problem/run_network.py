@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cases.base import NetworkCase
+from .case import NetworkCase
 from ..errors import ModelError
 from ..io import write_json
 from ..parallel import as_client

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cases.base import Case, NetworkCase
+from .case import Case, NetworkCase
 from ..errors import ModelError
 
 __all__ = ["Solution", "solve"]

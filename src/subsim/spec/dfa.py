@@ -17,13 +17,13 @@ from ..io import FORMAT_VERSION, header
 from .progression import (
     _DNF_FALSE,
     _DNF_TRUE,
-    _dnf,
-    _dnf_now_atoms,
-    _dnf_to_formula,
-    _norm,
+    dnf,
+    dnf_now_atoms,
+    dnf_to_formula,
+    normal_form,
     _prog_dnf,
 )
-from .scltl import FALSE, TRUE, Formula, _check_atom_name, parse
+from .scltl import FALSE, TRUE, Formula, check_atom_name, parse
 
 __all__ = ["DFA", "to_dfa", "MAX_ATOMS", "MAX_STATES"]
 
@@ -43,7 +43,7 @@ def _check_atoms(atoms) -> tuple[str, ...]:
         )
     atoms = tuple(atoms)
     for a in atoms:
-        _check_atom_name(a, "name in atoms")
+        check_atom_name(a, "name in atoms")
     dup = sorted({a for a in atoms if atoms.count(a) > 1})
     if dup:
         raise SpecificationError(f"atoms must be distinct, but {', '.join(dup)} repeat(s)")
@@ -545,7 +545,7 @@ def to_dfa(formula: str | Formula, atoms: Sequence[str]) -> DFA:
             f"formula must be a string or a Formula, got {type(formula).__name__}"
         )
 
-    states, table = _explore(_dnf(_norm(ast)), atoms)
+    states, table = _explore(dnf(normal_form(ast)), atoms)
     if _DNF_TRUE not in states:
         states.append(_DNF_TRUE)
         table = np.vstack([table, np.full((1, table.shape[1]), len(states) - 1)])
@@ -593,7 +593,7 @@ def to_dfa(formula: str | Formula, atoms: Sequence[str]) -> DFA:
         if b == block[acc]:
             labels.append(str(TRUE))
             continue
-        names = [str(_dnf_to_formula(states[q])) for q in members[b]]
+        names = [str(dnf_to_formula(states[q])) for q in members[b]]
         labels.append(min(names, key=lambda s: (len(s), s)))
     if rejecting is not None and _DNF_FALSE in index and int(block[index[_DNF_FALSE]]) in number:
         labels[rejecting] = str(FALSE)
@@ -612,7 +612,7 @@ def _explore(init, atoms: tuple[str, ...]) -> tuple[list, np.ndarray]:
         d = states[i]
         # Only the atoms the state reads now matter: progress once per assignment
         # of those, then spread the result over the full letters by projection.
-        now = sorted(_dnf_now_atoms(d), key=bit.__getitem__)
+        now = sorted(dnf_now_atoms(d), key=bit.__getitem__)
         projection = np.zeros(letters.size, dtype=np.intp)
         for j, a in enumerate(now):
             projection |= ((letters >> bit[a]) & 1) << j

@@ -10,8 +10,8 @@ syntax trees of :mod:`subsim.spec.scltl`:
 * :func:`normalize` gives the normal form of a formula (the DFA state labels);
 * :func:`progress` rewrites a formula by one letter.
 
-The private DNF helpers (``_norm``, ``_dnf``, ``_prog_dnf``, ``_dnf_to_formula``,
-``_dnf_now_atoms``, ``_DNF_TRUE``, ``_DNF_FALSE``) are what
+The private DNF helpers (``normal_form``, ``dnf``, ``_prog_dnf``, ``dnf_to_formula``,
+``dnf_now_atoms``, ``_DNF_TRUE``, ``_DNF_FALSE``) are what
 :func:`subsim.spec.to_dfa` explores directly, without going back to formulas at each
 step.
 """
@@ -43,7 +43,7 @@ __all__ = ["normalize", "progress"]
 # Normal form
 # --------------------------------------------------------------------------------------
 #
-# Two levels. Inside temporal operators, formulas are in "ACI form" (`_norm`):
+# Two levels. Inside temporal operators, formulas are in "ACI form" (`normal_form`):
 # &/| flattened, operands sorted and deduplicated, constants simplified, and
 # complementary literals absorbed. At the top level, a state formula is kept in
 # disjunctive normal form over "elements" -- literals and X/F/U nodes in ACI form --
@@ -80,30 +80,30 @@ def _key(f: Formula) -> tuple:
 
 
 @lru_cache(maxsize=65536)
-def _norm(f: Formula) -> Formula:
+def normal_form(f: Formula) -> Formula:
     """ACI form: flatten, sort, deduplicate, simplify constants and literals."""
     if isinstance(f, (Const, Atom, NotAtom)):
         return f
     if isinstance(f, Next):
-        a = _norm(f.operand)
+        a = normal_form(f.operand)
         return a if isinstance(a, Const) else Next(a)  # X true = true, X false = false
     if isinstance(f, Eventually):
-        a = _norm(f.operand)
+        a = normal_form(f.operand)
         if isinstance(a, (Const, Eventually)):  # F const = const, F F a = F a
             return a
         return Eventually(a)
     if isinstance(f, Until):
-        left, right = _norm(f.left), _norm(f.right)
+        left, right = normal_form(f.left), normal_form(f.right)
         if isinstance(right, Const) or left == FALSE or left == right:
             return right  # a U true = true, a U false = false, false U b = b, a U a = a
         if left == TRUE:
-            return _norm(Eventually(right))
+            return normal_form(Eventually(right))
         return Until(left, right)
     cls = type(f)
     unit, zero = (TRUE, FALSE) if cls is And else (FALSE, TRUE)
     flat = []
     for op in f.operands:
-        n = _norm(op)
+        n = normal_form(op)
         flat.extend(n.operands if type(n) is cls else (n,))
     ops = set(flat) - {unit}
     if zero in ops:
@@ -165,18 +165,18 @@ def _element(f: Formula) -> Dnf:
 
 
 @lru_cache(maxsize=65536)
-def _dnf(f: Formula) -> Dnf:
+def dnf(f: Formula) -> Dnf:
     """DNF of a formula in ACI form."""
     if isinstance(f, Const):
         return _DNF_TRUE if f.value else _DNF_FALSE
     if isinstance(f, Or):
-        return _dnf_or(_dnf(op) for op in f.operands)
+        return _dnf_or(dnf(op) for op in f.operands)
     if isinstance(f, And):
-        return _dnf_and(_dnf(op) for op in f.operands)
+        return _dnf_and(dnf(op) for op in f.operands)
     return _element(f)
 
 
-def _dnf_to_formula(d: Dnf) -> Formula:
+def dnf_to_formula(d: Dnf) -> Formula:
     if not d:
         return FALSE
     if frozenset() in d:
@@ -208,7 +208,7 @@ def _now_atoms(f: Formula) -> frozenset[str]:
     return frozenset()  # constants and X: nothing now
 
 
-def _dnf_now_atoms(d: Dnf) -> frozenset[str]:
+def dnf_now_atoms(d: Dnf) -> frozenset[str]:
     return frozenset().union(*(_now_atoms(e) for c in d for e in c))
 
 
@@ -220,7 +220,7 @@ def _prog_element(e: Formula, sigma: frozenset[str]) -> Dnf:
     if isinstance(e, NotAtom):
         return _DNF_FALSE if e.name in sigma else _DNF_TRUE
     if isinstance(e, Next):
-        return _dnf(e.operand)
+        return dnf(e.operand)
     if isinstance(e, Eventually):  # prog(F a) = prog(a) | F a
         return _dnf_or((_prog_formula(e.operand, sigma), _element(e)))
     if isinstance(e, Until):  # prog(a U b) = prog(b) | (prog(a) & (a U b))
@@ -279,7 +279,7 @@ def normalize(formula: Formula) -> Formula:
     'true'
     """
     _check_formula(formula, "formula")
-    return _dnf_to_formula(_dnf(_norm(formula)))
+    return dnf_to_formula(dnf(normal_form(formula)))
 
 
 def progress(formula: Formula, letter: Collection[str]) -> Formula:
@@ -314,4 +314,4 @@ def progress(formula: Formula, letter: Collection[str]) -> Formula:
     if isinstance(letter, str):
         raise SpecificationError("letter must be a collection of atom names, not a string")
     sigma = frozenset(letter)
-    return _dnf_to_formula(_prog_dnf(_dnf(_norm(formula)), sigma))
+    return dnf_to_formula(_prog_dnf(dnf(normal_form(formula)), sigma))

@@ -68,7 +68,7 @@ _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _ALLOWED = "scLTL allows only !, &, |, X, U, F and the bounded F[a,b], G[a,b], U[a,b]"
 
 
-def _check_atom_name(name, what: str = "atom name") -> str:
+def check_atom_name(name, what: str = "atom name") -> str:
     if not isinstance(name, str) or not _IDENT.fullmatch(name):
         raise SpecificationError(
             f"invalid {what} {name!r}: expected an identifier [A-Za-z_][A-Za-z0-9_]*"
@@ -134,7 +134,7 @@ class Atom(Formula):
     name: str
 
     def __post_init__(self):
-        _check_atom_name(self.name)
+        check_atom_name(self.name)
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,7 +150,7 @@ class NotAtom(Formula):
     name: str
 
     def __post_init__(self):
-        _check_atom_name(self.name)
+        check_atom_name(self.name)
 
 
 def _check_operands(node, operands):
@@ -600,7 +600,7 @@ def parse(formula: str, atoms: Sequence[str] | None = None) -> Formula:
         if isinstance(atoms, str):
             raise SpecificationError("atoms must be a sequence of names, not a single string")
         for a in atoms:
-            _check_atom_name(a)
+            check_atom_name(a)
     try:
         return _Parser(formula, atoms).parse()
     except RecursionError:
