@@ -13,24 +13,17 @@ import keyword
 from collections.abc import Callable, Mapping, Sequence
 from tokenize import TokenError
 
-import mpmath
 import numpy as np
 import sympy
 from mpmath import iv
-from mpmath.libmp import (
-    ComplexResult, fzero, mpf_cmp, mpf_neg, mpf_sign, round_ceiling, round_floor, to_float,
-)
 from sympy.core.function import AppliedUndef
 from sympy.printing.str import StrPrinter
 
 from .._validation import as_float_array
 from ..errors import DynamicsError, ModelError
+from .intervals import float_bounds, interval_value, keeps_sign
 
 __all__ = ["SymbolicDynamics"]
-
-#: Depth of the bisection used to show that a parameter's derivative factor keeps its
-#: sign (2**depth pieces at most).
-SIGN_BISECTION_DEPTH = 6
 
 _STRUCTURES = ("state-independent", "affine-in-state", "general")
 #: Names sympy reads as constants; declaring them would make printed expressions ambiguous.
@@ -334,8 +327,8 @@ class SymbolicDynamics:
         memo: dict = {}
         for i in range(M.shape[0]):
             for j in range(M.shape[1]):
-                value = _interval(M[i, j], env, memo, f"{what}[{i}, {j}]")
-                lo[i, j], hi[i, j] = _float_bounds(value)
+                value = interval_value(M[i, j], env, memo, f"{what}[{i}, {j}]")
+                lo[i, j], hi[i, j] = float_bounds(value)
         return lo, hi
 
     def jacobian_enclosure(self, x_lower, x_upper, u_lower, u_upper, theta=None):
@@ -498,7 +491,7 @@ class SymbolicDynamics:
         of x and u and the same for every component d with a non-zero derivative); and
         ``h_j = g_j'``
         keeps its sign on the interval (constant, or an interval enclosure on each of at
-        most 2**:data:`SIGN_BISECTION_DEPTH` sub-intervals excludes 0, with one sign).
+        most 2**:data:`~subsim.models.intervals.SIGN_BISECTION_DEPTH` sub-intervals excludes 0, with one sign).
 
         Parameters
         ----------
@@ -555,7 +548,7 @@ class SymbolicDynamics:
             mid = 0.5 * (lo[j] + hi[j])
             h = ratio.xreplace({t: sympy.Float(mid)})
             box = {p: iv.mpf([a, b]) for p, a, b in zip(self._p, lo, hi)}
-            ok, detail = _keeps_sign(h, pj, lo[j], hi[j], box)
+            ok, detail = keeps_sign(h, pj, lo[j], hi[j], box)
             if not ok:
                 return False, (f"parameter {pj.name!r} enters non-monotonically: the factor "
                                f"{_simplified(h)} of df/d{pj.name} {detail} on "
@@ -637,128 +630,3 @@ class _ExactFloatPrinter(StrPrinter):
         if expr._prec <= 53:
             return repr(float(expr))
         return super()._print_Float(expr)
-
-
-def _keeps_sign(h, p, lo: float, hi: float, env: dict) -> tuple[bool, str]:
-    """Show by interval bisection that ``h`` is non-zero with one sign for ``p`` in [lo, hi]."""
-    signs = set()
-    stack = [(lo, hi, 0)]
-    while stack:
-        a, b, depth = stack.pop()
-        try:
-            val = _interval(h, {**env, p: iv.mpf([a, b])}, {}, "h")
-        except ModelError:
-            return False, "is not defined everywhere"
-        va, vb = val._mpi_
-        if mpf_sign(va) > 0:
-            signs.add(1)
-        elif mpf_sign(vb) < 0:
-            signs.add(-1)
-        elif depth < SIGN_BISECTION_DEPTH and a < b:
-            mid = 0.5 * (a + b)
-            stack += [(a, mid, depth + 1), (mid, b, depth + 1)]
-        else:
-            return False, "may vanish or change sign"
-        if len(signs) > 1:
-            return False, "changes sign"
-    return True, ""
-
-
-def _float_bounds(x) -> tuple[float, float]:
-    """Interval endpoints as floats, rounded outward."""
-    a, b = x._mpi_
-    lo = to_float(a, rnd=round_floor)
-    hi = to_float(b, rnd=round_ceiling)
-    if np.isnan(lo):
-        lo = -np.inf
-    if np.isnan(hi):
-        hi = np.inf
-    return lo, hi
-
-
-def _exact(number) -> mpmath.ctx_iv.ivmpf:
-    q = sympy.Rational(number)  # exact value of an Integer, Rational or (binary) Float
-    return iv.mpf(int(q.p)) / iv.mpf(int(q.q))
-
-
-_UNARY = {
-    sympy.sin: iv.sin,
-    sympy.cos: iv.cos,
-    sympy.tan: iv.tan,
-    sympy.exp: iv.exp,
-    sympy.log: iv.log,
-}
-
-
-def _interval(expr, env: dict, memo: dict, what: str):
-    """Outward-rounded interval value of a sympy expression (natural interval extension)."""
-    if expr in memo:
-        return memo[expr]
-    try:
-        value = _interval_node(expr, env, memo, what)
-    except ComplexResult as exc:
-        raise ModelError(f"{what} = {expr} is not real on the whole box ({exc})",
-                         argument="expressions") from exc
-    memo[expr] = value
-    return value
-
-
-def _interval_node(expr, env, memo, what):
-    if expr.is_Symbol:
-        if expr not in env:
-            raise ModelError(f"no value for the symbol {expr.name!r} in {what}", argument="theta")
-        return env[expr]
-    if expr.is_Rational or expr.is_Float:
-        return _exact(expr)
-    if expr is sympy.pi:
-        return iv.pi
-    if expr is sympy.E:
-        return iv.e
-    args = [_interval(a, env, memo, what) for a in expr.args]
-    if expr.is_Add:
-        total = args[0]
-        for a in args[1:]:
-            total = total + a
-        return total
-    if expr.is_Mul:
-        prod = args[0]
-        for a in args[1:]:
-            prod = prod * a
-        return prod
-    if expr.is_Pow:
-        base, exponent = args
-        e = expr.exp
-        if e.is_Integer or (e.is_Float and e == int(e)):
-            return base ** int(e)
-        if e == sympy.Rational(1, 2):
-            return iv.sqrt(base)
-        if e.is_Rational and e.q == 2:
-            return iv.sqrt(base) ** int(e.p)
-        return iv.exp(exponent * iv.log(base))
-    func = expr.func
-    if func in _UNARY:
-        return _UNARY[func](args[0])
-    if func is sympy.sinh:
-        return (iv.exp(args[0]) - iv.exp(-args[0])) / 2
-    if func is sympy.cosh:
-        return (iv.exp(args[0]) + iv.exp(-args[0])) / 2
-    if func is sympy.tanh:
-        return 1 - 2 / (iv.exp(2 * args[0]) + 1)
-    if func is sympy.Abs:
-        a, b = args[0]._mpi_
-        if mpf_sign(a) >= 0:
-            return args[0]
-        if mpf_sign(b) <= 0:
-            return -args[0]
-        top = b if mpf_cmp(b, mpf_neg(a)) >= 0 else mpf_neg(a)
-        return iv.make_mpf((fzero, top))
-    if func is sympy.sign:
-        a, b = args[0]._mpi_
-        if mpf_sign(a) > 0:
-            return iv.mpf(1)
-        if mpf_sign(b) < 0:
-            return iv.mpf(-1)
-        raise ModelError(f"{what} = {expr} is not smooth on the box: the argument of sign "
-                         f"may vanish there", argument="expressions")
-    raise ModelError(f"{what} = {expr} uses {func.__name__}, which the interval evaluator "
-                     f"does not support", argument="expressions")
