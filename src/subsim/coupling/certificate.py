@@ -157,7 +157,7 @@ def model_class(model) -> dict:
         out = {"parameters": None, "noise": model.noise.to_dict(),
                "dynamics": record["expressions"] if record and record["kind"] == "symbolic" else None,
                "dynamics_digest": None if record is None else _digest(record)}
-    nominal = getattr(model, "nominal", model)
+    nominal = model.nominal
     out["output_matrix"] = np.asarray(nominal.output_matrix, dtype=float).tolist()
     out["state_space"] = [nominal.state_space.lower.tolist(), nominal.state_space.upper.tolist()]
     out["input_space"] = [nominal.input_space.lower.tolist(), nominal.input_space.upper.tolist()]
@@ -256,7 +256,7 @@ class Certification:
             exactly), or if the abstract inputs, moved by the feedback bounds, leave the
             input space: the applied input ``û + K e`` must stay in U (DESIGN §5.2).
         """
-        system = getattr(model, "nominal", model)
+        system = model.nominal
         identity = model_identity(system)
         if identity is None:
             raise ModelError(

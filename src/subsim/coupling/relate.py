@@ -25,10 +25,13 @@ import numpy as np
 
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
-from ..models.system import System
+from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
 from .gridding import feasible_epsilon_range, gridding_coupling
+from .growing import growing_relation
+from .joint import joint_epsilon_min, joint_relation
+from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
 from .relation import Relation
 
@@ -191,8 +194,6 @@ class Gridding:
 
     def coupling(self, setup: CouplingSetup, epsilon):
         """``(coupling, δ2 per cell or scalar, residual)`` of the nominal model."""
-        from .nonlinear import nonlinear_gridding_coupling
-
         nominal, parts = setup.nominal, self._linear(setup)
         if parts is not None:
             A, B = parts
@@ -213,8 +214,6 @@ class Gridding:
     @staticmethod
     def _linear(setup: CouplingSetup):
         """``(A, B)`` where the linear LMI applies, None where the piecewise one must be used."""
-        from ..models.system import LinearSystem
-
         # a network subsystem (internal inputs) is affine by requirement; elsewhere only a
         # LinearSystem takes the linear LMI, symbolic dynamics the piecewise linearisation
         if isinstance(setup.nominal, LinearSystem) or len(setup.external) < setup.inputs.points.shape[1] \
@@ -231,8 +230,6 @@ class Gridding:
         return None
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
-        from .nonlinear import nonlinear_epsilon_min
-
         nominal, parts = setup.nominal, self._linear(setup)
         if parts is not None:
             A, B = parts
@@ -246,16 +243,18 @@ class Gridding:
 
     def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
         c, delta2, residual = self.coupling(setup, epsilon)
-        return self._relation(setup, c, delta2, residual, {"coupling": self.name, "why": why, "delta": delta2})
+        return self._relation(setup, c, delta2, delta2, residual, self.name, why)
 
-    def _relation(self, setup, c, delta, residual, info):
+    @staticmethod
+    def _relation(setup, c, delta, delta2, residual, name: str, why: str) -> tuple[Relation, dict]:
+        """The sealed relation of coupling ``c`` with δ ``delta`` (δ2 alone: ``delta2``), and its info."""
         relation = setup.certification().with_gain(c.K, setup.nominal.n_states).seal(
             Relation(c.epsilon, c.D, delta, K=c.K, output_precision=c.info.get("output_precision"),
-                     info={"coupling": info["coupling"], "why": info.get("why", "")}))
-        delta2 = np.asarray(info.pop("delta"))
-        info.update({"gridding": c, "delta2_range": [float(delta2.min()), float(delta2.max())],
-                     "delta_range": [float(np.min(relation.delta)), float(np.max(relation.delta))],
-                     "residual": np.asarray(residual).tolist()})
+                     info={"coupling": name, "why": why}))
+        info = {"coupling": name, "why": why, "gridding": c,
+                "delta2_range": [float(np.min(delta2)), float(np.max(delta2))],
+                "delta_range": [float(np.min(relation.delta)), float(np.max(relation.delta))],
+                "residual": np.asarray(residual).tolist()}
         return relation, info
 
 
@@ -271,14 +270,13 @@ class Transitive(Gridding):
                              "'gridding' construction", argument="coupling")
         c, delta2, residual = self.coupling(setup, epsilon)
         nominal = setup.nominal
+        # δ1 sees the feedback on every input component (zero rows for the internal ones)
         K_full = np.zeros((nominal.n_inputs, nominal.n_states))
         K_full[setup.external] = c.K
         delta1 = parametric_delta(setup.model, setup.grid.centers(), setup.inputs.points, c.epsilon, c.D,
-                                  K=K_full if len(setup.external) < nominal.n_inputs else c.K,
-                                  input_halfwidths=setup.input_halfwidths)
-        relation, info = self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), residual,
-                                        {"coupling": self.name, "why": why or "requested: the paper's construction "
-                                         "(DESIGN §5.3)", "delta": delta2})
+                                  K=K_full, input_halfwidths=setup.input_halfwidths)
+        relation, info = self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), delta2, residual, self.name,
+                                        why or "requested: the paper's construction (DESIGN §5.3)")
         info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
         return relation, info
 
@@ -290,16 +288,12 @@ class Joint:
     covers_uncertainty = True
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
-        from .joint import joint_epsilon_min
-
         return joint_epsilon_min(setup.model, setup.grid, setup.inputs, setup.subcells, regions=setup.regions,
                                  feedback=setup.feedback, input_halfwidths=setup.input_halfwidths), \
             "joint coupling (DESIGN §5.4)"
 
     def relate(self, setup: CouplingSetup, epsilon, carry="auto", tighten: bool = True,
                **options) -> tuple[Relation, dict]:
-        from .joint import joint_relation
-
         return joint_relation(setup.model, setup.grid, setup.inputs, setup.subcells, epsilon, regions=setup.regions,
                               feedback=setup.feedback, input_halfwidths=setup.input_halfwidths, carry=carry,
                               tighten=tighten)
@@ -315,8 +309,6 @@ class Growing:
         return float("nan"), "boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
 
     def relate(self, setup: CouplingSetup, epsilon=None, **options):
-        from .growing import growing_relation
-
         if setup.horizon is None:
             raise ModelError("a growing relation needs the setup's horizon", argument="horizon")
         relation = growing_relation(setup.model, setup.grid, setup.inputs, setup.subcells, setup.horizon,

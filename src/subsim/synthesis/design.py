@@ -17,9 +17,11 @@ import numpy as np
 
 from ..abstraction.abstraction import GridAbstraction, abstract
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
-from ..coupling.relate import CouplingSetup, floor
+from ..coupling.growing import growing_relation
+from ..coupling.relate import CouplingSetup, floor, relation_for
 from ..coupling.relation import Relation
 from ..errors import InfeasibleCouplingError, ModelError
+from ..geometry import Box
 from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
 from ..parallel import run_tasks
@@ -41,9 +43,6 @@ def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = N
     abstract inputs lie in ``[lo_j + k_j, hi_j − k_j]`` so that every applied input
     stays in U.
     """
-    from ..abstraction.grid import InputSet
-    from ..geometry import Box
-
     box = system.input_space
     if feedback is not None:
         k = np.asarray(feedback, dtype=float)
@@ -130,8 +129,6 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
 def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: str, short: int, points,
                ab: GridAbstraction, eps: float, share):
     """One candidate's surrogate: (mean bound over ``short`` steps, δ max, coupling), or why it is infeasible."""
-    from ..coupling.relate import relation_for
-
     try:
         rel, info = relation_for(model, grid, ab.inputs.points, subcells, eps, regions=regions, feedback=share,
                                  coupling=coupling, tighten=False)
@@ -198,8 +195,6 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     best of them after looking at the bounds keeps each sound, because the statement is
     made for the controller of the chosen design only.
     """
-    from ..coupling.relate import relation_for
-
     start = time.perf_counter()
     nominal = model.nominal
     pts = np.atleast_2d(np.asarray(points, dtype=float))
@@ -274,7 +269,6 @@ def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_l
     rows : list of dict
         Per candidate: ``feedback``, ``growth`` and the final half-widths ``hH``.
     """
-    from ..coupling.growing import growing_relation
     nominal = model.nominal
     grid_obj = Grid(nominal.state_space, grid)
     widths = nominal.narrowest_region_widths() if region_widths is None else np.asarray(region_widths, dtype=float)
