@@ -18,6 +18,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -54,22 +55,24 @@ PUBLISHED = {
 
 def one(path: Path, scale: float, mc_runs: int | None) -> dict:
     import subsim
-    from subsim.problem.run import peak_rss_mb
+    from subsim.problem.reporter import peak_rss_mb
 
     problem = subsim.load_problem(path)
     grid = tuple(max(4, int(round(c * scale))) for c in problem.grid)
     t = time.perf_counter()
     sol = subsim.solve(problem, grid=grid, mc_runs=mc_runs, progress=False)
+    with tempfile.TemporaryDirectory(prefix="subsim-arch-") as tmp:
+        summary = subsim.report(sol, tmp)  # the Monte Carlo checks
     seconds = time.perf_counter() - t
-    system = problem.build_system()
+    system = problem.system
     box = (system.nominal if hasattr(system, "nominal") else system).state_space
     pts = box.lower + np.random.default_rng(0).random((2000, box.dim)) * box.widths
     over = np.asarray(sol.lower_bound(pts))
-    points = sol.summary["points"]
+    points = summary["points"]
     return {"name": problem.name, "grid": list(grid), "cells": int(np.prod(grid)), "seconds": seconds,
-            "timings": sol.summary["timings_s"], "peak_rss_mb": peak_rss_mb(),
-            "delta_max": sol.summary["delta_max"], "epsilon": sol.summary["epsilon"],
-            "horizon": sol.summary["horizon"],
+            "timings": summary["timings_s"], "peak_rss_mb": peak_rss_mb(),
+            "delta_max": summary["delta_max"], "epsilon": summary["epsilon"],
+            "horizon": summary["horizon"],
             "points": [{"x0": p["x0"], "bound": p["lower_bound"], "mc": p.get("mc", {}).get("estimate"),
                         "ci95": p.get("mc", {}).get("ci95"), "stopped": p.get("mc", {}).get("stopped")}
                        for p in points],

@@ -30,7 +30,7 @@ def main() -> None:
     leader = dataclasses.replace(case.designs["leader"], grid=(1000, 20))
     follower = dataclasses.replace(case.designs["follower1"], grid=(100, 20, 60), internal_levels=3,
                                    relation="stationary", epsilon=0.15)
-    net = case.build_network("Theta_tight")
+    net = case.networks["Theta_tight"]
     designs = {n: leader if n == "leader" else follower for n in net.subsystems}
     t = time.perf_counter()
     serial = synthesize_network(net, designs, horizon=case.horizon)

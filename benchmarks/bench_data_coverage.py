@@ -69,7 +69,7 @@ def package_delivery(sets: int, seed: int) -> None:
     if not sets:
         return
     true_case = CASES["package-delivery"]
-    true = true_case.build_system().at(true_case.true_theta)
+    true = true_case.system.at(true_case.true_theta)
     dyn = SymbolicDynamics(["0.9*x1 + 0.6*sin(0.1*x2) + 1.7*theta*u1", "0.9*x2 + 1.7*u2"], ["x1", "x2"],
                            ["u1", "u2"], ["theta"])
     rng = np.random.default_rng(seed)

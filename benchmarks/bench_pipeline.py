@@ -28,7 +28,7 @@ from subsim.cases import CASES
 from subsim.coupling import relation_for
 from subsim.synthesis.design import abstract_inputs, choose_design
 from subsim.models.uncertain import UncertainSystem
-from subsim.problem.run import peak_rss_mb
+from subsim.problem.reporter import peak_rss_mb
 from subsim.spec import to_dfa
 from subsim.synthesis import synthesize
 
@@ -50,7 +50,7 @@ def main() -> None:
                         "the totals are the last run's")
     args = p.parse_args()
     case = CASES[args.case]
-    model = case.build_system()
+    model = case.system
     uncertain = isinstance(model, UncertainSystem)
     sets = {n: model.with_parameters(b) for n, b in case.parameter_sets.items()} if uncertain else {"known": model}
     share = case.feedback if args.feedback is None else (None if args.feedback == 0 else (args.feedback,) * 2)

@@ -18,7 +18,7 @@ import numpy as np
 
 from subsim.cases.platoon import platoon_problem
 from subsim.network.local import local_synthesis
-from subsim.problem.run import peak_rss_mb
+from subsim.problem.reporter import peak_rss_mb
 
 
 def main() -> None:
@@ -38,7 +38,7 @@ def main() -> None:
     if args.follower_grid:
         follower = dataclasses.replace(follower, grid=tuple(args.follower_grid))
     for n in args.cars:
-        net = platoon_problem(n).build_network(args.set)
+        net = platoon_problem(n).networks[args.set]
         eps = {name: (leader if name == "leader" else follower).epsilon for name in net.subsystems}
         total = 0.0
         print(f"platoon of {n} cars ({' -> '.join(net.order())}), horizon {horizon}")

@@ -42,7 +42,7 @@ def one(n: int, horizon: int | None) -> dict:
     from subsim.synthesis import synthesize
 
     case = CASES["package-delivery-lti"]
-    system = case.build_system()
+    system = case.system
     ab = abstract(system, (n, n), case.input_levels)
     dfa = to_dfa(case.spec, system.atoms)
     row = {"grid": n, "cells": ab.n_cells}

@@ -7,7 +7,7 @@ Usage:
 ``run`` writes OUT/NAME/ for each case (every built-in case but the slow from-data one, and
 every file in benchmarks/arch/), with each grid axis scaled by ``--scale`` (at least 8 cells)
 and few Monte Carlo runs: a tree to hold against another after a restructuring. To run an
-older checkout, put its ``src`` first on PYTHONPATH.
+older checkout, run that checkout's copy of this script with its ``src`` first on PYTHONPATH.
 
 ``diff`` compares every summary.json of A with the one at the same place in B, field by
 field (timings, memory figures and the output folder aside), and every .npz array exactly;
@@ -41,26 +41,23 @@ def _cases(names):
 
 
 def run(out: Path, scale: float, mc_runs: int, names) -> None:
-    from subsim.problem.case import NetworkCase
-    from subsim.problem.run import run_case
-    from subsim.problem.run_network import run_network_case
-
     from subsim.errors import InfeasibleCouplingError
+    from subsim.problem import NetworkProblem, run as run_problem
 
     for name, case in _cases(names).items():
         target = out / name
         factor = scale
         while True:  # a fixed ε may be infeasible on the coarse grid: double the grid until it is not
             try:
-                if isinstance(case, NetworkCase):
+                if isinstance(case, NetworkProblem):
                     designs = {n: dataclasses.replace(d, grid=tuple(max(8, int(g * factor)) for g in d.grid))
                                for n, d in case.designs.items()}
-                    run_network_case(dataclasses.replace(case, designs=designs), target, mc_runs=mc_runs,
-                                     vertex_runs=max(10, mc_runs // 5), progress=False)
+                    run_problem(dataclasses.replace(case, designs=designs), target, mc_runs=mc_runs,
+                                vertex_runs=max(10, mc_runs // 5), progress=False)
                 else:
                     grid = tuple(max(8, int(g * factor)) for g in case.grid)
-                    run_case(case, target, grid=grid, mc_runs=mc_runs, vertex_runs=max(10, mc_runs // 5),
-                             progress=False)
+                    run_problem(case, target, grid=grid, mc_runs=mc_runs, vertex_runs=max(10, mc_runs // 5),
+                                progress=False)
                 break
             except InfeasibleCouplingError:
                 if factor >= 1:

@@ -25,7 +25,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args()
     case = CASES["package-delivery"]
-    model = case.build_system()
+    model = case.system
     true = model.at(case.true_theta)
     rng = np.random.default_rng(args.seed)
     X, U = true.state_space, true.input_space

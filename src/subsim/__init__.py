@@ -36,6 +36,7 @@ from .coupling import (
     nonlinear_gridding_coupling,
     parametric_delta,
     relation_for,
+    CouplingReport,
 )
 
 # Synthesis: robust value iteration over the product with the DFA
@@ -64,7 +65,7 @@ from .network import (
 )
 
 # Problems as data: problem files and one call from a problem to a guarantee
-from .problem import Problem, Solution, load_problem, solve
+from .problem import NetworkProblem, Problem, Solution, load_problem, make_plan, report, solve
 
 from .errors import (
     GridTooLargeError,
@@ -84,14 +85,14 @@ __all__ = [
     "Grid", "InputSet", "TransitionOperator", "RobustLabelling", "GridAbstraction", "abstract",
     "GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "nonlinear_gridding_coupling",
     "coupling_delta", "parametric_delta", "joint_relation", "growing_relation", "GrowingRelation",
-    "relation_for", "Relation", "Certification",
+    "relation_for", "CouplingReport", "Relation", "Certification",
     "SynthesisProblem", "RobustValueIteration", "SynthesisResult", "synthesize",
     "abstract_inputs", "choose_design",
     "RefinedController", "simulate", "monte_carlo", "MonteCarloEstimate", "clopper_pearson",
     "fit_linear_in_parameters", "fit_noise_mixture", "merge_boxes",
     "Subsystem", "Wire", "Network", "LocalDesign", "NetworkResult", "synthesize_network",
     "global_lower_bound", "simulate_network", "monte_carlo_network",
-    "Problem", "Solution", "load_problem", "solve",
+    "Problem", "NetworkProblem", "Solution", "load_problem", "make_plan", "solve", "report",
     "SubsimError", "ModelError", "SpecificationError", "InfeasibleCouplingError", "GridTooLargeError",
     "ProblemFileError",
 ]

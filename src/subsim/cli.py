@@ -82,6 +82,19 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: The flag of each option of make_plan: errors name the argument, the command line shows its flag.
+_FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "horizon": "--horizon",
+          "feedback": "--feedback", "coupling": "--coupling", "relation": "--relation", "compare": "--compare",
+          "mc_runs": "--mc-runs", "vertex_runs": "--vertex-runs", "x0": "--x0", "theta": "--theta",
+          "seed": "--seed", "client": "--scheduler"}
+
+
+def _with_flag(exc: Exception) -> str:
+    """The error's message, with the flag of the option it names."""
+    flag = _FLAGS.get(getattr(exc, "argument", None))
+    return str(exc) if flag is None else f"{exc} (option {flag})"
+
+
 def _problem(name: str, cases: dict):
     """A built-in case by name, or the problem file at ``name``."""
     from pathlib import Path
@@ -121,41 +134,30 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(check_problem(case))
             return 0
     except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {exc}", file=sys.stderr)
+        print(f"subsim: error: {_with_flag(exc)}", file=sys.stderr)
         return 2
-    from .problem.case import NetworkCase
-    from .problem.run_network import run_network_case
-    from .problem.run import run_case
+    from .problem import NetworkProblem, make_plan, report, solve
 
     out = args.out or f"runs/{case.name}"
     try:
-        if isinstance(case, NetworkCase):
-            unused = [flag for flag, v in (("--grid", args.grid), ("--epsilon", args.epsilon),
-                                           ("--subcells", args.subcells), ("--horizon", args.horizon),
-                                           ("--feedback", args.feedback),
-                                           ("--relation", args.relation)) if v is not None]
-            if unused:
-                raise SubsimError(f"{', '.join(unused)} do not apply to the network case {case.name!r}; "
-                                  "its local designs are fixed in the case")
+        options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs, coupling=args.coupling,
+                       compare=args.compare, client=args.scheduler, seed=args.seed, progress=not args.quiet,
+                       grid=args.grid, epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
+                       feedback=args.feedback, relation=args.relation)
+        if isinstance(case, NetworkProblem):
             theta: dict[str, dict[str, float]] = {}
             for key, value in args.theta:
                 sub, dot, par = key.partition(".")
                 if not dot:
                     raise SubsimError(f"--theta for a network needs SUBSYSTEM.NAME=VALUE, got {key!r}")
                 theta.setdefault(sub, {})[par] = value
-            summary = run_network_case(case, out, mc_runs=args.mc_runs, x0=args.x0, theta=theta,
-                                       vertex_runs=args.vertex_runs, coupling=args.coupling, compare=args.compare,
-                                       client=args.scheduler, seed=args.seed, progress=not args.quiet)
+            options["theta"] = theta
         else:
-            summary = run_case(
-                case, out, grid=args.grid, mc_runs=args.mc_runs, x0=args.x0,
-                epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon, seed=args.seed,
-                theta=dict(args.theta), vertex_runs=args.vertex_runs, feedback=args.feedback,
-                coupling=args.coupling, compare=args.compare, relation=args.relation, progress=not args.quiet,
-                client=args.scheduler,
-            )
+            options["theta"] = dict(args.theta)
+        # every option is checked before the long steps; the results are written once they are done
+        summary = report(solve(make_plan(case, **options)), out)
     except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {exc}", file=sys.stderr)
+        print(f"subsim: error: {_with_flag(exc)}", file=sys.stderr)
         return 2
     estimate = summary.get("memory_estimate_mb")
     print(f"wrote {out}/summary.json (total {summary['timings_s']['total']:.1f} s, "

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from subsim.cases import CASES
-from subsim.problem.run import run_case
+from subsim.problem import run
 
 #: the whole module runs the pipeline end to end: the slow step of CI
 pytestmark = pytest.mark.slow
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 def reduced_run(tmp_path_factory):
     case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (5.5, 0.0), (3.0, -1.0)])
     out = tmp_path_factory.mktemp("pd")
-    summary = run_case(case, out, grid=(200, 200), epsilon=0.2, feedback=0.1, mc_runs=400, vertex_runs=100,
+    summary = run(case, out, grid=(200, 200), epsilon=0.2, feedback=0.1, mc_runs=400, vertex_runs=100,
                        horizon=40, progress=False)
     return summary, out
 
@@ -61,9 +61,9 @@ def test_theta_override_and_unknown_name(tmp_path):
 
     case = dataclasses.replace(CASES["package-delivery"], x0=[(5.5, 0.0)])
     with pytest.raises(ModelError, match="unknown parameters"):
-        run_case(case, tmp_path / "x", grid=(60, 60), epsilon=0.4, mc_runs=10, theta={"mass": 1.0}, progress=False)
+        run(case, tmp_path / "x", grid=(60, 60), epsilon=0.4, mc_runs=10, theta={"mass": 1.0}, progress=False)
     assert not (tmp_path / "x").exists()
-    s = run_case(case, tmp_path / "y", grid=(60, 60), epsilon=0.4, feedback=0.1, mc_runs=20, vertex_runs=10,
+    s = run(case, tmp_path / "y", grid=(60, 60), epsilon=0.4, feedback=0.1, mc_runs=20, vertex_runs=10,
                  theta={"theta": 1.04}, horizon=20, compare=False, progress=False)
     assert all(p["mc"]["theta"]["theta"] == 1.04 for p in s["points"])
     # θ̄ = 1.04 lies in Θ but outside the tight Θ̄: the summary says so
@@ -75,9 +75,9 @@ def test_theta_override_and_unknown_name(tmp_path):
     ({"epsilon": 0.01}, "InfeasibleCouplingError", "radius above"),
     ({"epsilon": 0.01, "coupling": "transitive"}, "InfeasibleCouplingError", "must exceed 0.28"),
     ({"feedback": 1.0}, "ModelError", "feedback share"),
-    ({"horizon": 0}, "ModelError", "--horizon"),
-    ({"epsilon": -1.0}, "ModelError", "--epsilon"),
-    ({"coupling": "direct"}, "ModelError", "--coupling"),
+    ({"horizon": 0}, "ModelError", "horizon must be a positive integer"),
+    ({"epsilon": -1.0}, "ModelError", "epsilon must be a positive number"),
+    ({"coupling": "direct"}, "ModelError", "coupling must be one of"),
 ])
 def test_bad_settings_fail_before_any_long_step(tmp_path, kwargs, exc, match):
     import subsim.errors as errors
@@ -85,5 +85,5 @@ def test_bad_settings_fail_before_any_long_step(tmp_path, kwargs, exc, match):
     case = dataclasses.replace(CASES["package-delivery"], x0=[(5.5, 0.0)])
     settings = {"grid": (60, 60), "epsilon": 0.4, "feedback": 0.1, "mc_runs": 10, **kwargs}
     with pytest.raises(getattr(errors, exc), match=match):
-        run_case(case, tmp_path / "bad", progress=False, **settings)
+        run(case, tmp_path / "bad", progress=False, **settings)
     assert not (tmp_path / "bad").exists()

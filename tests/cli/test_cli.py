@@ -76,7 +76,7 @@ def test_network_case_run_and_its_refusals(tmp_path, capsys):
     assert set(s["points"][-1]["local_bounds"]) == {"a", "b"}
     assert (out / "bounds_known.png").stat().st_size > 0
     for args, message in [(["--x0", "0.1"], "network state has 2 coordinates"),
-                          (["--grid", "10"], "do not apply to the network case"),
+                          (["--grid", "10"], "do not apply to the network problem"),
                           (["--theta", "m=1"], "SUBSYSTEM.NAME=VALUE"),
                           (["--theta", "a.m=1"], "no uncertain parameters"),
                           (["--x0", "0.1,5"], "outside its state space")]:

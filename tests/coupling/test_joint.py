@@ -29,14 +29,14 @@ def test_scalar_delta_matches_the_closed_form():
     model = scalar(a, spread)
     grid = Grid(model.state_space, (100,))
     inputs = np.linspace(-1, 1, 5)[:, None]
-    rel, info = joint_relation(model, grid, inputs, 1, eps, carry=1.0)
+    rel, report = joint_relation(model, grid, inputs, 1, eps, carry=1.0)
     b = grid.widths[0]
     r = np.maximum(0.0, b + spread * np.abs(inputs[:, 0]) - (1 - a) * eps) / SIGMA
     expected = 1 - 2 * ndtr(-r / 2)
     got = np.broadcast_to(rel.delta, (1, 5))[0]
     assert np.all(got >= expected - 1e-6)  # never below the true optimum: the certificate is exact
     assert np.all(got <= expected + 2e-3)  # and close to it
-    assert info["choices"]["carry"] >= 3
+    assert report.choices["carry"] >= 3
 
 
 def test_never_above_transitivity_at_the_same_metric():
@@ -48,10 +48,10 @@ def test_never_above_transitivity_at_the_same_metric():
     for eps, k in ((0.2, 0.1), (0.35, 0.35)):
         share = (k, k)
         inputs = abstract_inputs(model.nominal, (3, 3), share)
-        rel, info = joint_relation(model, grid, inputs, 1, eps, regions=(1, 2), feedback=share)
+        rel, report = joint_relation(model, grid, inputs, 1, eps, regions=(1, 2), feedback=share)
         K = np.zeros((2, 2)) if rel.K is None else rel.K
         delta1 = parametric_delta(model, grid.centers(), inputs, eps, rel.D, K=K)
-        design = info["gridding"]
+        design = report.gridding
         pieces = np.repeat(np.arange(2), 20)[None, :].repeat(40, axis=0).ravel()  # region of each cell (x2 halves)
         transitive = np.minimum(delta1 + design.delta[pieces][:, None], 1.0)
         assert np.all(np.broadcast_to(rel.delta, transitive.shape) <= transitive + 1e-12)
@@ -84,8 +84,8 @@ def test_infeasible_epsilon_and_bad_carry_are_refused():
     with pytest.raises(ModelError, match="carry"):
         joint_relation(model, grid, inputs, 1, 0.2, carry=1.5)
     # carry="auto" falls back to paying the deviation when only the grid residual fits
-    rel, info = joint_relation(model, grid, inputs, 1, 0.9 * floor)
-    assert info["carry"][0] < 1.0 and rel.delta_max < 1.0
+    rel, report = joint_relation(model, grid, inputs, 1, 0.9 * floor)
+    assert report.details["carry"][0] < 1.0 and rel.delta_max < 1.0
 
 
 def test_per_axis_precision_bounds_each_output():
@@ -126,9 +126,9 @@ def test_an_internal_gain_that_depends_on_the_state_is_enclosed(regions):
     model, grid, inputs, half = _with_internal_input(STATE_GAIN)
     eps = 0.25
     kw = dict(regions=regions, external=[0], input_halfwidths=[0.0, half])
-    rel, info = joint_relation(model, grid, inputs, 1, eps, **kw)
+    rel, report = joint_relation(model, grid, inputs, 1, eps, **kw)
     assert rel.delta_max < 0.2
-    term = np.array(info["internal_residual"])[:, 0]
+    term = np.array(report.details["internal_residual"])[:, 0]
     st = _setup(model, grid, inputs, 1, eps, regions, None, [0], [0.0, half], "auto")
     A, base, piece = st["A"][:, 0, 0], st["base"][:, 0], st["piece"]
     f = model.nominal.mean
@@ -160,9 +160,9 @@ def test_a_constant_internal_gain_enters_as_before(expression):
     from subsim.coupling import nonlinear as nl
 
     model, grid, inputs, half = _with_internal_input(expression)
-    rel, info = joint_relation(model, grid, inputs, 1, 0.25, external=[0], input_halfwidths=[0.0, half])
+    rel, report = joint_relation(model, grid, inputs, 1, 0.25, external=[0], input_halfwidths=[0.0, half])
     assert rel.delta_max < 0.2
-    np.testing.assert_allclose(info["internal_residual"], [[0.2 * half]], rtol=1e-11)
+    np.testing.assert_allclose(report.details["internal_residual"], [[0.2 * half]], rtol=1e-11)
     st = _setup(model, grid, inputs, 1, 0.25, None, None, [0], [0.0, half], "auto")
     u = model.input_space
     setup = nl.region_setup(model.dynamics, {}, grid, 1, u.lower, u.upper, None)

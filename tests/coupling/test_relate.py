@@ -22,8 +22,9 @@ def test_composed_relation_adds_delta1_and_delta2():
     m = uncertain()
     grid = Grid(m.state_space, (40, 40))
     inputs = abstract_inputs(m.nominal, (3, 3), (0.05, 0.05))
-    rel, info = relation_for(m, grid, inputs, 1, 0.2, feedback=(0.05, 0.05), coupling="transitive")
-    d1, d2 = info["delta1_range"], info["delta2_range"]
+    rel, report = relation_for(m, grid, inputs, 1, 0.2, feedback=(0.05, 0.05), coupling="transitive")
+    d1, d2 = report.delta1, report.delta2
+    assert report.construction == "transitive" and report.ranges()["delta_range"][1] == rel.delta_max
     assert rel.delta.shape in {(1, 9), (grid.n_cells, 9)}
     assert rel.delta_max == pytest.approx(min(1.0, d1[1] + d2[1]), rel=1e-9)
     assert np.all(np.abs(inputs) <= 0.95 + 1e-12)
@@ -50,10 +51,10 @@ def test_a_new_construction_plugs_in_by_registering_it():
             return registry.floor(setup, "gridding")
 
         def relate(self, setup, epsilon, **options):
-            base, info = registry.relate(setup, epsilon, "gridding")
+            base, _ = registry.relate(setup, epsilon, "gridding")
             relation = setup.certification().with_gain(base.K, setup.nominal.n_states).seal(
                 Relation(base.epsilon, base.D, 1.0, K=base.K))
-            return relation, {**info, "coupling": self.name}
+            return relation, registry.CouplingReport(self.name, "δ raised to 1", delta=relation.delta)
 
     system = LinearSystem(0.8 * np.eye(2), np.eye(2), GaussianMixture([1.0], [[0.0, 0.0]], 0.04 * np.eye(2)),
                           Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]), regions={"goal": Box([1, -0.5], [2, 0.5])})
@@ -61,8 +62,8 @@ def test_a_new_construction_plugs_in_by_registering_it():
     try:
         grid = Grid(system.state_space, (20, 20))
         inputs = abstract_inputs(system, (3, 3))
-        relation, info = relation_for(system, grid, inputs, 1, 0.4, coupling="pessimist")
-        assert info["coupling"] == "pessimist" and relation.delta_max == 1.0
+        relation, report = relation_for(system, grid, inputs, 1, 0.4, coupling="pessimist")
+        assert report.construction == "pessimist" and report.delta == (1.0, 1.0) and relation.delta_max == 1.0
         setup = registry.CouplingSetup(system, grid, registry.InputSet(inputs), 1)
         assert registry.floor(setup, "pessimist") == registry.floor(setup, "gridding")
         result = synthesize(abstract(system, (20, 20), inputs), to_dfa("F goal", system.atoms), relation,

@@ -19,7 +19,7 @@ def agent(goal, b_int=0.05):
 
 def cyclic_pair():
     case = get_case("cyclic-pair")
-    return case.build_network(case.sets[0])
+    return case.networks[case.sets[0]]
 
 
 def cascade():
@@ -81,9 +81,9 @@ def test_widened_bound_must_fit_the_input_space():
 
 
 def test_cyclic_pair_case_runs(tmp_path):
-    from subsim.problem.run_network import run_network_case
+    from subsim.problem import run
 
-    s = run_network_case(get_case("cyclic-pair"), tmp_path, mc_runs=300, progress=False)
+    s = run(get_case("cyclic-pair"), tmp_path, mc_runs=300, progress=False)
     assert s["cyclic"] and s["points"]
     for p in s["points"]:
         assert p["lower_bound"] <= p["mc"]["ci95"][1]
@@ -95,7 +95,7 @@ def test_cyclic_pair_case_runs(tmp_path):
 def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
     from subsim import ParameterBox, SymbolicDynamics, UncertainSystem
     from subsim.models.uncertain import ParametricMixture
-    from subsim.problem.run_network import validation_thetas
+    from subsim.problem.reporter_network import validation_thetas
 
     def uncertain_agent(name, goal, internal):
         inputs = ["u", "v"] if internal else ["u"]
@@ -127,14 +127,14 @@ def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
 def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
     import dataclasses
 
-    from subsim.problem.run_network import run_network_case
+    from subsim.problem import run
 
     platoon = get_case("car-platoon")
     designs = {"leader": dataclasses.replace(platoon.designs["leader"], grid=(1000, 20)),
                "follower": dataclasses.replace(platoon.designs["follower"], grid=(100, 20, 60),
                                                internal_levels=3, epsilon=0.15)}
     case = dataclasses.replace(platoon, designs=designs, x0=platoon.x0[:1], mc_runs=400)
-    s = run_network_case(case, tmp_path / "p", vertex_runs=150, progress=False)
+    s = run(case, tmp_path / "p", vertex_runs=150, progress=False)
     assert {p["coupling"] for p in s["points"]} == {"joint", "transitive"}
     by = {(p["set"], p["coupling"]): p for p in s["points"]}
     for p in s["points"]:
@@ -200,7 +200,7 @@ def test_the_checked_epsilon_floor_is_where_the_local_coupling_becomes_feasible(
     case = get_case("cyclic-pair")
     report = check_network(case)
     floor = float(re.search(r"feasible epsilon: > ([0-9.e-]+)", report).group(1))
-    net = case.build_network(case.sets[0])
+    net = case.networks[case.sets[0]]
     # the floor is for the predecessor's ε of the file (it widens the internal bound)
     source = {"b": case.designs["b"].epsilon}
     with pytest.raises(SubsimError, match="epsilon"):

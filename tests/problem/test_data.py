@@ -11,7 +11,7 @@ import pytest
 
 from subsim import GaussianMixture
 from subsim.problem.file import load_problem
-from subsim.problem.run import run_case
+from subsim.problem import run
 
 #: the whole module runs the pipeline end to end: the slow step of CI
 pytestmark = pytest.mark.slow
@@ -97,7 +97,7 @@ def test_bounds_learned_with_drifting_noise_hold_on_the_true_system(tmp_path, go
     # the truth, with the mixture's components in the fit's order (sorted by mean)
     assert box.contains({"a": 0.9, "b": 0.5, "w0": 0.5, "w1": 0.5, "mu0_0": 0.2, "mu1_0": 0.6})
     assert case.theta_source["dynamics"]["intercept"][0] == pytest.approx(0.4, abs=0.03)
-    summary = run_case(case, tmp_path / "out", progress=False, vertex_runs=100)
+    summary = run(case, tmp_path / "out", progress=False, vertex_runs=100)
     for row in summary["points"]:
         assert row["lower_bound"] <= row["mc"]["ci95"][1], row
         assert row["holds_for"]["parameters"]["a"] == [box.lower["a"], box.upper["a"]]

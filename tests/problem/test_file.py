@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from subsim import LinearSystem, System, UncertainSystem
-from subsim.cases import CASES, PROBLEM_FILES, NetworkCase, problem_text
+from subsim.cases import CASES, PROBLEM_FILES, NetworkProblem, problem_text
 from subsim.errors import ProblemFileError
 from subsim.problem import load_problem, parse_problem
 from subsim.network import Wire
@@ -55,7 +55,7 @@ true = { k = 1.05 }
 
 def test_a_good_file_builds_the_objects():
     p = parse_problem(GOOD)
-    system = p.build_system()
+    system = p.system
     assert isinstance(system, UncertainSystem)
     assert p.grid == (50, 40) and p.input_levels == (5,) and p.horizon == 20 and p.epsilon == "auto"
     assert p.true_theta == {"k": 1.05} and list(p.parameter_sets) == ["Theta"]
@@ -69,9 +69,9 @@ def test_a_good_file_builds_the_objects():
 def test_a_known_linear_or_nonlinear_system_needs_no_parameters():
     lin = GOOD.replace('w - 0.1*sin(a) + 0.1*k*u', '0.9*w + 0.1*u').replace(
         'k = { range = [0.9, 1.1], nominal = 1.0 }', '').replace('true = { k = 1.05 }', '')
-    assert isinstance(parse_problem(lin).build_system(), LinearSystem)
+    assert isinstance(parse_problem(lin).system, LinearSystem)
     non = lin.replace('0.9*w + 0.1*u', 'w - 0.1*sin(a) + 0.1*u')
-    system = parse_problem(non).build_system()
+    system = parse_problem(non).system
     assert type(system) is System and system.symbolic is not None
 
 
@@ -86,11 +86,11 @@ def test_built_in_cases_are_their_files(name, tmp_path):
     assert path.read_text() == problem_text(name)
     loaded, case = load_problem(path), CASES[name]
     for f in dataclasses.fields(case):
-        if f.name not in ("build_system", "build_network", "parameter_sets", "true_system"):
+        if f.name not in ("system", "networks", "parameter_sets", "true_system"):
             assert getattr(loaded, f.name) == getattr(case, f.name), f.name
-    if isinstance(case, NetworkCase):
+    if isinstance(case, NetworkProblem):
         for set_name in case.sets:
-            a, b = loaded.build_network(set_name), case.build_network(set_name)
+            a, b = loaded.networks[set_name], case.networks[set_name]
             assert a.wires == b.wires and a.bounds == b.bounds and list(a.subsystems) == list(b.subsystems)
         return
     assert {k: v.to_dict() for k, v in loaded.parameter_sets.items()} == \
@@ -191,7 +191,7 @@ def test_theta_learned_from_a_csv(tmp_path):
     _write_transitions(tmp_path / "transitions.csv")
     (tmp_path / "p.toml").write_text(DATA)
     problem = load_problem(tmp_path / "p.toml")
-    system = problem.build_system()
+    system = problem.system
     box = problem.parameter_sets["Theta"]
     assert box.lower["a"] < 0.9 < box.upper["a"] and box.lower["b"] < 0.3 < box.upper["b"]
     assert box.upper["a"] - box.lower["a"] < 0.05
@@ -231,7 +231,9 @@ def test_a_learned_problem_solves_and_its_summary_carries_the_confidence(tmp_pat
     _write_transitions(tmp_path / "transitions.csv")
     (tmp_path / "p.toml").write_text(DATA.replace("[abstraction]", "[initial]\nstates = [[0.0, 0.0]]\n\n"
                                                                     "[abstraction]\nepsilon = 0.3"))
-    s = solve(load_problem(tmp_path / "p.toml"), mc_runs=50, vertex_runs=10, progress=False).summary
+    from subsim import report
+
+    s = report(solve(load_problem(tmp_path / "p.toml"), mc_runs=50, vertex_runs=10, progress=False), tmp_path / "out")
     assert s["theta_from_data"]["confidence"] == 0.9 and s["theta_from_data"]["transitions"] == 400
     assert s["points"][0]["lower_bound"] <= s["points"][0]["mc"]["ci95"][1]
 
@@ -295,15 +297,15 @@ runs = 100
 
 def test_a_network_file_builds_its_network():
     case = parse_problem(NETWORK)
-    assert isinstance(case, NetworkCase) and case.sets == ("Theta",) and case.horizon == 6
-    net = case.build_network("Theta")
+    assert isinstance(case, NetworkProblem) and case.sets == ("Theta",) and case.horizon == 6
+    net = case.networks["Theta"]
     assert net.wires == (Wire("lead", 0, "follow", 1),) and net.bounds == {("lead", 0): (-1.0, 1.0)}
     assert net.subsystems["follow"].internal == (1,) and net.subsystems["follow"].external == (0,)
     assert case.designs["follow"].internal_levels == 5 and case.designs["lead"].input_levels == (5,)
     assert case.x0 == [{"lead": (0.0,), "follow": (0.2,)}]
     # wires may also use indices from 0
     indexed = NETWORK.replace('output = "x"', "output = 0").replace('input = "ahead"', "input = 1")
-    assert parse_problem(indexed).build_network("Theta").wires == net.wires
+    assert parse_problem(indexed).networks["Theta"].wires == net.wires
 
 
 NETWORK_BAD = [
@@ -340,14 +342,15 @@ def test_bad_network_input_names_the_key_and_the_line(change, key, needle, messa
 
 def test_a_network_file_solves_in_one_call():
     from subsim import monte_carlo_network, solve
+    from subsim.problem.reporter import summary_of
 
     case = parse_problem(NETWORK)
-    sol = solve(case, mc_runs=200, vertex_runs=100, progress=False)
+    sol = solve(case, progress=False)
     x0 = {"lead": [0.0], "follow": [0.2]}
     bound = sol.lower_bound(x0)
-    assert bound == pytest.approx(sol.summary["points"][0]["lower_bound"]) and bound > 0.3
+    assert bound == pytest.approx(summary_of(sol)["points"][0]["lower_bound"]) and bound > 0.3
     assert set(sol.controller()) == {"lead", "follow"} and set(sol.relation()) == {"lead", "follow"}
-    net = case.build_network("Theta")
+    net = case.networks["Theta"]
     for theta in ({"lead": {"k": 0.9}}, {"lead": {"k": 1.1}}):
         mc = monte_carlo_network(net, sol.controller(), x0, runs=400, horizon=case.horizon, theta=theta, rng=0)
         assert bound <= mc.ci95[1], theta

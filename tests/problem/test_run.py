@@ -1,4 +1,4 @@
-"""run_case: a monolithic problem end to end (growing relations, failing validation)."""
+"""run: a monolithic problem end to end (growing relations, failing validation)."""
 
 import pytest
 
@@ -8,12 +8,12 @@ def test_growing_relation_for_a_monolithic_case(tmp_path):
     import dataclasses
 
     from subsim.cases import CASES
-    from subsim.problem.run import run_case
+    from subsim.problem import run
 
     case = dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0), (3.0, -1.0)])
     settings = dict(grid=(120, 120), mc_runs=400, horizon=30, progress=False)
-    grown = run_case(case, tmp_path / "g", relation="growing", feedback="auto", **settings)
-    fixed = run_case(case, tmp_path / "s", epsilon=0.3, feedback=0.1, **settings)
+    grown = run(case, tmp_path / "g", relation="growing", feedback="auto", **settings)
+    fixed = run(case, tmp_path / "s", epsilon=0.3, feedback=0.1, **settings)
     assert grown["coupling"] == "growing" and grown["delta_max"] == 0.0
     assert len(grown["sets"]["known"]["feedback_candidates"]) == 2
     for g, f in zip(grown["points"], fixed["points"]):
@@ -26,18 +26,18 @@ def test_a_failing_validation_keeps_the_synthesis_summary(tmp_path, monkeypatch)
     import dataclasses
     import json
 
-    from subsim.problem import run as pipeline
+    from subsim.problem import reporter, run
     from subsim.cases import CASES
     from subsim.errors import DynamicsError
 
     def broken(*args, **kwargs):
         raise DynamicsError("simulated failure", argument="dynamics")
 
-    monkeypatch.setattr(pipeline, "monte_carlo", broken)
+    monkeypatch.setattr(reporter, "monte_carlo", broken)
     case = dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0)])
     with pytest.raises(DynamicsError, match="simulated failure"):
-        pipeline.run_case(case, tmp_path / "r", grid=(60, 60), mc_runs=20, horizon=10, epsilon=0.3, feedback=0.1,
-                          progress=False)
+        run(case, tmp_path / "r", grid=(60, 60), mc_runs=20, horizon=10, epsilon=0.3, feedback=0.1,
+            progress=False)
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["validation"]["status"] == "failed" and "simulated failure" in summary["validation"]["error"]
     assert summary["points"][0]["lower_bound"] >= 0 and "mc" not in summary["points"][0]

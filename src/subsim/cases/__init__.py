@@ -6,10 +6,10 @@ Every case is a problem file (DESIGN §11) shipped as package data in ``problems
 
 from importlib import resources
 
-from ..problem.case import Case, NetworkCase
+from ..problem.problem import Problem, NetworkProblem
 from ..problem.file import parse_problem
 
-__all__ = ["Case", "NetworkCase", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
+__all__ = ["Problem", "NetworkProblem", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
 
 #: The built-in problem files, in the order ``subsim list`` shows them.
 PROBLEM_FILES = ("package-delivery", "package-delivery-from-data", "package-delivery-lti", "carpark2d", "car-platoon",
@@ -21,7 +21,7 @@ def problem_text(name: str) -> str:
     return resources.files(__package__).joinpath("problems", f"{name}.toml").read_text()
 
 
-def _load(name: str) -> Case | NetworkCase:
+def _load(name: str) -> Problem | NetworkProblem:
     # the real path, so that a [data] csv next to the file is found
     return parse_problem(problem_text(name), path=str(resources.files(__package__).joinpath("problems",
                                                                                           f"{name}.toml")))
@@ -35,7 +35,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def get_case(name: str) -> Case | NetworkCase:
+def get_case(name: str) -> Problem | NetworkProblem:
     """Look up a built-in case by name."""
     cases = globals().get("CASES") or __getattr__("CASES")
     try:

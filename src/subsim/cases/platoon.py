@@ -6,7 +6,7 @@ import copy
 import tomllib
 from importlib import resources
 
-from ..problem.case import NetworkCase
+from ..problem.problem import NetworkProblem
 from ..problem.file import problem_from_dict
 
 __all__ = ["platoon_problem"]
@@ -15,7 +15,7 @@ __all__ = ["platoon_problem"]
 FOLLOWER_V_BOUND = [0.9, 1.1]
 
 
-def platoon_problem(n_cars: int) -> NetworkCase:
+def platoon_problem(n_cars: int) -> NetworkProblem:
     """The car-platoon problem with ``n_cars`` cars: the leader, then followers each wired to the car ahead.
 
     Every follower is the file's follower; one with a car behind it keeps its velocity

@@ -19,6 +19,7 @@ from .certificate import Certification
 from .growing import GrowingRelation, growing_relation
 from .joint import joint_epsilon_min, joint_relation
 from .relate import relation_for
+from .report import CouplingReport
 from .relation import Relation
 
 __all__ = [
@@ -39,4 +40,5 @@ __all__ = [
     "growing_relation",
     "GrowingRelation",
     "relation_for",
+    "CouplingReport",
 ]

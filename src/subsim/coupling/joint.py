@@ -40,6 +40,7 @@ from .gridding import ADVICE, split_precision, validated_problem, certify_pieces
 from .mixture import robust_coupling_delta
 from .parametric import parametric_delta, vertex_model
 from .relation import Relation
+from .report import CouplingReport
 
 __all__ = ["joint_relation", "joint_epsilon_min", "deviation_hull"]
 
@@ -332,7 +333,7 @@ def joint_epsilon_min(model: UncertainSystem, grid: Grid, inputs, subcells: int,
 def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, epsilon, *,
                    regions: Sequence[int] | None = None, feedback: Sequence[float] | None = None,
                    external: Sequence[int] | None = None, input_halfwidths=None, carry="auto",
-                   tighten: bool = True, solver: str = "CLARABEL") -> tuple[Relation, dict]:
+                   tighten: bool = True, solver: str = "CLARABEL") -> tuple[Relation, CouplingReport]:
     r"""The relation of DESIGN §5.4 between the grid abstraction of θ̂ and every model in Θ.
 
     Parameters
@@ -378,13 +379,13 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     -------
     relation : Relation
         Certified for the abstraction; δ of shape (1, U) or (N, U).
-    info : dict
-        ``coupling`` ("joint"), δ ranges (``delta_range``, ``delta_joint_range``,
-        ``delta_transitive_range``, ``delta1_range``, ``delta2_range``), ``choices`` (how
-        many (region, input) pairs each construction won), ``carry``, the design
-        ``gridding`` coupling, ``deviation`` (hull half-widths), ``seconds``; with internal
-        inputs also ``internal_residual`` (per region, the part of the residual half-widths
-        that bounds ``|f(x̂, û, v) − f(x̂, û, v̂)|`` for v within the half-spacing of v̂).
+    report : CouplingReport
+        The δ ranges (``delta``, ``delta_joint``, ``delta_transitive``, ``delta1``,
+        ``delta2``), ``choices`` (how many (region, input) pairs each construction won), the
+        design ``gridding`` coupling, and in ``details``: ``carry``, ``deviation`` (hull
+        half-widths), ``epsilon_axes``, ``seconds``; with internal inputs also
+        ``internal_residual`` (per region, the part of the residual half-widths that bounds
+        ``|f(x̂, û, v) − f(x̂, û, v̂)|`` for v within the half-spacing of v̂).
 
     Raises
     ------
@@ -477,14 +478,15 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         "epsilon_axes": error_box.tolist(),
         "deviation": {"lower": rlo.min(axis=(0, 1)).tolist(), "upper": rhi.max(axis=(0, 1)).tolist()},
         **({"internal_residual": st["internal_term"].tolist()} if any(i not in ext for i in range(m)) else {}),
-        "gridding": design,
         "seconds": time.perf_counter() - start,
     }
     K_rel = design.K if np.any(design.K) else None
     relation = cert.with_gain(K_rel, n).seal(
-        Relation(radius, design.D, delta, K=K_rel, output_precision=precision,
-                 info={k: v for k, v in info.items() if k != "gridding"}))
-    return relation, info
+        Relation(radius, design.D, delta, K=K_rel, output_precision=precision, info=info))
+    details = {k: info[k] for k in ("carry", "epsilon_axes", "deviation", "internal_residual", "seconds") if k in info}
+    return relation, CouplingReport("joint", info["why"], delta=delta, delta1=delta1, delta2=delta2, delta_joint=joint,
+                                    delta_transitive=transitive, choices=choices, residual=design.info.get("residual"),
+                                    gridding=design, details=details)
 
 
 def _whitened_norms(Linv: np.ndarray, z: np.ndarray) -> np.ndarray:

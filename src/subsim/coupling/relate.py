@@ -6,7 +6,8 @@ sub-cells, the coupling regions, the feedback share and the internal inputs' hal
 
 - ``floor(setup) -> (ε_min, how)``: the smallest ε at which the construction can be
   feasible, found without solving it (closed forms, interval enclosures);
-- ``relate(setup, ε, **options) -> (relation, info)``: the certified relation.
+- ``relate(setup, ε, **options) -> (relation, report)``: the certified relation and its
+  :class:`~subsim.coupling.report.CouplingReport`.
 
 The shipped constructions are ``"gridding"`` (a known system: the gridding coupling alone),
 ``"transitive"`` (the paper's ε = ε1 + ε2, δ = δ1 + δ2), ``"joint"`` (one coupling for grid
@@ -34,8 +35,10 @@ from .joint import joint_epsilon_min, joint_relation
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
 from .relation import Relation
+from .report import CouplingReport
 
-__all__ = ["CouplingSetup", "CONSTRUCTIONS", "register", "relate", "floor", "relation_for", "COUPLINGS"]
+__all__ = ["CouplingSetup", "CouplingReport", "CONSTRUCTIONS", "register", "relate", "floor", "relation_for",
+           "growing_report", "COUPLINGS"]
 
 #: The couplings :func:`relation_for` offers an uncertain system by default; every name in
 #: :data:`CONSTRUCTIONS` is accepted.
@@ -159,7 +162,7 @@ def _construction(name: str):
     return CONSTRUCTIONS[name]
 
 
-def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, dict]:
+def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, CouplingReport]:
     """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own).
 
     Raises
@@ -241,21 +244,19 @@ class Gridding:
                                      nominal.input_space.upper, regions=setup.regions), \
             "piecewise-linear gridding coupling over the coupling regions"
 
-    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
+    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, CouplingReport]:
         c, delta2, residual = self.coupling(setup, epsilon)
         return self._relation(setup, c, delta2, delta2, residual, self.name, why)
 
     @staticmethod
-    def _relation(setup, c, delta, delta2, residual, name: str, why: str) -> tuple[Relation, dict]:
-        """The sealed relation of coupling ``c`` with δ ``delta`` (δ2 alone: ``delta2``), and its info."""
+    def _relation(setup, c, delta, delta2, residual, name: str, why: str,
+                  delta1=None) -> tuple[Relation, CouplingReport]:
+        """The sealed relation of coupling ``c`` with δ ``delta`` (δ2 alone: ``delta2``), and its report."""
         relation = setup.certification().with_gain(c.K, setup.nominal.n_states).seal(
             Relation(c.epsilon, c.D, delta, K=c.K, output_precision=c.info.get("output_precision"),
                      info={"coupling": name, "why": why}))
-        info = {"coupling": name, "why": why, "gridding": c,
-                "delta2_range": [float(np.min(delta2)), float(np.max(delta2))],
-                "delta_range": [float(np.min(relation.delta)), float(np.max(relation.delta))],
-                "residual": np.asarray(residual).tolist()}
-        return relation, info
+        return relation, CouplingReport(name, why, delta=relation.delta, delta1=delta1, delta2=delta2,
+                                        residual=residual, gridding=c)
 
 
 class Transitive(Gridding):
@@ -264,7 +265,7 @@ class Transitive(Gridding):
     name = "transitive"
     covers_uncertainty = True
 
-    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, dict]:
+    def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, CouplingReport]:
         if not setup.uncertain:
             raise ModelError("the transitive construction relates an uncertain model; a known one has the "
                              "'gridding' construction", argument="coupling")
@@ -275,10 +276,8 @@ class Transitive(Gridding):
         K_full[setup.external] = c.K
         delta1 = parametric_delta(setup.model, setup.grid.centers(), setup.inputs.points, c.epsilon, c.D,
                                   K=K_full, input_halfwidths=setup.input_halfwidths)
-        relation, info = self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), delta2, residual, self.name,
-                                        why or "requested: the paper's construction (DESIGN §5.3)")
-        info["delta1_range"] = [float(delta1.min()), float(delta1.max())]
-        return relation, info
+        return self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), delta2, residual, self.name,
+                              why or "requested: the paper's construction (DESIGN §5.3)", delta1=delta1)
 
 
 class Joint:
@@ -293,10 +292,18 @@ class Joint:
             "joint coupling (DESIGN §5.4)"
 
     def relate(self, setup: CouplingSetup, epsilon, carry="auto", tighten: bool = True,
-               **options) -> tuple[Relation, dict]:
+               **options) -> tuple[Relation, CouplingReport]:
         return joint_relation(setup.model, setup.grid, setup.inputs, setup.subcells, epsilon, regions=setup.regions,
                               feedback=setup.feedback, input_halfwidths=setup.input_halfwidths, carry=carry,
                               tighten=tighten)
+
+
+def growing_report(relation, candidates: list | None = None) -> CouplingReport:
+    """The report of a growing relation (its δ is the same at every step)."""
+    info = relation.info
+    return CouplingReport("growing", info.get("why", ""), delta=[relation.delta_max], residual=info.get("residual"),
+                          candidates=candidates,
+                          details={k: info[k] for k in ("deviation", "h0", "hH", "feedback_sup") if k in info})
 
 
 class Growing:
@@ -314,7 +321,7 @@ class Growing:
         relation = growing_relation(setup.model, setup.grid, setup.inputs, setup.subcells, setup.horizon,
                                     feedback=setup.feedback, input_halfwidths=setup.input_halfwidths,
                                     region_widths=setup.region_widths)
-        return relation, {**relation.info, "delta_range": [relation.delta_max, relation.delta_max]}
+        return relation, growing_report(relation)
 
 
 for _c in (Gridding(), Transitive(), Joint(), Growing()):
@@ -333,7 +340,7 @@ def relation_for(
     coupling: str = "joint",
     carry="auto",
     tighten: bool = True,
-) -> tuple[Relation, dict]:
+) -> tuple[Relation, CouplingReport]:
     """The relation between the grid abstraction of the nominal model and every model.
 
     For a known system this is the gridding relation (ε2, δ2) alone, whatever ``coupling``
@@ -342,7 +349,7 @@ def relation_for(
     - ``coupling="joint"`` (default): one coupling for grid and parameters
       (:func:`~subsim.coupling.joint.joint_relation`, DESIGN §5.4), never worse than
       transitivity at the same (D, ε, K); if the model is outside what it supports
-      (not symbolic, y ≠ x) the transitive construction is used and ``info["why"]``
+      (not symbolic, y ≠ x) the transitive construction is used and ``report.why``
       says why;
     - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
       ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3);
@@ -377,9 +384,8 @@ def relation_for(
     -------
     relation : Relation
         Certified for the abstraction of ``model`` on ``grid`` with ``inputs``.
-    info : dict
-        ``coupling`` (which construction was used), ``why``, the δ ranges, and the
-        gridding coupling.
+    report : CouplingReport
+        Which construction was used and why, the δ ranges, and the gridding coupling.
     """
     if coupling not in CONSTRUCTIONS or coupling == "growing":
         raise ModelError(f"coupling must be one of {sorted(set(CONSTRUCTIONS) - {'growing'})}, got {coupling!r} "

@@ -218,18 +218,15 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     else:
         # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
         construction = design.coupling if isinstance(model, UncertainSystem) else "gridding"
-        relation, cinfo = relate(setup, design.epsilon, construction)
-        info = {"coupling": cinfo["coupling"], "epsilon": relation.epsilon, "delta2": cinfo["delta2_range"][1]}
+        relation, report = relate(setup, design.epsilon, construction)
+        info = {"coupling": report.construction, "epsilon": relation.epsilon, "delta2": report.delta2[1]}
         if construction == "joint":
             info.update({"output_precision": None if relation.output_precision is None else
-                         relation.output_precision.tolist(), "delta1_range": cinfo["delta1_range"],
-                         "delta_joint_range": cinfo["delta_joint_range"], "choices": cinfo["choices"],
-                         "carry": cinfo["carry"]})
-            residual = cinfo["gridding"].info["residual"]
-        else:
-            if "delta1_range" in cinfo:
-                info["delta1_range"] = cinfo["delta1_range"]
-            residual = cinfo["residual"]
+                         relation.output_precision.tolist(), "delta_joint_range": list(report.delta_joint),
+                         "choices": report.choices, "carry": report.details["carry"]})
+        if report.delta1 is not None:
+            info["delta1_range"] = list(report.delta1)
+        residual = report.residual.tolist()
     info["coupling_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,

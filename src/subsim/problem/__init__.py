@@ -1,12 +1,19 @@
-"""Problems as data, and the runners (DESIGN §11).
+"""Problems as data, and the pipeline from a problem to a guarantee (docs/architecture.md).
 
-``file`` reads problem files, ``solve`` is the one call from a problem to a guarantee,
-``check`` estimates a problem's cost; ``run`` and ``run_network`` run a monolithic or a
-network problem end to end (coupling, abstraction, synthesis, Monte Carlo validation,
-summary.json), with their figures in ``plotting`` and ``plotting_network``.
+``problem`` holds the :class:`Problem` and :class:`NetworkProblem` types and ``file`` reads
+them from problem files; ``plan`` merges a caller's options in and checks them; ``solve``
+(and ``solve_network``) computes the bounds and controllers and writes nothing; ``reporter``
+(and ``reporter_network``) runs the Monte Carlo checks and writes ``summary.json``, the
+arrays and the figures (``plotting``, ``plotting_network``); ``pipeline.run`` is the three in
+a row, as ``subsim run`` does it; ``check`` estimates a problem's cost.
 """
 
-from .file import Problem, load_problem, parse_problem
+from .file import load_problem, parse_problem
+from .plan import NetworkPlan, Plan, make_plan
+from .problem import NetworkProblem, Problem
+from .reporter import report
+from .pipeline import run
 from .solve import Solution, solve
 
-__all__ = ["Problem", "load_problem", "parse_problem", "Solution", "solve"]
+__all__ = ["Problem", "NetworkProblem", "load_problem", "parse_problem", "Plan", "NetworkPlan", "make_plan",
+           "Solution", "solve", "report", "run"]

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
-from .case import Case, NetworkCase
+from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..spec.dfa import to_dfa
@@ -20,7 +20,7 @@ SECONDS_PER_UPDATE = 1e-8
 SECONDS_PER_PAIR = 5e-8
 
 
-def _epsilon_floor(model, grid: Grid, case: Case) -> tuple[float, str]:
+def _epsilon_floor(model, grid: Grid, case: Problem) -> tuple[float, str]:
     """The smallest feasible ε of the relation the run will build, and how it was found."""
     from ..synthesis.design import abstract_inputs, epsilon_floor
 
@@ -38,16 +38,16 @@ def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, 
     return need, grid.n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * inner)
 
 
-def check_problem(case: Case) -> str:
+def check_problem(case: Problem) -> str:
     """A report on a problem: model, specification, feasible ε, memory and time estimates.
 
     Nothing long runs: the feasible ε comes from closed forms or interval enclosures,
     the memory from :func:`~subsim.abstraction.estimate_memory`, the time from the
     per-update costs measured on the CI machine (:data:`SECONDS_PER_UPDATE`).
     """
-    if isinstance(case, NetworkCase):
+    if isinstance(case, NetworkProblem):
         return check_network(case)
-    model = case.build_system()
+    model = case.system
     uncertain = isinstance(model, UncertainSystem)
     nominal = model.nominal
     dfa = to_dfa(case.spec, nominal.atoms)
@@ -79,7 +79,7 @@ def check_problem(case: Case) -> str:
     return "\n".join(lines)
 
 
-def check_network(case: NetworkCase) -> str:
+def check_network(case: NetworkProblem) -> str:
     """:func:`check_problem` for a network: the wiring, and per subsystem its model, grid, memory and time.
 
     The feasible ε of a subsystem with a stationary relation comes from the closed form
@@ -90,7 +90,7 @@ def check_network(case: NetworkCase) -> str:
     uncertain subsystem it is the nominal model's floor, below which the joint and the
     transitive couplings are infeasible too.
     """
-    net = case.build_network(case.sets[0])
+    net = case.networks[case.sets[0]]
     kind = "cyclic" if net.is_cyclic else "cascaded"
     lines = [f"{case.name}: {kind} network of {len(net.subsystems)} subsystems ({', '.join(net.order())}), "
              f"{len(net.wires)} wire(s), guarantee over {case.horizon} steps, sets {', '.join(case.sets)}"]

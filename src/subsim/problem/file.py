@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .case import Case, NetworkCase
+from .problem import Problem, NetworkProblem
 from ..errors import ModelError, ProblemFileError, SpecificationError
 from ..geometry import Box, Region
 from ..models.noise import GaussianMixture
@@ -29,9 +29,6 @@ from ..network.network import Network, Subsystem, Wire
 from ..spec.dfa import to_dfa
 
 __all__ = ["load_problem", "parse_problem", "problem_from_dict", "Problem"]
-
-#: A problem is what a built-in case is: a system, a specification and the settings to run it with.
-Problem = Case
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
 _KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
@@ -273,7 +270,7 @@ def _choice(*words):
 
 # ---- the file -----------------------------------------------------------------------------
 
-def load_problem(path: str | Path) -> Case:
+def load_problem(path: str | Path) -> Problem:
     """Read a problem file (TOML, DESIGN §11) into a :class:`Problem`.
 
     Parameters
@@ -299,7 +296,7 @@ def load_problem(path: str | Path) -> Case:
     return parse_problem(text, path=str(path))
 
 
-def parse_problem(text: str, *, path: str = "<string>") -> Case | NetworkCase:
+def parse_problem(text: str, *, path: str = "<string>") -> Problem | NetworkProblem:
     """:func:`load_problem` on the text of a file."""
     try:
         data = tomllib.loads(text)
@@ -309,7 +306,7 @@ def parse_problem(text: str, *, path: str = "<string>") -> Case | NetworkCase:
     return problem_from_dict(data, path=path, text=text)
 
 
-def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Case | NetworkCase:
+def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Problem | NetworkProblem:
     """A problem from the tables of a file already read (e.g. edited by a script).
 
     ``text``, the file's text, gives the errors their lines; ``path`` resolves the files
@@ -363,12 +360,12 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Ca
             val.fail("true", "give either the true parameters or a system file, not both")
         ref_path = Path(reference) if Path(reference).is_absolute() else Path(path).parent / reference
         ref = load_problem(ref_path)
-        if isinstance(ref, NetworkCase):
+        if isinstance(ref, NetworkProblem):
             val.fail("system", f"{reference} is a network; the true system of a monolithic problem is monolithic")
-        ref_model = ref.build_system()
+        ref_model = ref.system
         truth = ref_model.at(ref.true_theta) if isinstance(ref_model, UncertainSystem) else ref_model
         truth.name = f"{ref.name} at its [validation] true parameters"
-        true_system = lambda: truth  # noqa: E731
+        true_system = truth
     if horizon is None and steps is None:
         spec_table.fail("horizon", "give the guarantee's horizon here, or [validation] steps")
     if horizon is not None and steps is not None and horizon != steps:
@@ -376,8 +373,8 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Ca
                           "probability the bound is for")
     top.finish()
     system = model.system
-    return Case(
-        name=name, description=description, build_system=lambda: system, spec=model.formula, x0=list(x0),
+    return Problem(
+        name=name, description=description, system=system, spec=model.formula, x0=list(x0),
         horizon=int(horizon or steps), mc_runs=runs, parameter_sets=model.sets, true_theta=true,
         theta_source=model.learned, true_system=true_system, **settings,
     )
@@ -462,7 +459,7 @@ def _true_parameters(val: _Table, params: dict) -> dict:
     return true
 
 
-def _network(top: _Table, path: str) -> NetworkCase:
+def _network(top: _Table, path: str) -> NetworkProblem:
     """A network problem: [[subsystem]] tables of the monolithic shape, [[wire]] tables (DESIGN §7, §11)."""
     top.known = ["name", "description", "subsystem", "wire", "specification", "initial", "validation", "figures"]
     name = top.get("name", _string, required=True)
@@ -586,8 +583,8 @@ def _network(top: _Table, path: str) -> NetworkCase:
             figures.fail("slice", f"{sub} = {fixed!r}: needs a subsystem and {{state = value}} of its states")
         figure_slice[sub] = {models[sub].states.index(k): _number(v) for k, v in fixed.items()}
     top.finish()
-    return NetworkCase(name=name, description=description, build_network=networks.__getitem__,
-                       sets=tuple(set_names), designs=designs, horizon=horizon, x0=points, mc_runs=runs,
+    return NetworkProblem(name=name, description=description, networks=networks,
+                       designs=designs, horizon=horizon, x0=points, mc_runs=runs,
                        true_theta=true, figure_reference=figure_reference, figure_slice=figure_slice,
                        compare_couplings=compare, state_names={sub: m.states for sub, m in models.items()})
 

@@ -1,121 +1,296 @@
-"""One call from a problem to a guarantee: :func:`solve` (DESIGN §11)."""
+"""The pipeline from a problem to a guarantee: :func:`solve` returns a :class:`Solution` and writes nothing.
+
+For each uncertainty set of a plan (docs/architecture.md, "The pipeline"): the design (ε and
+the feedback share, searched where the problem says "auto"), the relation from the
+registry of constructions, the abstraction of the nominal model, robust value iteration,
+and the refined controller; then the same for each construction the plan compares with.
+Monte Carlo checks, ``summary.json``, arrays and figures are the reporter's
+(:func:`~subsim.problem.reporter.report`).
+"""
 
 from __future__ import annotations
 
-import tempfile
-from dataclasses import dataclass, field
-from pathlib import Path
+import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from .case import Case, NetworkCase
+from ..abstraction.abstraction import abstract
+from ..abstraction.grid import Grid
+from ..controller.refined import RefinedController
+from ..coupling.relate import growing_report, relation_for
+from ..coupling.report import CouplingReport
 from ..errors import ModelError
+from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, choose_growing
+from ..synthesis.value_iteration import SynthesisResult, synthesize
+from .plan import NetworkPlan, Plan, make_plan
+from .problem import NetworkProblem, Problem
 
-__all__ = ["Solution", "solve"]
+__all__ = ["Solution", "SetSolution", "solve"]
 
 
-@dataclass
-class Solution:
-    """What :func:`solve` returns: the bounds, the controllers, the relations and the summary.
+@dataclass(eq=False)
+class SetSolution:
+    """One uncertainty set solved with one relation construction.
 
     Attributes
     ----------
-    problem : Problem
-    summary : dict
-        The run's ``summary.json``.
-    results, controllers, relations : dict
-        By parameter set (``"known"`` for a system without Θ): the synthesis result, the
-        refined controller and the relation it holds for. For a network: the
-        :class:`~subsim.network.local.NetworkResult`, and dicts by subsystem of the
-        controllers and relations.
-    out : Path
-        Where the run wrote its files.
+    set : str
+        The uncertainty set (``"known"`` for a system without Θ).
+    coupling : str
+        The construction asked for (the report says which one ran).
+    result : SynthesisResult
+    controller : RefinedController
+    relation : Relation or GrowingRelation
+        The relation the bound holds for.
+    report : CouplingReport
+    feedback : tuple of float or None
+        The input share reserved for the interface feedback.
+    bounds : ndarray of shape (P,)
+        The lower bound at each of the plan's initial states.
+    value_map : ndarray or None
+        The bound per grid cell (2-D state spaces, for the figures).
+    search : DesignSearch or None
+        The design search that chose ε and the feedback, when one ran.
     """
 
-    problem: Case
-    summary: dict
-    results: dict = field(default_factory=dict)
-    controllers: dict = field(default_factory=dict)
-    relations: dict = field(default_factory=dict)
-    out: Path | None = None
+    set: str
+    coupling: str
+    result: SynthesisResult
+    controller: RefinedController
+    relation: object
+    report: CouplingReport
+    feedback: tuple | None
+    bounds: np.ndarray
+    value_map: np.ndarray | None = None
+    search: DesignSearch | None = None
+
+
+@dataclass(eq=False)
+class Solution:
+    """What :func:`solve` returns: the bounds, the controllers and the relations, by set and construction.
+
+    Attributes
+    ----------
+    plan : Plan or NetworkPlan
+        The checked options the problem was solved with.
+    runs : dict
+        By ``"SET"`` (the plan's construction) and ``"SET/COUPLING"`` (a comparison): a
+        :class:`SetSolution`, or for a network a
+        :class:`~subsim.problem.solve_network.NetworkRun`.
+    timings : dict of str to float
+        Seconds per step (design search, coupling, abstraction, synthesis, total).
+    """
+
+    plan: Plan | NetworkPlan
+    runs: dict
+    timings: dict
+
+    @property
+    def problem(self) -> Problem | NetworkProblem:
+        return self.plan.problem
 
     @property
     def sets(self) -> list[str]:
-        return list(self.results)
+        """The uncertainty sets, in the order they were solved."""
+        return [k for k in self.runs if "/" not in k]
+
+    @property
+    def results(self) -> dict:
+        """By set: the :class:`SynthesisResult` (a network: its ``NetworkResult``)."""
+        return {k: self.runs[k].result for k in self.sets}
+
+    @property
+    def controllers(self) -> dict:
+        """By set: the refined controller (a network: a dict by subsystem)."""
+        return {k: self.runs[k].controller for k in self.sets}
+
+    @property
+    def relations(self) -> dict:
+        """By set: the relation the bound holds for (a network: a dict by subsystem)."""
+        return {k: self.runs[k].relation for k in self.sets}
 
     def _set(self, name: str | None) -> str:
         if name is None:
             return self.sets[0]
-        if name not in self.results:
+        if name not in self.sets:
             raise ModelError(f"unknown set {name!r}; this solution has {self.sets}", argument="set")
         return name
 
     def lower_bound(self, x0, set: str | None = None) -> float | np.ndarray:
-        """Guaranteed lower bound on P(spec within the horizon) from ``x0`` (for ``set``, default the first).
+        """Guaranteed lower bound on P(spec within the horizon) from ``x0``.
 
-        For a network ``x0`` maps each subsystem to its state, and the bound is the global one.
+        Parameters
+        ----------
+        x0 : array_like
+            A state or states; for a network a dict with each subsystem's state, and the
+            bound is the global one.
+        set : str, optional
+            The uncertainty set (default the first).
+
+        Returns
+        -------
+        float or ndarray
         """
-        return self.results[self._set(set)].lower_bound(x0)
+        return self.runs[self._set(set)].result.lower_bound(x0)
 
     def controller(self, set: str | None = None):
-        """The refined controller of ``set`` (default the first)."""
-        return self.controllers[self._set(set)]
+        """The refined controller of ``set`` (default the first).
+
+        Parameters
+        ----------
+        set : str, optional
+        """
+        return self.runs[self._set(set)].controller
 
     def relation(self, set: str | None = None):
-        """The relation of ``set`` (default the first) that the bound holds for."""
-        return self.relations[self._set(set)]
+        """The relation of ``set`` (default the first) that the bound holds for.
+
+        Parameters
+        ----------
+        set : str, optional
+        """
+        return self.runs[self._set(set)].relation
 
     def __repr__(self) -> str:
-        bounds = [round(p["lower_bound"], 4) for p in self.summary.get("points", [])]
+        if isinstance(self.plan, NetworkPlan):
+            bounds = [round(self.lower_bound(p), 4) for p in self.plan.points]
+        else:
+            bounds = [round(float(b), 4) for b in self.runs[self.sets[0]].bounds]
         return f"Solution({self.problem.name!r}, sets={self.sets}, bounds at the initial states {bounds})"
 
 
-def solve(problem: Case, out: str | Path | None = None, **options) -> Solution:
-    """Abstract, couple, synthesise and validate a problem in one call.
+def solve(problem: Problem | NetworkProblem | Plan | NetworkPlan, **options) -> Solution:
+    """Design, couple, abstract and synthesise a problem: the bounds and controllers, in memory.
 
     Parameters
     ----------
-    problem : Problem
+    problem : Problem, NetworkProblem, Plan or NetworkPlan
         From :func:`~subsim.load_problem`, a built-in case (``subsim.cases.CASES``), or
         built in Python; a network problem runs its local syntheses and the global bound.
-    out : str or Path, optional
-        Folder for the result files (summary.json, arrays, figures); a temporary folder
-        if omitted (the returned objects hold everything in memory).
+        A plan is solved as it is.
     **options
-        Overrides of the problem's settings, as for :func:`~subsim.problem.run.run_case`
-        (``grid``, ``epsilon``, ``mc_runs``, ``horizon``, ``progress``, ``client``, ...), or
-        :func:`~subsim.problem.run_network.run_network_case` for a network.
+        Overrides of the problem's settings, checked by
+        :func:`~subsim.problem.plan.make_plan` (``grid``, ``epsilon``, ``feedback``,
+        ``horizon``, ``coupling``, ``progress``, ``client``, ...); the Monte Carlo options
+        (``mc_runs``, ``theta``, ``seed``, ...) are kept in the plan for
+        :func:`~subsim.problem.reporter.report`.
 
     Returns
     -------
     Solution
 
+    Notes
+    -----
+    Nothing is written: :func:`~subsim.problem.reporter.report` runs the Monte Carlo checks
+    and writes ``summary.json``, the arrays and the figures (``subsim run`` is
+    ``report(solve(make_plan(problem, ...)), out)``).
+
     Examples
     --------
     >>> import subsim
     >>> problem = subsim.load_problem("benchmarks/arch/van-der-pol.toml")  # doctest: +SKIP
-    >>> solution = subsim.solve(problem, grid=(200, 200), mc_runs=200)    # doctest: +SKIP
+    >>> solution = subsim.solve(problem, grid=(200, 200))                  # doctest: +SKIP
     >>> solution.lower_bound([-1.0, 1.0])                                  # doctest: +SKIP
     """
-    from .run import run_case
-    from .run_network import run_network_case
-
-    if not isinstance(problem, (Case, NetworkCase)):
-        raise ModelError(f"problem must be a Problem (see subsim.load_problem), got {type(problem).__name__}",
-                         argument="problem")
-    network = isinstance(problem, NetworkCase)
-    runner = run_network_case if network else run_case
-    artefacts: dict = {}
-    if out is None:
-        with tempfile.TemporaryDirectory(prefix="subsim-") as tmp:
-            summary = runner(problem, tmp, artefacts=artefacts, **options)
+    if isinstance(problem, (Plan, NetworkPlan)):
+        if options:
+            raise ModelError(f"a plan is solved as it is; options {sorted(options)} belong in make_plan",
+                             argument="options")
+        plan = problem
     else:
-        summary = runner(problem, out, artefacts=artefacts, **options)
-    if network:
-        return Solution(problem, summary, results=artefacts,
-                        controllers={k: nr.controllers for k, nr in artefacts.items()},
-                        relations={k: {n: loc.relation for n, loc in nr.locals.items()} for k, nr in artefacts.items()},
-                        out=None if out is None else Path(out))
-    return Solution(problem, summary, results={k: v[0] for k, v in artefacts.items()},
-                    controllers={k: v[1] for k, v in artefacts.items()},
-                    relations={k: v[2] for k, v in artefacts.items()}, out=None if out is None else Path(out))
+        plan = make_plan(problem, **options)
+    if isinstance(plan, NetworkPlan):
+        from .solve_network import solve_network
+
+        return solve_network(plan)
+    start = time.perf_counter()
+    timings = {"design_search": 0.0, "coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}
+    grid = Grid(plan.problem.system.nominal.state_space, plan.grid)
+    # every set's design first: an infeasible ε is reported before any abstraction is built
+    designs = {name: _design(plan, grid, name, model, timings) for name, model in plan.sets.items()}
+    runs = {}
+    for name, model in plan.sets.items():
+        runs.update(_solve_set(plan, grid, name, model, designs[name], timings))
+    timings["total"] = time.perf_counter() - start
+    return Solution(plan, runs, timings)
+
+
+@dataclass
+class _Design:
+    """A set's ε, feedback share and the chosen construction's relation (or the search that found them)."""
+
+    epsilon: float | None
+    feedback: tuple | None
+    relation: object
+    report: CouplingReport
+    search: DesignSearch | None = None
+
+
+def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
+    problem, share = plan.problem, plan.feedback
+    t = time.perf_counter()
+    if plan.growing:
+        k_set, relation, rows = choose_growing(model, plan.grid, problem.input_levels, horizon=plan.horizon,
+                                               subcells=plan.subcells, feedbacks=None if share == "auto" else [share])
+        timings["coupling"] += time.perf_counter() - t
+        plan.log(f"{name}: growing relation, feedback {k_set}, h_0 {np.round(relation.halfwidths[0], 4).tolist()} "
+                 f"-> h_{plan.horizon} {np.round(relation.halfwidths[-1], 4).tolist()}")
+        eps = None if plan.epsilon == "auto" else plan.epsilon
+        return _Design(eps, k_set, relation, growing_report(relation, rows))
+    if plan.epsilon == "auto" or share == "auto":
+        plan.log(f"{name}: choosing the design (coupling {plan.coupling})")
+        search = choose_design(
+            model, plan.dfa, plan.grid, problem.input_levels, plan.points, horizon=plan.horizon,
+            subcells=plan.subcells, regions=problem.coupling_regions, coupling=plan.coupling,
+            epsilons=None if plan.epsilon == "auto" else [plan.epsilon],
+            feedbacks=None if share == "auto" else [share], log=plan.log, client=plan.client)
+        timings["design_search"] += search.seconds["total"]
+        plan.log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
+                 f"{search.seconds['total']:.1f} s")
+        return _Design(search.best.epsilon, search.best.feedback, search.relation, search.report, search)
+    relation, report = relation_for(model, grid, abstract_inputs(model.nominal, problem.input_levels, share),
+                                    plan.subcells, plan.epsilon, regions=problem.coupling_regions,
+                                    feedback=share, coupling=plan.coupling)
+    timings["coupling"] += time.perf_counter() - t
+    return _Design(plan.epsilon, share, relation, report)
+
+
+def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timings: dict) -> dict:
+    """The set's solution for each construction of the plan, keyed ``name`` and ``name/coupling``."""
+    problem, nominal = plan.problem, model.nominal
+    inputs = abstract_inputs(nominal, problem.input_levels, design.feedback)
+    search = design.search
+    ab = None if search is None else search.abstraction  # one abstraction serves every construction
+    runs = {}
+    for cname in plan.couplings:
+        chosen = cname == plan.coupling
+        if chosen:
+            relation, report = design.relation, design.report
+        else:
+            t = time.perf_counter()
+            relation, report = relation_for(model, grid, inputs, plan.subcells, design.epsilon,
+                                            regions=problem.coupling_regions, feedback=design.feedback,
+                                            coupling=cname)
+            timings["coupling"] += time.perf_counter() - t
+        if ab is None:
+            t = time.perf_counter()
+            ab = abstract(nominal, plan.grid, inputs, subcells=plan.subcells, n_dfa_states=plan.dfa.n_states,
+                          horizon=plan.horizon)
+            timings["abstraction"] += time.perf_counter() - t
+        ranges = ", ".join(f"{k} {lo:.4g}..{hi:.4g}" for k, (lo, hi) in report.ranges().items())
+        plan.log(f"{name}/{cname}: {report.construction} coupling, epsilon={relation.epsilon:g}, {ranges}")
+        t = time.perf_counter()
+        if chosen and search is not None:
+            result, search.result, search.abstraction = search.result, None, None
+        else:
+            result = synthesize(ab, plan.dfa, relation, horizon=plan.horizon, progress=plan.progress, model=model)
+            timings["synthesis"] += time.perf_counter() - t
+        plan.log(f"{name}/{cname}: synthesis over {plan.horizon} steps in {time.perf_counter() - t:.2f} s")
+        # only 2-D problems draw the value maps
+        value_map = result.value_map(ab.labelling(result.label_precision, result.dfa.atoms)) \
+            if nominal.n_states == 2 else None
+        runs[name if chosen else f"{name}/{cname}"] = SetSolution(
+            name, cname, result, RefinedController.from_result(result), relation, report, design.feedback,
+            np.asarray(result.lower_bound(plan.points), dtype=float), value_map, search if chosen else None)
+    return runs

@@ -19,6 +19,7 @@ from ..abstraction.abstraction import GridAbstraction, abstract
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..coupling.growing import growing_relation
 from ..coupling.relate import CouplingSetup, floor, relation_for
+from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
 from ..errors import InfeasibleCouplingError, ModelError
 from ..geometry import Box
@@ -77,7 +78,7 @@ class DesignSearch:
 
     best: Design
     relation: Relation
-    info: dict
+    report: CouplingReport
     abstraction: GridAbstraction
     result: SynthesisResult
     candidates: list = field(default_factory=list)
@@ -130,12 +131,12 @@ def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: st
                ab: GridAbstraction, eps: float, share):
     """One candidate's surrogate: (mean bound over ``short`` steps, δ max, coupling), or why it is infeasible."""
     try:
-        rel, info = relation_for(model, grid, ab.inputs.points, subcells, eps, regions=regions, feedback=share,
-                                 coupling=coupling, tighten=False)
+        rel, report = relation_for(model, grid, ab.inputs.points, subcells, eps, regions=regions, feedback=share,
+                                   coupling=coupling, tighten=False)
     except InfeasibleCouplingError as exc:
         return str(exc).split(";")[0]
     res = synthesize(ab, dfa, rel, horizon=short, progress=False, model=model)
-    return float(np.mean(res.lower_bound(points))), rel.delta_max, info.get("coupling", "")
+    return float(np.mean(res.lower_bound(points))), rel.delta_max, report.construction
 
 
 def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
@@ -239,19 +240,19 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
     kept.sort(key=lambda item: -item[0].surrogate)
     best = None
     for cand, inputs, ab in kept[:max(1, finalists)]:
-        rel, info = relation_for(model, grid_obj, inputs, subcells, cand.epsilon, regions=regions,
-                                 feedback=cand.feedback, coupling=coupling)
+        rel, report = relation_for(model, grid_obj, inputs, subcells, cand.epsilon, regions=regions,
+                                   feedback=cand.feedback, coupling=coupling)
         cand.delta_max = rel.delta_max
         res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
         cand.bound = float(np.mean(res.lower_bound(pts)))
         if log:
             log(f"  finalist eps={cand.epsilon:.4g} feedback={cand.feedback}: mean bound {cand.bound:.4f}")
         if best is None or cand.bound > best[0].bound:
-            best = (cand, rel, info, ab, res)
+            best = (cand, rel, report, ab, res)
     seconds = {"surrogates": t_surrogate, "finalists": time.perf_counter() - start - t_surrogate,
                "total": time.perf_counter() - start}
-    cand, rel, info, ab, res = best
-    return DesignSearch(cand, rel, info, ab, res, candidates, seconds)
+    cand, rel, report, ab, res = best
+    return DesignSearch(cand, rel, report, ab, res, candidates, seconds)
 
 
 def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_levels, *, horizon: int,

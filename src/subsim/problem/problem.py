@@ -1,19 +1,26 @@
-"""What a built-in case study consists of."""
+"""What a problem is: a system, a specification and the settings it is solved with (monolithic or network)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from ..errors import ModelError
 from ..models.parameters import ParameterBox
 from ..models.system import System
+from ..models.uncertain import UncertainSystem
+from ..network.network import Network
 
-__all__ = ["Case", "NetworkCase"]
+__all__ = ["Problem", "NetworkProblem"]
 
 
 @dataclass(frozen=True)
-class Case:
-    """A built-in case: a system, a specification and the settings it is run with.
+class Problem:
+    """A monolithic problem: a system, a specification and the settings it is solved with.
+
+    What :func:`~subsim.load_problem` returns for a problem file, and what every built-in
+    case is (``subsim.cases.CASES``).
 
     Attributes
     ----------
@@ -21,9 +28,9 @@ class Case:
         Name used on the command line.
     description : str
         One line for ``subsim list``.
-    build_system : callable
-        Returns the :class:`~subsim.System`, or the
-        :class:`~subsim.models.uncertain.UncertainSystem` for uncertain cases.
+    system : System or UncertainSystem
+        The model: a :class:`~subsim.System`, or an
+        :class:`~subsim.models.uncertain.UncertainSystem` with the parameter set Θ.
     spec : str
         scLTL formula over the system's region names.
     grid : tuple of int
@@ -58,9 +65,9 @@ class Case:
     relation : {"stationary", "growing"}, default "stationary"
         One relation for every step, or box relations growing over the horizon
         (DESIGN §5.5; affine models).
-    true_system : callable, optional
-        Returns the system the Monte Carlo check simulates as the truth, when it is not
-        the model at ``true_theta`` (a problem learned from data names the file of the
+    true_system : System, optional
+        The system the Monte Carlo check simulates as the truth, when it is not the model
+        at ``true_theta`` (a problem learned from data names the file of the
         system that produced its data).
     theta_source : dict, optional
         Where Θ came from when it was learned from data (a problem file's ``[data]``):
@@ -69,7 +76,7 @@ class Case:
 
     name: str
     description: str
-    build_system: Callable[[], System]
+    system: System | UncertainSystem
     spec: str
     grid: tuple[int, ...]
     input_levels: tuple[int, ...]
@@ -84,21 +91,37 @@ class Case:
     feedback: tuple[float, ...] | str | None = None
     compare_couplings: bool = False
     relation: str = "stationary"
-    true_system: Callable[[], System] | None = None
+    true_system: System | None = None
     theta_source: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.system, (System, UncertainSystem)):
+            raise ModelError(f"system must be a System or an UncertainSystem, got {type(self.system).__name__}",
+                             argument="system")
+        nominal = self.system.nominal
+        for arg, value, size, what in (("grid", self.grid, nominal.n_states, "cell count per state axis"),
+                                       ("input_levels", self.input_levels, nominal.n_inputs, "level count per input")):
+            if len(value) != size or any(int(v) < 1 for v in value):
+                raise ModelError(f"{arg} needs one positive {what} ({size}), got {list(value)}", argument=arg)
+        if self.relation not in ("stationary", "growing"):
+            raise ModelError(f"relation must be 'stationary' or 'growing', got {self.relation!r}",
+                             argument="relation")
+        if self.true_system is not None and not isinstance(self.true_system, System):
+            raise ModelError(f"true_system must be a System, got {type(self.true_system).__name__}",
+                             argument="true_system")
+        _check_horizon(self.horizon)
 
 
 @dataclass(frozen=True)
-class NetworkCase:
-    """A built-in network case: subsystems, wires, local designs and validation settings.
+class NetworkProblem:
+    """A network problem: subsystems, wires, local designs and validation settings.
 
     Attributes
     ----------
     name, description : str
-    build_network : callable
-        ``build_network(set_name) -> Network`` for each uncertainty set.
-    sets : tuple of str
-        Names of the uncertainty sets to synthesise for.
+    networks : dict of str to Network
+        The network for each uncertainty set, by set name (``"known"`` without Θ); the
+        sets are synthesised in this order.
     designs : dict of str to LocalDesign
         Abstraction and coupling settings per subsystem.
     horizon : int
@@ -121,8 +144,7 @@ class NetworkCase:
 
     name: str
     description: str
-    build_network: Callable
-    sets: tuple[str, ...]
+    networks: dict
     designs: dict
     horizon: int
     x0: list = field(default_factory=list)
@@ -132,3 +154,25 @@ class NetworkCase:
     figure_slice: dict = field(default_factory=dict)
     compare_couplings: bool = False
     state_names: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.networks, dict) or not self.networks:
+            raise ModelError("networks must be a non-empty dict {set name: Network}", argument="networks")
+        bad = [k for k, net in self.networks.items() if not isinstance(net, Network)]
+        if bad:
+            raise ModelError(f"networks[{bad[0]!r}] is not a Network", argument="networks")
+        names = list(next(iter(self.networks.values())).subsystems)
+        if set(self.designs) != set(names):
+            raise ModelError(f"designs must give one LocalDesign per subsystem {names}, got {list(self.designs)}",
+                             argument="designs")
+        _check_horizon(self.horizon)
+
+    @property
+    def sets(self) -> tuple[str, ...]:
+        """The uncertainty sets' names, in the order they are synthesised."""
+        return tuple(self.networks)
+
+
+def _check_horizon(horizon) -> None:
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ModelError(f"horizon must be a positive integer, got {horizon!r}", argument="horizon")

@@ -1,0 +1,353 @@
+"""A plan: a problem with the caller's options merged in, checked and frozen.
+
+:func:`make_plan` is the one place where the options of :func:`~subsim.solve` and of
+``subsim run`` meet the problem's own settings. Every option is checked here, before any
+long computation, and an error names the argument (``grid``, ``epsilon``, ...) as the
+Python API spells it; the command line translates those names into its flags.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..abstraction.memory import check_memory
+from ..coupling.relate import COUPLINGS
+from ..errors import ModelError
+from ..models.system import System
+from ..models.uncertain import UncertainSystem
+from ..network.network import Network
+from ..parallel import as_client
+from ..spec.dfa import DFA, to_dfa
+from .problem import NetworkProblem, Problem
+
+__all__ = ["Plan", "NetworkPlan", "make_plan", "MONOLITHIC_OPTIONS", "split_state"]
+
+#: Options that only a monolithic problem takes (a network's local designs are in the problem).
+MONOLITHIC_OPTIONS = ("grid", "epsilon", "subcells", "horizon", "feedback", "relation")
+
+
+class _Progress:
+    """Progress lines of a plan, when it asks for them."""
+
+    def log(self, message: str) -> None:
+        """Print a progress line, when the plan asks for them.
+
+        Parameters
+        ----------
+        message : str
+        """
+        if self.progress:
+            print(f"[subsim {self.problem.name}] {message}", flush=True)
+
+
+@dataclass(frozen=True, eq=False)
+class Plan(_Progress):
+    """Everything :func:`~subsim.solve` and :func:`~subsim.problem.reporter.report` do for a monolithic problem.
+
+    Attributes
+    ----------
+    problem : Problem
+    grid : tuple of int
+        Cells per state axis.
+    epsilon : float or "auto"
+        The relation's precision ("auto": chosen by the design search).
+    subcells : int
+        Sub-cell snapping factor s.
+    horizon : int
+        Horizon H of the guarantee and of the Monte Carlo runs.
+    feedback : tuple of float, "auto" or None
+        Input share per input reserved for the interface feedback (None: K = 0).
+    couplings : tuple of str
+        The constructions to run: the chosen one first, then the ones it is compared with.
+    points : ndarray of shape (P, n)
+        Initial states of the bounds and of the Monte Carlo checks.
+    sets : dict of str to System or UncertainSystem
+        The model restricted to each uncertainty set (``{"known": system}`` without Θ).
+    true_theta : dict of str to float
+        Parameters of the true system (empty without Θ).
+    true_system : System
+        The system the Monte Carlo checks simulate as the truth.
+    dfa : DFA
+        The specification's automaton.
+    memory_estimate : int
+        Bytes one abstraction and synthesis are estimated to need (checked against the budget).
+    mc_runs, vertex_runs : int
+        Monte Carlo runs per initial state at the true system and at each vertex of a set.
+    seed : int
+        Seed of the Monte Carlo runs and trajectories.
+    n_trajectories : int
+        Sample trajectories drawn in the figure.
+    progress : bool
+        Print progress lines and bars.
+    client : dask.distributed.Client or None
+        Where the design search and the Monte Carlo checks run (None: in this process).
+    """
+
+    problem: Problem
+    grid: tuple[int, ...]
+    epsilon: float | str
+    subcells: int
+    horizon: int
+    feedback: tuple[float, ...] | str | None
+    couplings: tuple[str, ...]
+    points: np.ndarray
+    sets: dict
+    true_theta: dict
+    true_system: System
+    dfa: DFA
+    memory_estimate: int
+    mc_runs: int
+    vertex_runs: int
+    seed: int
+    n_trajectories: int
+    progress: bool
+    client: object
+
+    @property
+    def coupling(self) -> str:
+        """The chosen construction (``"joint"``, ``"transitive"``, ``"growing"``, ...)."""
+        return self.couplings[0]
+
+    @property
+    def uncertain(self) -> bool:
+        return isinstance(self.problem.system, UncertainSystem)
+
+    @property
+    def growing(self) -> bool:
+        return self.coupling == "growing"
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkPlan(_Progress):
+    """Everything :func:`~subsim.solve` and the reporter do for a network problem.
+
+    Attributes
+    ----------
+    problem : NetworkProblem
+    couplings : tuple of str
+        The coupling every subsystem uses first, then the one it is compared with.
+    points : list of dict of str to ndarray
+        Initial network states, one state per subsystem.
+    true_theta : dict of str to dict of str to float
+        True parameters per subsystem.
+    mc_runs, vertex_runs, seed, progress, client
+        As for :class:`Plan`.
+    """
+
+    problem: NetworkProblem
+    couplings: tuple[str, ...]
+    points: list
+    true_theta: dict
+    mc_runs: int
+    vertex_runs: int
+    seed: int
+    progress: bool
+    client: object
+
+    @property
+    def coupling(self) -> str:
+        return self.couplings[0]
+
+
+def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPlan:
+    """Merge ``options`` into ``problem``'s settings and check everything a run will use.
+
+    Parameters
+    ----------
+    problem : Problem or NetworkProblem
+    **options
+        For a monolithic problem: ``grid``, ``epsilon`` (a number or "auto"), ``subcells``,
+        ``horizon``, ``feedback`` (a share, one per input, 0, or "auto"), ``coupling``
+        ("joint" or "transitive"), ``compare`` (also run the other coupling), ``relation``
+        ("stationary" or "growing"), ``x0`` (extra initial states), ``theta`` (true
+        parameters), ``mc_runs``, ``vertex_runs``, ``seed``, ``n_trajectories``, ``progress``
+        and ``client`` (a ``dask.distributed.Client`` or a scheduler address). A network
+        takes ``coupling``, ``compare``, ``x0`` (flat network states), ``theta``
+        (``{subsystem: {name: value}}``), ``mc_runs``, ``vertex_runs``, ``seed``,
+        ``progress`` and ``client``.
+
+    Returns
+    -------
+    Plan or NetworkPlan
+
+    Raises
+    ------
+    ModelError
+        On an unknown or invalid option; the error's ``argument`` names it.
+    GridTooLargeError
+        If one abstraction and synthesis would not fit the memory budget.
+    """
+    if isinstance(problem, NetworkProblem):
+        return _network_plan(problem, **options)
+    if isinstance(problem, Problem):
+        return _plan(problem, **options)
+    raise ModelError(f"problem must be a Problem or a NetworkProblem (see subsim.load_problem), got "
+                     f"{type(problem).__name__}", argument="problem")
+
+
+def _runs(problem, mc_runs, vertex_runs) -> tuple[int, int]:
+    runs = problem.mc_runs if mc_runs is None else mc_runs
+    for name, value in (("mc_runs", runs), ("vertex_runs", vertex_runs)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0):
+            raise ModelError(f"{name} must be an integer >= 0, got {value!r}", argument=name)
+    return int(runs), max(100, int(runs) // 10) if vertex_runs is None else int(vertex_runs)
+
+
+def _couplings(coupling: str, compare: bool) -> tuple[str, ...]:
+    if coupling not in COUPLINGS:
+        raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
+    return (coupling,) + (tuple(c for c in COUPLINGS if c != coupling) if compare else ())
+
+
+def _epsilon(value) -> float | str:
+    if isinstance(value, str) and value == "auto":
+        return value
+    try:
+        eps = float(value)
+    except (TypeError, ValueError):
+        eps = float("nan")
+    if not (np.isfinite(eps) and eps > 0):
+        raise ModelError(f"epsilon must be a positive number or 'auto', got {value!r}", argument="epsilon")
+    return eps
+
+
+def _feedback(value, n_inputs: int):
+    """A feedback setting as a per-input tuple, None (K = 0) or "auto"."""
+    if value is None or (isinstance(value, str) and value == "auto"):
+        return value
+    if np.ndim(value) == 0:
+        return None if float(value) == 0 else (float(value),) * n_inputs
+    return tuple(float(v) for v in value)
+
+
+def _points(points, system: System) -> np.ndarray:
+    for p in points:
+        if len(p) != system.n_states:
+            raise ModelError(f"x0 {list(p)} has {len(p)} coordinates, the state has {system.n_states}",
+                             argument="x0")
+    pts = np.asarray(points, dtype=float).reshape(-1, system.n_states)
+    inside = system.state_space.contains(pts)
+    if not np.all(inside):
+        bad = pts[int(np.argmin(inside))]
+        raise ModelError(f"x0 {bad.tolist()} lies outside the state space {system.state_space!r}", argument="x0")
+    return pts
+
+
+def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, subcells: int | None = None,
+          horizon: int | None = None, feedback=None, coupling: str = "joint", compare: bool | None = None,
+          relation: str | None = None, x0: Sequence[Sequence[float]] = (), theta: Mapping[str, float] | None = None,
+          mc_runs: int | None = None, vertex_runs: int | None = None, seed: int = 0, n_trajectories: int = 8,
+          progress: bool = True, client=None) -> Plan:
+    model = problem.system
+    base = model.nominal
+    counts = tuple(problem.grid if grid is None else grid)
+    if len(counts) != base.n_states or any(int(c) < 1 for c in counts):
+        raise ModelError(f"grid needs {base.n_states} cell counts (positive integers), got {list(counts)}", argument="grid")
+    counts = tuple(int(c) for c in counts)
+    eps = _epsilon(problem.epsilon if epsilon is None else epsilon)
+    s = problem.subcells if subcells is None else subcells
+    if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
+        raise ModelError(f"subcells must be a positive integer, got {s!r}", argument="subcells")
+    T = problem.horizon if horizon is None else horizon
+    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
+        raise ModelError(f"horizon must be a positive integer, got {T!r}", argument="horizon")
+    kind = problem.relation if relation is None else relation
+    if kind not in ("stationary", "growing"):
+        raise ModelError(f"relation must be 'stationary' or 'growing', got {kind!r}", argument="relation")
+    runs, n_vertex_runs = _runs(problem, mc_runs, vertex_runs)
+    compare = problem.compare_couplings if compare is None else bool(compare)
+    uncertain = isinstance(model, UncertainSystem)
+    if uncertain:
+        sets = {name: model.with_parameters(box) for name, box in problem.parameter_sets.items()}
+        true_theta = model.parameters.complete({**problem.true_theta, **(theta or {})})
+    else:
+        if theta:
+            raise ModelError(f"problem {problem.name!r} has no uncertain parameters; theta is not used",
+                             argument="theta")
+        sets, true_theta, compare = {"known": model}, {}, False
+    couplings = _couplings(coupling, compare)
+    if kind == "growing":
+        # the stationary comparison needs an epsilon
+        couplings = ("growing",) + (couplings if compare and eps != "auto" else ())
+    truth = problem.true_system if problem.true_system is not None else (
+        model.at(true_theta) if uncertain else model)
+    dfa = to_dfa(problem.spec, base.atoms)
+    estimate = check_memory(base, counts, int(np.prod(problem.input_levels)), subcells=int(s),
+                            n_dfa_states=dfa.n_states, horizon=int(T))
+    return Plan(problem=problem, grid=counts, epsilon=eps, subcells=int(s), horizon=int(T),
+                feedback=_feedback(problem.feedback if feedback is None else feedback, base.n_inputs),
+                couplings=couplings, points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
+                sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
+                mc_runs=runs, vertex_runs=n_vertex_runs, seed=int(seed), n_trajectories=int(n_trajectories),
+                progress=bool(progress), client=as_client(client))
+
+
+def split_state(network: Network, flat: Sequence[float]) -> dict[str, np.ndarray]:
+    """Split a flat network state (subsystems in network order) into per-subsystem states.
+
+    Parameters
+    ----------
+    network : Network
+    flat : sequence of float
+        The subsystems' states one after the other.
+
+    Returns
+    -------
+    dict of str to ndarray
+    """
+    sizes = {n: s.nominal.n_states for n, s in network.subsystems.items()}
+    flat = np.asarray(flat, dtype=float)
+    if flat.size != sum(sizes.values()):
+        raise ModelError(f"a network state has {sum(sizes.values())} coordinates "
+                         f"({', '.join(f'{n}: {k}' for n, k in sizes.items())}), got {flat.size}", argument="x0")
+    out, i = {}, 0
+    for n, k in sizes.items():
+        out[n] = flat[i:i + k]
+        i += k
+    return out
+
+
+def _network_theta(network: Network, problem: NetworkProblem, theta) -> dict:
+    merged = {n: dict(v) for n, v in problem.true_theta.items()}
+    for n, values in (theta or {}).items():
+        merged.setdefault(n, {}).update(values)
+    out = {}
+    for n, values in merged.items():
+        if n not in network.subsystems:
+            raise ModelError(f"theta names unknown subsystem {n!r}; subsystems: {list(network.subsystems)}",
+                             argument="theta")
+        model = network.subsystems[n].model
+        if not isinstance(model, UncertainSystem):
+            raise ModelError(f"subsystem {n!r} has no uncertain parameters", argument="theta")
+        out[n] = model.parameters.complete(values)
+    return out
+
+
+def _network_plan(problem: NetworkProblem, *, coupling: str = "joint", compare: bool | None = None,
+                  x0: Sequence[Sequence[float]] = (), theta: Mapping[str, Mapping[str, float]] | None = None,
+                  mc_runs: int | None = None, vertex_runs: int | None = None, seed: int = 0, progress: bool = True,
+                  client=None, **monolithic) -> NetworkPlan:
+    given = [k for k in MONOLITHIC_OPTIONS if monolithic.get(k) is not None]
+    unknown = sorted(set(monolithic) - set(MONOLITHIC_OPTIONS))
+    if unknown:
+        raise TypeError(f"make_plan() got unexpected options {unknown} for a network problem")
+    if given:
+        raise ModelError(f"{', '.join(given)} do not apply to the network problem {problem.name!r}; its local "
+                         "designs are fixed in the problem", argument=given[0])
+    couplings = _couplings(coupling, problem.compare_couplings if compare is None else bool(compare))
+    runs, n_vertex_runs = _runs(problem, mc_runs, vertex_runs)
+    first = next(iter(problem.networks.values()))
+    points = [split_state(first, [c for n in first.subsystems for c in p[n]]) for p in problem.x0]
+    points += [split_state(first, p) for p in x0]
+    for p in points:
+        for n, xi in p.items():
+            space = first.subsystems[n].nominal.state_space
+            if not space.contains(xi):
+                raise ModelError(f"x0 of {n!r} = {xi.tolist()} lies outside its state space {space!r}",
+                                 argument="x0")
+    return NetworkPlan(problem=problem, couplings=couplings, points=points,
+                       true_theta=_network_theta(first, problem, theta), mc_runs=runs, vertex_runs=n_vertex_runs,
+                       seed=int(seed), progress=bool(progress), client=as_client(client))

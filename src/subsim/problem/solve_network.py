@@ -1,0 +1,87 @@
+"""The pipeline of a network problem: local syntheses per set and construction, and the global bound."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+from ..network.local import NetworkResult, synthesize_network
+from ..network.network import Network
+from .plan import NetworkPlan
+from .solve import Solution
+
+__all__ = ["NetworkRun", "solve_network"]
+
+
+@dataclass(eq=False)
+class NetworkRun:
+    """One uncertainty set of a network solved with one coupling in every subsystem.
+
+    Attributes
+    ----------
+    set : str
+    coupling : str
+    network : Network
+        The network restricted to the set.
+    result : NetworkResult
+        The local results and the global bound.
+    seconds : float
+        Wall time of the local syntheses.
+    """
+
+    set: str
+    coupling: str
+    network: Network
+    result: NetworkResult
+    seconds: float
+
+    @property
+    def controller(self) -> dict:
+        """The local controllers, by subsystem."""
+        return self.result.controllers
+
+    @property
+    def relation(self) -> dict:
+        """The local relations, by subsystem."""
+        return {n: loc.relation for n, loc in self.result.locals.items()}
+
+
+def solve_network(plan: NetworkPlan) -> Solution:
+    """Synthesise every subsystem for each set and coupling of ``plan``.
+
+    Parameters
+    ----------
+    plan : NetworkPlan
+
+    Returns
+    -------
+    Solution
+        ``runs`` holds a :class:`NetworkRun` per ``"SET"`` and ``"SET/COUPLING"``.
+
+    Notes
+    -----
+    The comparison with the paper's construction runs its stationary relations; the global
+    bound is the product of the local ones (docs/soundness.md, networks).
+    """
+    start = time.perf_counter()
+    problem = plan.problem
+    runs = {}
+    for set_name, net in problem.networks.items():
+        for cname in plan.couplings:
+            key = set_name if cname == plan.coupling else f"{set_name}/{cname}"
+            t = time.perf_counter()
+            designs = {n: dataclasses.replace(d, coupling=cname, **({"relation": "stationary"}
+                                                                     if cname == "transitive" else {}))
+                       for n, d in problem.designs.items()}
+            nr = synthesize_network(net, designs, horizon=problem.horizon, progress=plan.progress,
+                                    client=plan.client)
+            for n, loc in nr.locals.items():
+                info = loc.info
+                plan.log(f"{key}/{n}: {info['n_cells']} cells x {info['n_inputs']} inputs, {info['coupling']} "
+                         f"coupling, epsilon {info.get('output_precision') or loc.relation.epsilon}, delta max "
+                         f"{loc.relation.delta_max:.4g} (delta2 {info['delta2']:.4g}, delta1 "
+                         f"{info.get('delta1_range')}), "
+                         f"{info['coupling_s'] + info['abstraction_s'] + info['synthesis_s']:.1f} s")
+            runs[key] = NetworkRun(set_name, cname, net, nr, time.perf_counter() - t)
+    return Solution(plan, runs, {"total": time.perf_counter() - start})
