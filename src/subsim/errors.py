@@ -24,6 +24,11 @@ class SubsimError(Exception):
 class ModelError(SubsimError, ValueError):
     """A model, region, noise or parameter argument is invalid.
 
+    Parameters
+    ----------
+    message : str
+        What is wrong.
+
     Attributes
     ----------
     argument : str or None
@@ -36,11 +41,24 @@ class ModelError(SubsimError, ValueError):
 
 
 class DynamicsError(ModelError):
-    """The dynamics returned values that cannot be used (NaN, inf, wrong shape)."""
+    """The dynamics returned values that cannot be used (NaN, inf, wrong shape).
+
+    Parameters
+    ----------
+    message : str
+        What is wrong.
+    argument : str, optional
+        Name of the argument that is wrong.
+    """
 
 
 class SpecificationError(SubsimError, ValueError):
     """An scLTL formula cannot be parsed or is not co-safe.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong; the position and the formula are appended.
 
     Attributes
     ----------
@@ -61,6 +79,11 @@ class SpecificationError(SubsimError, ValueError):
 
 class InfeasibleCouplingError(SubsimError, ValueError):
     """No coupling exists for the requested precision ε.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong; the feasible range is appended when known.
 
     Attributes
     ----------
@@ -83,6 +106,11 @@ class InfeasibleCouplingError(SubsimError, ValueError):
 class GridTooLargeError(SubsimError, MemoryError):
     """The requested abstraction would not fit in the memory budget.
 
+    Parameters
+    ----------
+    message : str
+        What is wrong; the two sizes are appended.
+
     Attributes
     ----------
     required_bytes : int
@@ -103,6 +131,11 @@ class GridTooLargeError(SubsimError, MemoryError):
 
 class ProblemFileError(ModelError):
     """A problem file (DESIGN §11) has an unknown, missing or invalid key.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong; the file, line and key are prepended.
 
     Attributes
     ----------

@@ -76,18 +76,36 @@ class Box:
         return pts
 
     def contains(self, points) -> np.ndarray:
-        """Boolean array: which of ``points`` (shape (..., n)) lie in the closed box."""
+        """Boolean array: which of ``points`` (shape (..., n)) lie in the closed box.
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points to test.
+        """
         pts = self._points(points)
         return np.all((pts >= self.lower) & (pts <= self.upper), axis=-1)
 
     def distance(self, points) -> np.ndarray:
-        """Euclidean distance from each point to the box (0 inside)."""
+        """Euclidean distance from each point to the box (0 inside).
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points to measure.
+        """
         pts = self._points(points)
         gap = np.maximum(self.lower - pts, 0.0) + np.maximum(pts - self.upper, 0.0)
         return np.sqrt(np.sum(gap**2, axis=-1))
 
     def depth(self, points) -> np.ndarray:
-        """Distance from each point to the complement of the box (<= 0 outside)."""
+        """Distance from each point to the complement of the box (<= 0 outside).
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points to measure.
+        """
         pts = self._points(points)
         return np.min(np.minimum(pts - self.lower, self.upper - pts), axis=-1)
 
@@ -95,13 +113,26 @@ class Box:
         """Whether the box ``point ± halfwidths`` lies in this box, per point.
 
         Negative half-widths test whether the point lies in the box inflated by them.
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Centres of the boxes to test.
+        halfwidths : array_like of shape (n,) or (..., n)
+            Half-widths of those boxes.
         """
         pts = self._points(points)
         h = np.asarray(halfwidths, dtype=float)
         return np.all((pts - h >= self.lower) & (pts + h <= self.upper), axis=-1)
 
     def is_subset_of(self, other: "Box") -> bool:
-        """Whether this box lies inside ``other``."""
+        """Whether this box lies inside ``other``.
+
+        Parameters
+        ----------
+        other : Box
+            The enclosing candidate.
+        """
         return bool(np.all(self.lower >= other.lower) and np.all(self.upper <= other.upper))
 
     def to_dict(self) -> dict:
@@ -147,7 +178,13 @@ class Region:
         return self.boxes[0].dim
 
     def contains(self, points) -> np.ndarray:
-        """Which points lie in the union."""
+        """Which points lie in the union.
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points to test.
+        """
         return np.any([b.contains(points) for b in self.boxes], axis=0)
 
     def intersects_ball(self, points, radius) -> np.ndarray:
@@ -157,6 +194,13 @@ class Region:
         per-axis radii ε_i (DESIGN §5.6) is the box ``∏ [−ε_i, ε_i]``, which contains the
         relation's output ellipse: "meets" is then reported at least as often as for the
         ellipse, the safe direction for robust labelling.
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Centres of the balls.
+        radius : float or array_like of shape (n,)
+            Radius, or one radius per axis.
         """
         r = np.asarray(radius, dtype=float)
         if r.ndim == 0:
@@ -170,6 +214,13 @@ class Region:
         reports False), which is the safe direction for robust labelling. Per-axis radii
         test the box ``∏ [−ε_i, ε_i]`` (exact for the box, conservative for the ellipse
         inside it).
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Centres of the balls.
+        radius : float or array_like of shape (n,)
+            Radius, or one radius per axis.
         """
         r = np.asarray(radius, dtype=float)
         if r.ndim == 0:
@@ -182,6 +233,13 @@ class Region:
         return Box(lo, hi)
 
     def is_subset_of(self, box: Box) -> bool:
+        """Whether every box of the region lies inside ``box``.
+
+        Parameters
+        ----------
+        box : Box
+            The enclosing candidate.
+        """
         return all(b.is_subset_of(box) for b in self.boxes)
 
     def to_dict(self) -> dict:
@@ -189,6 +247,13 @@ class Region:
 
     @classmethod
     def from_dict(cls, data: dict) -> "Region":
+        """Rebuild from the output of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            The output of :meth:`to_dict`.
+        """
         return cls(Box(b["lower"], b["upper"]) for b in data["boxes"])
 
     def __repr__(self) -> str:
@@ -196,7 +261,15 @@ class Region:
 
 
 def as_region(value, name: str = "region") -> Region:
-    """Accept a Region, a Box, a list of Boxes or a ``(lower, upper)`` pair."""
+    """Accept a Region, a Box, a list of Boxes or a ``(lower, upper)`` pair.
+
+    Parameters
+    ----------
+    value : Region, Box, list of Box, or (lower, upper)
+        The region to accept.
+    name : str, default 'region'
+        Name of the argument, for the error message.
+    """
     if isinstance(value, Region):
         return value
     if isinstance(value, Box):

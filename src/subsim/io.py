@@ -22,7 +22,13 @@ FORMAT_VERSION = 1
 
 
 def header(kind: str) -> dict:
-    """The header every saved artefact starts with: ``{"type": "subsim.KIND", "version": N}``."""
+    """The header every saved artefact starts with: ``{"type": "subsim.KIND", "version": N}``.
+
+    Parameters
+    ----------
+    kind : str
+        The artefact's class name, e.g. ``"Relation"``.
+    """
     return {"type": f"subsim.{kind}", "version": FORMAT_VERSION}
 
 
@@ -58,7 +64,13 @@ def check_header(data: Mapping, kind: str, source) -> None:
 
 @contextmanager
 def atomic_path(path):
-    """Yield a temporary path next to ``path``; move it into place only on success."""
+    """Yield a temporary path next to ``path``; move it into place only on success.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final destination of the file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -73,12 +85,28 @@ def atomic_path(path):
 
 
 def write_json(path, data) -> None:
-    """Write ``data`` as indented JSON, atomically."""
+    """Write ``data`` as indented JSON, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination.
+    data : object
+        A JSON-serialisable value.
+    """
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
 
 
 def write_npz(path, **arrays) -> None:
-    """Write arrays to a compressed ``.npz`` file, atomically."""
+    """Write arrays to a compressed ``.npz`` file, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination.
+    **arrays : array_like
+        The arrays to store, by field name.
+    """
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)

@@ -21,6 +21,11 @@ CONNECT_TIMEOUT_S = 10
 def as_client(client):
     """A ``dask.distributed.Client`` from a client, a scheduler address, or None (serial).
 
+    Parameters
+    ----------
+    client : dask.distributed.Client, str or None
+        A client, a scheduler address, or None.
+
     Raises
     ------
     SubsimError
@@ -50,6 +55,17 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
 
     ``shared`` holds arguments common to every task (a controller, a model): on a cluster
     they are sent to the workers once, not once per task.
+
+    Parameters
+    ----------
+    client : dask.distributed.Client or None
+        Where to run (None: serially, here).
+    function : callable
+        The task; picklable for a cluster.
+    arguments : sequence of tuple
+        The arguments of each task.
+    shared : tuple, default ()
+        Leading arguments common to every task.
     """
     client = as_client(client)
     if client is None:

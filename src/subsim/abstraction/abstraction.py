@@ -58,6 +58,14 @@ class GridAbstraction:
 
         ``atoms`` defaults to the system's region names; pass a DFA's atoms so
         that the letters index its transition table.
+
+        Parameters
+        ----------
+        epsilon : float or array_like of shape (p,)
+            Precision ε of the relation: the regions are shrunk or grown by it (one value per output axis
+            allowed).
+        atoms : sequence of str, optional
+            Region names the letters are bitmasks over (default: the system's regions).
         """
         names = self.system.atoms if atoms is None else tuple(atoms)
         missing = [a for a in names if a not in self.system.regions]

@@ -385,7 +385,13 @@ class DRNModel:
         return self._by_label
 
     def states_with(self, label: str) -> np.ndarray:
-        """States labelled ``label`` (empty if none)."""
+        """States labelled ``label`` (empty if none).
+
+        Parameters
+        ----------
+        label : str
+            A state label of the DRN file.
+        """
         return self.labels.get(label, np.zeros(0, dtype=np.int64))
 
     @property
@@ -394,7 +400,13 @@ class DRNModel:
         return self.states_with("init")
 
     def choices(self, state: int) -> sparse.csr_matrix:
-        """Rows of the choices of ``state``."""
+        """Rows of the choices of ``state``.
+
+        Parameters
+        ----------
+        state : int
+            A state of the model.
+        """
         return self.transitions[self.row_groups[state] : self.row_groups[state + 1]]
 
     def __repr__(self) -> str:

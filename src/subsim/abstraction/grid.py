@@ -60,6 +60,13 @@ class Grid:
         return int(np.prod(self.counts))
 
     def axis_centers(self, d: int) -> np.ndarray:
+        """Cell centres along axis ``d``.
+
+        Parameters
+        ----------
+        d : int
+            Axis index.
+        """
         return self.box.lower[d] + (np.arange(self.counts[d]) + 0.5) * self.widths[d]
 
     def centers(self) -> np.ndarray:
@@ -68,12 +75,24 @@ class Grid:
         return np.stack([m.ravel() for m in mesh], axis=1)
 
     def multi_index(self, points) -> np.ndarray:
-        """Integer cell coordinates of ``points`` (..., n); may lie outside [0, counts)."""
+        """Integer cell coordinates of ``points`` (..., n); may lie outside [0, counts).
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points of the state space.
+        """
         pts = np.asarray(points, dtype=float)
         return np.floor((pts - self.box.lower) / self.widths).astype(np.int64)
 
     def flat_index(self, multi) -> np.ndarray:
-        """Flat index of in-range cell coordinates, -1 where out of range."""
+        """Flat index of in-range cell coordinates, -1 where out of range.
+
+        Parameters
+        ----------
+        multi : array_like of int, shape (..., n)
+            Cell coordinates per axis.
+        """
         multi = np.asarray(multi, dtype=np.int64)
         counts = np.array(self.counts)
         inside = np.all((multi >= 0) & (multi < counts), axis=-1)
@@ -85,6 +104,11 @@ class Grid:
         """Flat index of the cell containing each point (-1 outside the box).
 
         Points on the upper boundary belong to the last cell.
+
+        Parameters
+        ----------
+        points : array_like of shape (..., n)
+            Points of the state space.
         """
         pts = np.asarray(points, dtype=float)
         multi = self.multi_index(pts)
@@ -97,6 +121,13 @@ class Grid:
 
     @classmethod
     def from_dict(cls, data: dict) -> "Grid":
+        """Rebuild from the output of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            The output of :meth:`to_dict`.
+        """
         return cls(Box(**data["box"]), data["counts"])
 
     def __repr__(self) -> str:
@@ -147,7 +178,15 @@ class InputSet:
 
     @classmethod
     def from_levels(cls, box: Box, levels: int | Sequence[int]) -> "InputSet":
-        """Evenly spaced levels per axis of ``box`` (endpoints included), all combinations."""
+        """Evenly spaced levels per axis of ``box`` (endpoints included), all combinations.
+
+        Parameters
+        ----------
+        box : Box
+            The input space U.
+        levels : int or sequence of int
+            Number of levels per axis (one number for every axis).
+        """
         return cls(level_grid(box, levels))
 
     @classmethod

@@ -91,6 +91,13 @@ class RobustLabelling:
     def successor_table(self, transitions: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`successor_groups` as arrays: each cell's group, and each group's DFA states.
 
+        Parameters
+        ----------
+        transitions : ndarray of shape (n_states, n_letters)
+            DFA transition table.
+        q : int
+            Current DFA state.
+
         Returns
         -------
         group : ndarray of int8 (int32 beyond 127 groups) of shape (N,)
@@ -110,7 +117,17 @@ class RobustLabelling:
         return group_of_signature.astype(small)[self.signature_of_cell], table
 
     def worst_case(self, values: np.ndarray, transitions: np.ndarray, q: int) -> np.ndarray:
-        """``min_{σ ∈ L_ε(x̂)} values[τ(q, σ), x̂]`` for every cell (DESIGN §6)."""
+        """``min_{σ ∈ L_ε(x̂)} values[τ(q, σ), x̂]`` for every cell (DESIGN §6).
+
+        Parameters
+        ----------
+        values : ndarray of shape (n_states, N)
+            Value of each DFA state in each cell.
+        transitions : ndarray of shape (n_states, n_letters)
+            DFA transition table.
+        q : int
+            Current DFA state.
+        """
         out = np.empty(self.n_cells)
         for cells, succ in self.successor_groups(transitions, q):
             out[cells] = values[list(succ)][:, cells].min(axis=0)

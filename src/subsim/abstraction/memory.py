@@ -58,6 +58,25 @@ def estimate_memory(
     δ per (cell, input), one stage of working rows, and the stored values and int8
     policy of the varying DFA rows per step for a finite horizon (float32 where the
     synthesis's ``value_storage="auto"`` would choose it).
+
+    Parameters
+    ----------
+    system : System
+        The (nominal) model to abstract.
+    counts : sequence of int
+        Cells per axis of the grid.
+    n_inputs : int
+        Number of abstract inputs (internal levels included).
+    subcells : int, default 1
+        Sub-cell snapping factor s.
+    tail_tolerance : float, default 1e-9
+        Kernel mass that may be truncated (see :func:`~subsim.abstraction.operator.kernel_bandwidth`).
+    n_dfa_states : int, default 4
+        Number of DFA states of the specification.
+    horizon : int, optional
+        Finite horizon H (None: infinite horizon, one stage of values).
+    pair_delta : bool, default True
+        Whether δ is stored per (cell, input) rather than in factored form.
     """
     counts = np.asarray(counts, dtype=np.int64)
     N = int(np.prod(counts))
@@ -101,6 +120,27 @@ def check_memory(
     """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
 
     Returns the estimate in bytes. The default budget is 80 % of the memory available now.
+
+    Parameters
+    ----------
+    system : System
+        The (nominal) model to abstract.
+    counts : sequence of int
+        Cells per axis of the grid.
+    n_inputs : int
+        Number of abstract inputs (internal levels included).
+    subcells : int, default 1
+        Sub-cell snapping factor s.
+    tail_tolerance : float, default 1e-9
+        Kernel mass that may be truncated.
+    n_dfa_states : int, default 4
+        Number of DFA states of the specification.
+    horizon : int, optional
+        Finite horizon H (None: infinite horizon).
+    memory_limit : int, optional
+        Budget in bytes (default 80 % of the memory available now).
+    pair_delta : bool, default True
+        Whether δ is stored per (cell, input) rather than in factored form.
 
     Raises
     ------

@@ -41,7 +41,13 @@ KERNEL_ENTRY_ULPS = 64
 
 
 def interval_probability(lo, hi) -> np.ndarray:
-    """``Φ(hi) − Φ(lo)`` for ``lo <= hi``, accurate in both tails."""
+    """``Φ(hi) − Φ(lo)`` for ``lo <= hi``, accurate in both tails.
+
+    Parameters
+    ----------
+    lo, hi : array_like
+        Standardised endpoints of the intervals, broadcast against each other.
+    """
     lo, hi = np.broadcast_arrays(np.asarray(lo, float), np.asarray(hi, float))
     upper_tail = lo > 0
     return np.where(
@@ -58,6 +64,15 @@ def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float) -> t
     ``[−(b+½)g, (b+½)g]`` on axis d only if ``σ_kd |ξ_d| > b g − |μ_kd|``; with
     ``b ≥ (|μ_kd| + z σ_kd)/g`` and ``2Φ(−z) = tol/n`` the union bound over the
     axes cuts at most ``tol`` of every component.
+
+    Parameters
+    ----------
+    noise : GaussianMixture
+        The nominal noise (in grid coordinates).
+    widths : array_like of shape (n,)
+        Cell widths g per axis.
+    tail_tolerance : float
+        Mass of every component the truncation may cut.
     """
     widths = np.asarray(widths, dtype=float)
     z = -special.ndtri(tail_tolerance / (2 * noise.dim))
@@ -209,6 +224,11 @@ class TransitionOperator:
         """1-D kernels along axis ``d``: array (K, s, 2b+1), entry [k, j, Δ+b].
 
         ``κ[Δ] = Φ(((Δ+½)g − o_j − μ_k)/σ_k) − Φ(((Δ−½)g − o_j − μ_k)/σ_k)``.
+
+        Parameters
+        ----------
+        d : int
+            Axis index.
         """
         g = self.grid.widths[d]
         b = self.bandwidth[d]
@@ -264,6 +284,13 @@ class TransitionOperator:
         The result is shifted down by a bound on the FFT round-off, so every
         entry is at most the exact correlation. ``out`` (float64, ``len =
         sentinel + 1``) is filled instead of a new array: a synthesis reuses one.
+
+        Parameters
+        ----------
+        W : ndarray of shape (N,)
+            Values on the grid cells (flat cell order).
+        out : ndarray of float64, optional
+            Array of length ``sentinel + 1`` to fill instead of allocating a new one.
         """
         W = np.asarray(W, dtype=float).reshape(self.grid.counts)
         spec = self._forward(W)
@@ -327,6 +354,13 @@ class TransitionOperator:
 
         Row ``i`` holds ``P(x̂⁺ = j | x̂ = i, û)`` for the cells ``j`` of the grid;
         the row sums are below 1 by the mass that leaves the grid or the kernel.
+
+        Parameters
+        ----------
+        input_index : int
+            Row of the input set whose transitions are wanted.
+        max_cells : int, default 20000
+            Largest grid accepted (the matrix is dense in its bandwidth).
         """
         N = self.n_cells
         if N > max_cells:

@@ -17,7 +17,13 @@ PROBLEM_FILES = ("package-delivery", "package-delivery-from-data", "package-deli
 
 
 def problem_text(name: str) -> str:
-    """The text of a built-in problem file."""
+    """The text of a built-in problem file.
+
+    Parameters
+    ----------
+    name : str
+        Name of a built-in problem file, without the ``.toml`` suffix.
+    """
     return resources.files(__package__).joinpath("problems", f"{name}.toml").read_text()
 
 
@@ -36,7 +42,13 @@ def __getattr__(name: str):
 
 
 def get_case(name: str) -> Case | NetworkCase:
-    """Look up a built-in case by name."""
+    """Look up a built-in case by name.
+
+    Parameters
+    ----------
+    name : str
+        Name of a built-in problem file (see :data:`PROBLEM_FILES`).
+    """
     cases = globals().get("CASES") or __getattr__("CASES")
     try:
         return cases[name]

@@ -21,6 +21,11 @@ def platoon_problem(n_cars: int) -> NetworkCase:
     Every follower is the file's follower; one with a car behind it keeps its velocity
     bound until the horizon, so its road is extended to s ∈ [0, 10] like the leader's.
     The file's initial states are kept for two cars only.
+
+    Parameters
+    ----------
+    n_cars : int
+        Number of cars (at least 2).
     """
 
     if n_cars < 2:

@@ -107,7 +107,13 @@ class RefinedController:
 
     @classmethod
     def from_result(cls, result) -> "RefinedController":
-        """Build from a :class:`~subsim.synthesis.SynthesisResult`."""
+        """Build from a :class:`~subsim.synthesis.SynthesisResult`.
+
+        Parameters
+        ----------
+        result : SynthesisResult
+            The synthesis whose value function and policy the controller uses.
+        """
         regions = {a: result.regions[a] for a in result.dfa.atoms}
         return cls(result.grid, result.inputs, result.D, result.epsilon, result.value, result.policy,
                    result.dfa.transitions, result.dfa.initial, result.dfa.accepting, regions,
@@ -116,6 +122,11 @@ class RefinedController:
 
     def check_model(self, model) -> None:
         """Refuse a model class (Θ, noise, dynamics) other than the one the bounds hold for.
+
+        Parameters
+        ----------
+        model : System or UncertainSystem
+            The model the controller is about to be run on.
 
         Raises
         ------
@@ -132,6 +143,11 @@ class RefinedController:
 
         False if the class is unknown, or if ``theta`` misses a parameter of Θ; True for
         a known system (no parameters) only when ``theta`` is empty.
+
+        Parameters
+        ----------
+        theta : mapping of str to float
+            Parameter values.
         """
         if self.covers is None:
             return False
@@ -161,15 +177,35 @@ class RefinedController:
         return self._cached_stage[1], self._cached_stage[2]
 
     def letters(self, x: np.ndarray) -> np.ndarray:
-        """Exact letter (bitmask over the DFA atoms) of the output of each state."""
+        """Exact letter (bitmask over the DFA atoms) of the output of each state.
+
+        Parameters
+        ----------
+        x : ndarray of shape (..., n)
+            States.
+        """
         return letters(self.regions, np.atleast_2d(x) @ self.output_matrix.T)
 
     def initial_state(self, x0) -> np.ndarray:
-        """DFA state after reading the label of each initial state, shape (k,)."""
+        """DFA state after reading the label of each initial state, shape (k,).
+
+        Parameters
+        ----------
+        x0 : array_like of shape (k, n)
+            Initial states.
+        """
         return self.transitions[self.initial, self.letters(np.atleast_2d(x0))]
 
     def update(self, q: np.ndarray, x_next) -> np.ndarray:
-        """DFA states after reading the labels of the new states."""
+        """DFA states after reading the labels of the new states.
+
+        Parameters
+        ----------
+        q : ndarray of int, shape (k,)
+            Current DFA states.
+        x_next : array_like of shape (k, n)
+            The new states.
+        """
         return self.transitions[np.asarray(q), self.letters(x_next)]
 
     def act(self, x, q, t: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -177,6 +213,15 @@ class RefinedController:
 
         ``t`` matters only for a time-indexed (finite-horizon) controller; past the
         horizon it keeps using the last stage.
+
+        Parameters
+        ----------
+        x : array_like of shape (k, n)
+            Current states.
+        q : array_like of int, shape (k,)
+            Current DFA states.
+        t : int, default 0
+            Time step (steps taken so far).
 
         Returns
         -------
@@ -197,7 +242,13 @@ class RefinedController:
         return u, cells
 
     def save(self, path: str | Path) -> None:
-        """Write the controller to ``path`` (.npz arrays and .json metadata)."""
+        """Write the controller to ``path`` (.npz arrays and .json metadata).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination (the .npz and .json files share its stem).
+        """
         path = Path(path)
         meta = {
             **header("RefinedController"),
@@ -217,7 +268,13 @@ class RefinedController:
 
     @classmethod
     def load(cls, path: str | Path) -> "RefinedController":
-        """Read a controller written by :meth:`save`."""
+        """Read a controller written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or Path
+            File written by :meth:`save`.
+        """
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
         check_header(meta, "RefinedController", path.with_suffix(".json"))

@@ -132,7 +132,17 @@ def simulate(
 
 
 def clopper_pearson(successes: int, runs: int, level: float = 0.95) -> tuple[float, float]:
-    """Exact (Clopper–Pearson) confidence interval for a binomial proportion."""
+    """Exact (Clopper–Pearson) confidence interval for a binomial proportion.
+
+    Parameters
+    ----------
+    successes : int
+        Number of successes.
+    runs : int
+        Number of trials.
+    level : float, default 0.95
+        Confidence level of the two-sided interval.
+    """
     alpha = 1 - level
     lo = 0.0 if successes == 0 else float(stats.beta.ppf(alpha / 2, successes, runs - successes + 1))
     hi = 1.0 if successes == runs else float(stats.beta.ppf(1 - alpha / 2, successes + 1, runs - successes))
@@ -141,7 +151,23 @@ def clopper_pearson(successes: int, runs: int, level: float = 0.95) -> tuple[flo
 
 @dataclass(frozen=True)
 class MonteCarloEstimate:
-    """Monte Carlo estimate of the satisfaction probability with a 95 % interval."""
+    """Monte Carlo estimate of the satisfaction probability with a 95 % interval.
+
+    Parameters
+    ----------
+    successes : int
+        Runs that satisfied the specification.
+    runs : int
+        Runs made.
+    horizon : int
+        Steps per run.
+    estimate : float
+        ``successes / runs``.
+    ci95 : tuple of float
+        Clopper–Pearson 95 % interval ``(low, high)``.
+    stopped : int, default 0
+        Runs stopped as non-finite or far away (counted as not satisfied).
+    """
 
     successes: int
     runs: int
@@ -171,6 +197,25 @@ def monte_carlo(
     The guarantee is consistent with the estimate iff the lower bound is at most
     the upper end of ``ci95``. ``stopped`` counts the runs stopped as non-finite or far
     away (:func:`simulate`), all counted as not satisfied.
+
+    Parameters
+    ----------
+    system : System
+        The true system to simulate (any θ: the model at that θ).
+    controller : RefinedController
+        The controller in the loop.
+    x0 : array_like of shape (n,)
+        Initial state of every run.
+    runs : int
+        Number of runs.
+    horizon : int
+        Steps per run.
+    rng : numpy.random.Generator or int, optional
+        Random source or seed.
+    chunk : int, default 20000
+        Runs simulated at once (bounds the memory).
+    noise_sampler : callable ``(size, rng) -> (size, n)``, optional
+        Draws the noise instead of ``system.noise`` (e.g. a distribution outside the model class).
     """
     runs = check_positive_int(runs, "runs")
     rng = as_rng(rng)

@@ -105,6 +105,11 @@ def relation_digest(relation) -> str:
     The certification a construction issues is sealed with it (:meth:`Certification.seal`),
     so that a relation that reuses a certification with other numbers (a smaller δ, say) is
     refused.
+
+    Parameters
+    ----------
+    relation : Relation
+        The relation whose numbers are hashed.
     """
     h = hashlib.sha256()
     for name in ("epsilon", "D", "delta", "K", "output_precision", "halfwidths"):
@@ -211,7 +216,15 @@ class Certification:
     sealed: str | None = None
 
     def with_gain(self, K, n: int) -> Certification:
-        """The same certification with the interface gain the coupling certified (None: K = 0)."""
+        """The same certification with the interface gain the coupling certified (None: K = 0).
+
+        Parameters
+        ----------
+        K : array_like of shape (m_ext, n), or None
+            The interface gain of ``u = û + K e`` (None: K = 0).
+        n : int
+            State dimension (the shape of a zero gain).
+        """
         gain = np.zeros((len(self.external), n)) if K is None else np.array(K, dtype=float)
         return replace(self, gain=gain)
 
@@ -221,6 +234,11 @@ class Certification:
         Only a relation construction calls this, once it has certified exactly these numbers
         (ε, D, δ, K, precisions, growing boxes); :meth:`check` then refuses a relation whose
         numbers differ from the sealed ones. Returns a copy; the argument is not changed.
+
+        Parameters
+        ----------
+        relation : Relation
+            The relation the construction certified.
         """
         sealed = replace(self, sealed=relation_digest(relation))
         if dataclasses.is_dataclass(relation):
@@ -355,6 +373,11 @@ class Certification:
         number changed after the check); it is not a defence against deliberate forgery,
         since :meth:`seal` is public.
 
+        Parameters
+        ----------
+        relation : Relation
+            The relation that carries this certification.
+
         Raises
         ------
         ModelError
@@ -392,6 +415,13 @@ class Certification:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
+        """Rebuild from the output of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : mapping
+            The output of :meth:`to_dict`.
+        """
         if "sealed" not in data:
             raise ModelError("this relation was certified by an older subsim (before relations were sealed with "
                              "their numbers); certify it again", argument="data")
@@ -421,6 +451,15 @@ def check_covers(covers: Mapping, model, argument: str) -> None:
 
     Used where a relation, a synthesis result or a controller meets the model its bound
     is claimed for; ``argument`` names the object that carries ``covers``.
+
+    Parameters
+    ----------
+    covers : mapping
+        The model class a bound holds for (:func:`model_class`).
+    model : System or UncertainSystem
+        The model it is claimed for.
+    argument : str
+        Name of the object that carries ``covers``, for the message.
 
     Raises
     ------

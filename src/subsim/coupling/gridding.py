@@ -213,7 +213,13 @@ class GriddingCoupling:
 
     @classmethod
     def from_dict(cls, data) -> GriddingCoupling:
-        """Rebuild a coupling from :meth:`to_dict` output (validated again)."""
+        """Rebuild a coupling from :meth:`to_dict` output (validated again).
+
+        Parameters
+        ----------
+        data : mapping
+            The output of :meth:`to_dict`.
+        """
         try:
             K = np.array(data["K"], dtype=float)
             if K.size == 0:
@@ -698,16 +704,16 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     feedback : array_like of shape (m,), optional
         Per-input bounds k_max: optimise K subject to ``|(K e)_j| ≤ k_max_j`` on R.
         Default: K = 0.
-    center : array_like of shape (n,) or (p, n), optional
-        Centre of each piece's residual box (default 0): the box is
-        ``center ± residual`` and all 2ⁿ vertices enter the invariance condition
-        (a parametric deviation carried in the residual, DESIGN §5.4, is not symmetric).
     lambdas : array_like of float in (0, 1), optional
         Coarse grid of the λ line search (refined by golden section around its best
         point to width 1e-3); one value fixes λ. Default: 13 points in [0.01, 0.99].
     solver : {"CLARABEL", "SCS"}
         Conic solver of the line search; if it solves the program at no λ at all,
         the whole search is repeated with the other one.
+    center : array_like of shape (n,) or (p, n), optional
+        Centre of each piece's residual box (default 0): the box is
+        ``center ± residual`` and all 2ⁿ vertices enter the invariance condition
+        (a parametric deviation carried in the residual, DESIGN §5.4, is not symmetric).
 
     Returns
     -------

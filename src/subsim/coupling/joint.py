@@ -310,6 +310,25 @@ def joint_epsilon_min(model: UncertainSystem, grid: Grid, inputs, subcells: int,
     :func:`~subsim.coupling.nonlinear.nonlinear_epsilon_min`. ``direction`` gives the
     per-axis proportions of a vector ε (default: scalar ε). Returns ``inf`` if the
     iteration diverges.
+
+    Parameters
+    ----------
+    model : UncertainSystem
+        As for :func:`joint_relation`.
+    grid : Grid
+        The abstraction's grid.
+    inputs : InputSet, or array_like of shape (U, m)
+        Abstract input vectors.
+    subcells : int
+        Sub-cell snapping factor s.
+    regions, feedback, external, input_halfwidths
+        As for :func:`joint_relation`.
+    carry : float or array_like of shape (n,), default 1.0
+        Fraction per axis of the parametric deviation carried in the residual box.
+    direction : array_like of shape (n,), optional
+        Per-axis proportions of a vector ε (default: scalar ε).
+    iterations : int, default 60
+        Cap on the fixed-point iterations.
     """
     w = None if direction is None else np.asarray(direction, dtype=float) / np.max(direction)
 

@@ -78,9 +78,8 @@ def component_overlap(weight, weight_nominal, r) -> np.ndarray:
     weight_nominal : array_like
         Nominal component weights π̂ ≥ 0.
     r : array_like
-        Mahalanobis distances r ≥ 0 (``inf`` allowed, giving 0).
-
-    All three broadcast against each other.
+        Mahalanobis distances r ≥ 0 (``inf`` allowed, giving 0). All three arguments
+        broadcast against each other.
 
     Returns
     -------

@@ -124,7 +124,13 @@ class CouplingSetup:
         return None if form is None else (np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float))
 
     def linear_residual(self, B: np.ndarray) -> np.ndarray:
-        """The grid residual plus what the internal inputs' levels leave: ``|B| h``."""
+        """The grid residual plus what the internal inputs' levels leave: ``|B| h``.
+
+        Parameters
+        ----------
+        B : ndarray of shape (n, m)
+            Input matrix of the (linearised) dynamics.
+        """
         return residual_halfwidths(self.grid.widths, self.subcells) + np.abs(B) @ self.half
 
 
@@ -138,6 +144,11 @@ def register(construction) -> None:
     A construction whose δ pays for the parameter set Θ says so with a true
     ``covers_uncertainty`` attribute; :func:`relate` refuses an uncertain model to any other,
     since the certification of a setup covers the whole class.
+
+    Parameters
+    ----------
+    construction : object
+        The construction to add.
 
     Raises
     ------
@@ -162,6 +173,17 @@ def _construction(name: str):
 def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, dict]:
     """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own).
 
+    Parameters
+    ----------
+    setup : CouplingSetup
+        The model, grid and inputs to relate.
+    epsilon : float or array_like of shape (p,)
+        Precision ε (one per output axis allowed).
+    coupling : str
+        Name of a registered construction.
+    **options
+        Keywords of that construction.
+
     Raises
     ------
     ModelError
@@ -177,7 +199,15 @@ def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Rel
 
 
 def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
-    """The smallest feasible ε of the construction named ``coupling``, and how it was found."""
+    """The smallest feasible ε of the construction named ``coupling``, and how it was found.
+
+    Parameters
+    ----------
+    setup : CouplingSetup
+        The model, grid and inputs to relate.
+    coupling : str
+        Name of a registered construction.
+    """
     return _construction(coupling).floor(setup)
 
 

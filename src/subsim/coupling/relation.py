@@ -127,7 +127,17 @@ class Relation:
 
     @classmethod
     def identity(cls, n: int, delta, *, info=None) -> Relation:
-        """The identity relation (ε = 0) in dimension n, e.g. from the δ1 coupling (§5.1)."""
+        """The identity relation (ε = 0) in dimension n, e.g. from the δ1 coupling (§5.1).
+
+        Parameters
+        ----------
+        n : int
+            State dimension.
+        delta : float or array_like
+            δ over (cell, input), scalars broadcast.
+        info : dict, optional
+            Provenance (construction, δ ranges) kept with the relation.
+        """
         return cls(0.0, np.eye(int(n)), delta, info=info)
 
     @property
@@ -235,7 +245,15 @@ class Relation:
 
     @classmethod
     def from_dict(cls, data: Mapping, delta=None) -> Relation:
-        """Rebuild from :meth:`to_dict`; pass ``delta`` when the dictionary holds none."""
+        """Rebuild from :meth:`to_dict`; pass ``delta`` when the dictionary holds none.
+
+        Parameters
+        ----------
+        data : mapping
+            The output of :meth:`to_dict`.
+        delta : array_like, optional
+            δ, when ``data`` holds none (e.g. stored beside it as an array).
+        """
         try:
             stored = data["delta"]
             if delta is None:
@@ -256,7 +274,13 @@ class Relation:
             raise ModelError(f"relation dictionary lacks the key {exc}", argument="data") from exc
 
     def save(self, path) -> None:
-        """Write to a NumPy ``.npz`` file (δ as an array, metadata as JSON)."""
+        """Write to a NumPy ``.npz`` file (δ as an array, metadata as JSON).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination; ``.npz`` is appended if missing.
+        """
         meta = self.to_dict()
         path = os.fspath(path)
         if not path.endswith(".npz"):
@@ -276,7 +300,13 @@ class Relation:
 
     @classmethod
     def load(cls, path) -> Relation:
-        """Read a file written by :meth:`save` (the ``.npz`` suffix may be omitted)."""
+        """Read a file written by :meth:`save` (the ``.npz`` suffix may be omitted).
+
+        Parameters
+        ----------
+        path : str or Path
+            File written by :meth:`save`.
+        """
         path = os.fspath(path)
         if not os.path.exists(path) and os.path.exists(path + ".npz"):
             path += ".npz"

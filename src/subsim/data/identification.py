@@ -93,6 +93,14 @@ _COVARIANCE_TYPES = {"shared": "tied", "diag": "diag", "full": "full"}
 class LinearFit:
     """Result of :func:`fit_linear_in_parameters`.
 
+    Parameters
+    ----------
+    regressors : ndarray of shape (T·d, p + c)
+        The stacked regressors, the parameters' columns first, then the intercepts (kept for
+        :meth:`refit_noise`).
+    targets : ndarray of shape (T·d,)
+        The stacked targets (kept for :meth:`refit_noise`).
+
     Attributes
     ----------
     names : tuple of str
@@ -166,6 +174,11 @@ class LinearFit:
         ``targets - features @ θ*`` of those transitions, shape (len(rows), d). A bootstrap
         that refits the mixture to these covers the estimation error of θ̂ as well as the
         mixture's own (a pairs bootstrap of the whole fit).
+
+        Parameters
+        ----------
+        rows : ndarray of int
+            Indices of the transitions to refit on (with repetitions, for a bootstrap).
         """
         t, d = self.residuals.shape
         p = len(self.names)
@@ -819,6 +832,11 @@ def joint_confidence(*levels: float) -> float:
 
     The union (Bonferroni) bound, valid for dependent fits too; 0 if the levels are
     too low for it to say anything.
+
+    Parameters
+    ----------
+    *levels : float
+        Confidence levels of the individual sets.
 
     Examples
     --------

@@ -25,7 +25,19 @@ SIGN_BISECTION_DEPTH = 6
 
 
 def keeps_sign(h, p, lo: float, hi: float, env: dict) -> tuple[bool, str]:
-    """Show by interval bisection that ``h`` is non-zero with one sign for ``p`` in [lo, hi]."""
+    """Show by interval bisection that ``h`` is non-zero with one sign for ``p`` in [lo, hi].
+
+    Parameters
+    ----------
+    h : sympy.Expr
+        The expression whose sign is checked.
+    p : sympy.Symbol
+        The parameter that varies over [lo, hi].
+    lo, hi : float
+        The range of ``p``.
+    env : dict
+        Intervals (or numbers) for the other free symbols of ``h``.
+    """
     signs = set()
     stack = [(lo, hi, 0)]
     while stack:
@@ -50,7 +62,13 @@ def keeps_sign(h, p, lo: float, hi: float, env: dict) -> tuple[bool, str]:
 
 
 def float_bounds(x) -> tuple[float, float]:
-    """Interval endpoints as floats, rounded outward."""
+    """Interval endpoints as floats, rounded outward.
+
+    Parameters
+    ----------
+    x : mpmath.iv.mpf
+        An interval.
+    """
     a, b = x._mpi_
     lo = to_float(a, rnd=round_floor)
     hi = to_float(b, rnd=round_ceiling)
@@ -76,7 +94,19 @@ _UNARY = {
 
 
 def interval_value(expr, env: dict, memo: dict, what: str):
-    """Outward-rounded interval value of a sympy expression (natural interval extension)."""
+    """Outward-rounded interval value of a sympy expression (natural interval extension).
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+        The expression.
+    env : dict
+        An ``mpmath.iv`` interval (or number) for each free symbol.
+    memo : dict
+        Cache of the subexpressions' values, filled in place (pass ``{}``).
+    what : str
+        Name of the quantity, for the error message.
+    """
     if expr in memo:
         return memo[expr]
     try:

@@ -96,6 +96,15 @@ class GaussianMixture:
         """Build a mixture whose covariances are ``G G^T`` for noise gains ``G``.
 
         The paper's Σ̄ matrices are noise gains (standard deviations), DESIGN §10.
+
+        Parameters
+        ----------
+        weights : array_like of shape (K,)
+            Component weights.
+        means : array_like of shape (K, n)
+            Component means.
+        gains : array_like of shape (K, n, n) or (n, n)
+            Noise gain G of each component (one for all).
         """
         g = np.asarray(gains, dtype=float)
         cov = g @ np.swapaxes(g, -1, -2)
@@ -126,14 +135,28 @@ class GaussianMixture:
         return np.sqrt(np.diagonal(self.covariances, axis1=1, axis2=2))
 
     def sample(self, size: int, rng=None) -> np.ndarray:
-        """Draw ``size`` samples, array of shape (size, n)."""
+        """Draw ``size`` samples, array of shape (size, n).
+
+        Parameters
+        ----------
+        size : int
+            Number of samples.
+        rng : numpy.random.Generator or int, optional
+            Random source or seed.
+        """
         rng = as_rng(rng)
         comp = rng.choice(self.n_components, size=size, p=self.weights / self.weights.sum())
         z = rng.standard_normal((size, self.dim))
         return self.means[comp] + np.einsum("sij,sj->si", self.cholesky[comp], z)
 
     def pdf(self, x) -> np.ndarray:
-        """Density at points ``x`` of shape (..., n)."""
+        """Density at points ``x`` of shape (..., n).
+
+        Parameters
+        ----------
+        x : array_like of shape (..., n)
+            Points.
+        """
         x = np.asarray(x, dtype=float)
         out = np.zeros(x.shape[:-1])
         for pi, mu, cov in zip(self.weights, self.means, self.covariances):
@@ -145,6 +168,11 @@ class GaussianMixture:
 
         Exact products of 1-D normal CDFs for diagonal covariances; otherwise
         scipy's multivariate normal CDF (numerical, per box).
+
+        Parameters
+        ----------
+        lower, upper : array_like of shape (..., n)
+            Corners of the boxes.
         """
         lo = np.asarray(lower, dtype=float)
         hi = np.asarray(upper, dtype=float)
@@ -165,7 +193,13 @@ class GaussianMixture:
         return out.reshape(lo.shape[:-1])
 
     def with_means(self, means) -> "GaussianMixture":
-        """Same weights and covariances, new means."""
+        """Same weights and covariances, new means.
+
+        Parameters
+        ----------
+        means : array_like of shape (K, n)
+            The new component means.
+        """
         return GaussianMixture(self.weights, means, self.covariances)
 
     def to_dict(self) -> dict:
@@ -177,6 +211,13 @@ class GaussianMixture:
 
     @classmethod
     def from_dict(cls, data: dict) -> "GaussianMixture":
+        """Rebuild from the output of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            The output of :meth:`to_dict`.
+        """
         return cls(data["weights"], data["means"], data["covariances"])
 
     def __repr__(self) -> str:

@@ -72,7 +72,13 @@ class ParameterBox:
         return tuple(n for n in self.lower if self.upper[n] > self.lower[n])
 
     def complete(self, theta: Mapping[str, float] | None) -> dict[str, float]:
-        """``theta`` with missing parameters filled from the nominal; unknown names refused."""
+        """``theta`` with missing parameters filled from the nominal; unknown names refused.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, or None
+            Values of some of the parameters.
+        """
         theta = dict(theta or {})
         unknown = set(theta) - set(self.lower)
         if unknown:
@@ -83,11 +89,26 @@ class ParameterBox:
         return {**self.nominal, **{k: float(v) for k, v in theta.items()}}
 
     def contains(self, theta: Mapping[str, float], *, tol: float = 1e-12) -> bool:
+        """Whether ``theta`` (completed from the nominal) lies in the box.
+
+        Parameters
+        ----------
+        theta : mapping of str to float
+            Values of some of the parameters (the others nominal).
+        tol : float, default 1e-12
+            Slack allowed on every bound.
+        """
         full = self.complete(theta)
         return all(self.lower[k] - tol <= v <= self.upper[k] + tol for k, v in full.items())
 
     def vertices(self, names=None) -> list[dict[str, float]]:
-        """All vertices over the uncertain parameters in ``names`` (default all); others nominal."""
+        """All vertices over the uncertain parameters in ``names`` (default all); others nominal.
+
+        Parameters
+        ----------
+        names : sequence of str, optional
+            The parameters to vary (default all).
+        """
         names = [n for n in (names or self.names) if n in self.uncertain]
         out = []
         for corner in product(*((self.lower[n], self.upper[n]) for n in names)):

@@ -274,11 +274,23 @@ class SymbolicDynamics:
         return out[0] if single else out
 
     def parameter_values(self, theta: Mapping[str, float] | None = None) -> dict[str, float]:
-        """``theta`` checked against the declared parameters (every one given, finite)."""
+        """``theta`` checked against the declared parameters (every one given, finite).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values.
+        """
         return dict(zip(self.parameter_names, self._theta(theta)))
 
     def bind(self, theta: Mapping[str, float] | None = None) -> Callable[..., np.ndarray]:
-        """The plain vectorised callable ``f(x, u)`` at fixed θ (for :class:`~subsim.System`)."""
+        """The plain vectorised callable ``f(x, u)`` at fixed θ (for :class:`~subsim.System`).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         values = self._theta(theta)
         bound = dict(zip(self.parameter_names, values))
 
@@ -289,13 +301,33 @@ class SymbolicDynamics:
         return f
 
     def jacobian(self, x, u, theta: Mapping[str, float] | None = None) -> np.ndarray:
-        """State Jacobian ``∂f/∂x``, shape (N, n, n) (exact derivative, evaluated in numpy)."""
+        """State Jacobian ``∂f/∂x``, shape (N, n, n) (exact derivative, evaluated in numpy).
+
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         x, u, single = self._points(x, u)
         out = self._evaluate(self._jac_num, x, u, self._theta(theta), (self.n, self.n), "df/dx")
         return out[0] if single else out
 
     def input_jacobian(self, x, u, theta: Mapping[str, float] | None = None) -> np.ndarray:
-        """Input Jacobian ``∂f/∂u``, shape (N, n, m)."""
+        """Input Jacobian ``∂f/∂u``, shape (N, n, m).
+
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         x, u, single = self._points(x, u)
         if self.m == 0:
             out = np.zeros((x.shape[0], self.n, 0))
@@ -367,12 +399,32 @@ class SymbolicDynamics:
         return self._enclose_matrix(self._jac, env, "df/dx")
 
     def input_jacobian_enclosure(self, x_lower, x_upper, u_lower, u_upper, theta=None):
-        """Rigorous elementwise bounds of ``∂f/∂u`` over a box (as :meth:`jacobian_enclosure`)."""
+        """Rigorous elementwise bounds of ``∂f/∂u`` over a box (as :meth:`jacobian_enclosure`).
+
+        Parameters
+        ----------
+        x_lower, x_upper : array_like of shape (n,)
+            The state box.
+        u_lower, u_upper : array_like of shape (m,)
+            The input box.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         env = self._box_env(x_lower, x_upper, u_lower, u_upper, theta)
         return self._enclose_matrix(self._ijac, env, "df/du")
 
     def enclosure(self, x_lower, x_upper, u_lower, u_upper, theta=None):
-        """Rigorous bounds of ``f`` itself over a box; returns ``(lower, upper)`` of shape (n,)."""
+        """Rigorous bounds of ``f`` itself over a box; returns ``(lower, upper)`` of shape (n,).
+
+        Parameters
+        ----------
+        x_lower, x_upper : array_like of shape (n,)
+            The state box.
+        u_lower, u_upper : array_like of shape (m,)
+            The input box.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         env = self._box_env(x_lower, x_upper, u_lower, u_upper, theta)
         lo, hi = self._enclose_matrix(self.expressions, env, "f")
         return lo[:, 0], hi[:, 0]
@@ -383,6 +435,11 @@ class SymbolicDynamics:
         """The constant input matrix B if ``f = g(x; θ) + B u`` exactly, else None.
 
         Decided symbolically: ``∂f/∂u`` (with θ substituted) must be free of x and u.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         return self._constant(self._ijac, theta)
 
@@ -391,6 +448,11 @@ class SymbolicDynamics:
 
         Then ``f(x, u) − f(x̂, u) = A(u) (x − x̂)`` exactly for every input, however the
         input enters (bilinear ``u·x`` terms, ``cos u``, ...).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         M = self._jac.xreplace(dict(zip(self._p, (sympy.Float(v) for v in self._theta(theta)))))
         states = set(self._x)
@@ -417,6 +479,11 @@ class SymbolicDynamics:
 
         Decided symbolically at the given θ: every entry of ``∂f/∂(x, u)`` must be
         free of x and u.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         A, B = self._constant(self._jac, theta), self._constant(self._ijac, theta)
         if A is None or B is None:
@@ -578,6 +645,11 @@ class SymbolicDynamics:
 
         The strings are parsed by :func:`sympy.sympify`, which evaluates Python code:
         load only trusted files.
+
+        Parameters
+        ----------
+        data : dict
+            The output of :meth:`to_dict`.
         """
         try:
             return cls(data["expressions"], data["states"], data["inputs"],

@@ -44,6 +44,12 @@ class System:
         the relation are measured on ``y = C x``.
     name : str, optional
         Display name.
+    affine : tuple of ndarray ``(A, B, c)``, optional
+        An exact affine form ``f(x, u) = A x + B u + c`` of ``dynamics`` (:class:`LinearSystem` passes it);
+        not with symbolic dynamics, whose form is decided from the expressions.
+    symbolic : tuple ``(SymbolicDynamics, dict)``, optional
+        The expressions ``dynamics`` was bound from and the parameter values used (set by
+        :meth:`UncertainSystem.at`).
 
     Raises
     ------
@@ -160,6 +166,15 @@ class System:
         ``finite=False`` lets non-finite values through (without floating-point
         warnings), for a simulation that stops the runs where they appear.
 
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        finite : bool, default True
+            Refuse non-finite values.
+
         Raises
         ------
         DynamicsError
@@ -209,16 +224,38 @@ class System:
         return widths
 
     def output(self, x) -> np.ndarray:
-        """Outputs ``y = C x`` for states of shape (..., n)."""
+        """Outputs ``y = C x`` for states of shape (..., n).
+
+        Parameters
+        ----------
+        x : array_like of shape (..., n)
+            States.
+        """
         return np.asarray(x, dtype=float) @ self.output_matrix.T
 
     def step(self, x, u, rng=None) -> np.ndarray:
-        """One random transition for each row of ``x`` and ``u``."""
+        """One random transition for each row of ``x`` and ``u``.
+
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        rng : numpy.random.Generator or int, optional
+            Random source or seed.
+        """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         return self.mean(x, u) + self.noise.sample(x.shape[0], as_rng(rng))
 
     def letters(self, y) -> np.ndarray:
-        """Letter index (bitmask over :attr:`atoms`) of each output in ``y`` (..., p)."""
+        """Letter index (bitmask over :attr:`atoms`) of each output in ``y`` (..., p).
+
+        Parameters
+        ----------
+        y : array_like of shape (..., p)
+            Outputs.
+        """
         return letters(self.regions, y)
 
     def __repr__(self) -> str:
@@ -236,8 +273,10 @@ class LinearSystem(System):
     ----------
     A : array_like of shape (n, n)
     B : array_like of shape (n, m)
-    noise, state_space, input_space, regions, output_matrix, name
+    noise, state_space, input_space
         As for :class:`System`.
+    **kwargs
+        The keywords of :class:`System`: ``regions``, ``output_matrix``, ``name``.
 
     Examples
     --------

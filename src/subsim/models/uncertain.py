@@ -58,16 +58,34 @@ class ParametricMixture:
         return theta[entry] if isinstance(entry, str) else entry
 
     def means_at(self, theta: Mapping[str, float]) -> np.ndarray:
-        """Component means at ``theta``, shape (K, n)."""
+        """Component means at ``theta``, shape (K, n).
+
+        Parameters
+        ----------
+        theta : mapping of str to float
+            Parameter values.
+        """
         return np.array([[self._value(e, theta) for e in row] for row in self.means], dtype=float)
 
     def at(self, theta: Mapping[str, float]) -> GaussianMixture:
-        """The mixture at parameter values ``theta`` (validated as a GaussianMixture)."""
+        """The mixture at parameter values ``theta`` (validated as a GaussianMixture).
+
+        Parameters
+        ----------
+        theta : mapping of str to float
+            Parameter values.
+        """
         w = [self._value(e, theta) for e in self.weights]
         return GaussianMixture(w, self.means_at(theta), self.covariances)
 
     def weight_minimum(self, box: ParameterBox) -> np.ndarray:
-        """Smallest weight of each component over Θ."""
+        """Smallest weight of each component over Θ.
+
+        Parameters
+        ----------
+        box : ParameterBox
+            The parameter set Θ.
+        """
         return np.array([box.lower[w] if isinstance(w, str) else w for w in self.weights])
 
     def to_dict(self) -> dict:
@@ -151,7 +169,13 @@ class UncertainSystem:
         return self.nominal.atoms
 
     def dynamics_theta(self, theta: Mapping[str, float]) -> dict[str, float]:
-        """The part of a full parameter dict that the dynamics take."""
+        """The part of a full parameter dict that the dynamics take.
+
+        Parameters
+        ----------
+        theta : mapping of str to float
+            Values of every parameter (dynamics and noise).
+        """
         names = getattr(self.dynamics, "parameter_names", None)
         return dict(theta) if names is None else {k: theta[k] for k in names}
 
@@ -160,6 +184,11 @@ class UncertainSystem:
 
         ``theta`` may lie outside Θ (e.g. to test robustness); the guarantee only
         covers θ ∈ Θ.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (default: the nominal θ̂).
         """
         full = self.parameters.complete(theta)
         f = self.dynamics
@@ -177,7 +206,13 @@ class UncertainSystem:
         )
 
     def with_parameters(self, parameters: ParameterBox) -> "UncertainSystem":
-        """Same model over another parameter set (e.g. the tight Θ̄ from more data)."""
+        """Same model over another parameter set (e.g. the tight Θ̄ from more data).
+
+        Parameters
+        ----------
+        parameters : ParameterBox
+            The new parameter set.
+        """
         return UncertainSystem(
             self.dynamics, self.noise, self.state_space, self.input_space, parameters,
             regions=self.regions, output_matrix=self.output_matrix, name=self.name,

@@ -286,13 +286,15 @@ def monte_carlo_network(
 
     Parameters
     ----------
-    network, controllers, x0, theta, rng
+    network, controllers, x0
         As for :func:`simulate_network`.
     runs : int
         Number of runs.
     horizon : int
         Steps per run; long enough that truncation does not matter for
         unbounded specifications (DESIGN §8).
+    theta, rng
+        As for :func:`simulate_network`.
     chunk : int, default 20000
         Runs simulated together (memory is linear in it).
 

@@ -74,7 +74,13 @@ class LocalDesign:
     relation: str = "stationary"
 
     def output_precision(self, output: int) -> float:
-        """The precision ε_i of one output axis (ε itself when scalar)."""
+        """The precision ε_i of one output axis (ε itself when scalar).
+
+        Parameters
+        ----------
+        output : int
+            Index of the output axis.
+        """
         return _axis_precision(self.epsilon, output)
 
 
@@ -85,7 +91,21 @@ def _axis_precision(epsilon, output: int) -> float:
 
 @dataclass
 class LocalResult:
-    """Synthesis of one subsystem: its result, refined controller, relation and δ ranges."""
+    """Synthesis of one subsystem: its result, refined controller, relation and δ ranges.
+
+    Parameters
+    ----------
+    name : str
+        The subsystem.
+    result : SynthesisResult
+        Its robust synthesis.
+    controller : RefinedController
+        Its refined controller.
+    relation : Relation
+        The relation the bound holds for.
+    info : dict
+        Provenance: the coupling's δ ranges and diagnostics.
+    """
 
     name: str
     result: SynthesisResult
@@ -94,7 +114,13 @@ class LocalResult:
     info: dict = field(default_factory=dict)
 
     def lower_bound(self, x0):
-        """Local bound ``p_i(x0)``, robust to every internal input inside its bounds."""
+        """Local bound ``p_i(x0)``, robust to every internal input inside its bounds.
+
+        Parameters
+        ----------
+        x0 : array_like of shape (n,) or (k, n)
+            Initial states of the subsystem.
+        """
         return self.result.lower_bound(x0)
 
 
@@ -102,6 +128,13 @@ def internal_levels(lower: float, upper: float, n: int) -> tuple[np.ndarray, flo
     """``n`` levels at the centres of equal sub-intervals of [lower, upper], and the half-spacing.
 
     Every value of the interval is within the half-spacing of its nearest level.
+
+    Parameters
+    ----------
+    lower, upper : float
+        The bound C of the internal input.
+    n : int
+        Number of levels.
     """
     if not upper > lower or n < 1:
         raise ModelError(f"internal levels need upper > lower and n >= 1, got [{lower}, {upper}], n={n}",
@@ -112,6 +145,11 @@ def internal_levels(lower: float, upper: float, n: int) -> tuple[np.ndarray, flo
 
 def affine_parts(model: System | UncertainSystem) -> tuple[np.ndarray, np.ndarray]:
     """``(A, B)`` of a network subsystem's nominal dynamics, which must be affine in (x, u).
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+        The subsystem's model.
 
     Raises
     ------
@@ -135,6 +173,17 @@ def internal_input_levels(network: Network, name: str, design: LocalDesign,
     index, one array of levels per internal input (in the subsystem's order), and the
     half-spacing per input index (0 for external inputs), which enters the residual box
     as ``|B| half`` (DESIGN §7).
+
+    Parameters
+    ----------
+    network : Network
+        The network.
+    name : str
+        The subsystem.
+    design : LocalDesign
+        Its design (the number of internal levels).
+    source_epsilon : mapping of str to float, optional
+        ε of each predecessor's relation (as for :func:`local_synthesis`).
     """
     sub = network.subsystems[name]
     incoming = network.incoming(name)
@@ -165,6 +214,8 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
         output is only known to lie within ε of an abstract output inside its grid, so
         each internal bound C is widened by its source's ε on the wired output before
         the levels are placed.
+    progress : bool, default False
+        Show progress bars.
 
     Notes
     -----
@@ -250,7 +301,17 @@ def _local_task(network, name, design, horizon, source_epsilon, progress):
 
 @dataclass
 class NetworkResult:
-    """Local results of every subsystem and the global guarantee (Thms 1–3)."""
+    """Local results of every subsystem and the global guarantee (Thms 1–3).
+
+    Parameters
+    ----------
+    network : Network
+        The network synthesised.
+    locals : dict of str to LocalResult
+        The local synthesis of each subsystem.
+    horizon : int
+        Finite horizon H of the guarantee.
+    """
 
     network: Network
     locals: dict[str, LocalResult]
@@ -271,10 +332,23 @@ class NetworkResult:
         return {n: r.controller for n, r in self.locals.items()}
 
     def local_bounds(self, x0: Mapping[str, Sequence[float]]) -> dict[str, float]:
+        """Local bound ``p_i(x0_i)`` of each subsystem from its initial state.
+
+        Parameters
+        ----------
+        x0 : mapping of str to sequence of float
+            The initial state of each subsystem.
+        """
         return {n: float(self.locals[n].lower_bound(np.asarray(x0[n], dtype=float))) for n in self.locals}
 
     def lower_bound(self, x0: Mapping[str, Sequence[float]]) -> float:
-        """Guaranteed bound on the global spec within the horizon from the network state ``x0``."""
+        """Guaranteed bound on the global spec within the horizon from the network state ``x0``.
+
+        Parameters
+        ----------
+        x0 : mapping of str to sequence of float
+            The initial state of each subsystem.
+        """
         p = self.local_bounds(x0)
         return float(global_lower_bound([p[n] for n in self.locals], cyclic=self.network.is_cyclic))
 

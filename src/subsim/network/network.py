@@ -391,13 +391,25 @@ class Network:
         return self._subsystems[name]
 
     def predecessors(self, name: str) -> list[str]:
-        """Subsystems with a wire into ``name``, in network order."""
+        """Subsystems with a wire into ``name``, in network order.
+
+        Parameters
+        ----------
+        name : str
+            A subsystem.
+        """
         self._check_name(name)
         src = {w.source for w in self._incoming[name].values()}
         return [s for s in self._subsystems if s in src]
 
     def successors(self, name: str) -> list[str]:
-        """Subsystems that ``name`` has a wire into, in network order."""
+        """Subsystems that ``name`` has a wire into, in network order.
+
+        Parameters
+        ----------
+        name : str
+            A subsystem.
+        """
         self._check_name(name)
         tgt = {w.target for w in self._wires if w.source == name}
         return [s for s in self._subsystems if s in tgt]
@@ -412,12 +424,24 @@ class Network:
         return list(self._topological)
 
     def incoming(self, name: str) -> dict[int, Wire]:
-        """The wire into each internal input of ``name``, keyed by input index (in internal order)."""
+        """The wire into each internal input of ``name``, keyed by input index (in internal order).
+
+        Parameters
+        ----------
+        name : str
+            A subsystem.
+        """
         sub = self._check_name(name)
         return {i: self._incoming[name][i] for i in sub.internal}
 
     def internal_bounds(self, name: str) -> list[tuple[int, float, float]]:
-        """``(input_index, lo, hi)``: the bound C seen by each internal input of ``name``, in internal order."""
+        """``(input_index, lo, hi)``: the bound C seen by each internal input of ``name``, in internal order.
+
+        Parameters
+        ----------
+        name : str
+            A subsystem.
+        """
         out = []
         for i, w in self.incoming(name).items():
             lo, hi = self._bounds[(w.source, w.output)]

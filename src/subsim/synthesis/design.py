@@ -42,6 +42,15 @@ def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = N
     With the interface ``u = û + K e`` and ``|(K e)_j| ≤ k_j`` on the relation, the
     abstract inputs lie in ``[lo_j + k_j, hi_j − k_j]`` so that every applied input
     stays in U.
+
+    Parameters
+    ----------
+    system : System
+        The (nominal) model, for its input space U.
+    levels : int or sequence of int
+        Levels per input axis.
+    feedback : sequence of float, optional
+        The share ``k_j`` of each input reserved for ``K e``.
     """
     box = system.input_space
     if feedback is not None:
@@ -55,7 +64,25 @@ def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = N
 
 @dataclass
 class Design:
-    """One candidate: precision, feedback share, and what it gave."""
+    """One candidate: precision, feedback share, and what it gave.
+
+    Parameters
+    ----------
+    epsilon : float
+        The precision ε.
+    feedback : tuple of float or None
+        The feedback share.
+    surrogate : float, optional
+        Mean bound of the short-horizon surrogate.
+    bound : float, optional
+        Mean bound of the full synthesis (finalists only).
+    delta_max : float, optional
+        Largest δ of its relation.
+    coupling : str
+        The construction that gave the relation.
+    error : str, optional
+        Why the candidate failed, if it did.
+    """
 
     epsilon: float
     feedback: tuple | None
@@ -73,7 +100,25 @@ class Design:
 
 @dataclass
 class DesignSearch:
-    """Outcome of :func:`choose_design`: the best design, its artefacts, and the cost."""
+    """Outcome of :func:`choose_design`: the best design, its artefacts, and the cost.
+
+    Parameters
+    ----------
+    best : Design
+        The chosen candidate.
+    relation : Relation
+        Its relation.
+    info : dict
+        The coupling's provenance.
+    abstraction : GridAbstraction
+        Its abstraction.
+    result : SynthesisResult
+        Its synthesis.
+    candidates : list of Design
+        Every candidate tried.
+    seconds : dict of str to float
+        Time spent: ``surrogates``, ``finalists``, ``total``.
+    """
 
     best: Design
     relation: Relation
@@ -261,6 +306,23 @@ def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_l
     The growth ``Σ_t Σ_i h_{t,i} / w_i`` (w the narrowest labelled box per axis) is the
     surrogate: a growing relation pays nothing in δ, so its bound is set by how much the
     labels shrink. No synthesis is needed to rank the candidates.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+        The model.
+    grid : sequence of int
+        Cells per axis.
+    input_levels : int or sequence of int
+        Levels per input axis.
+    horizon : int
+        Finite horizon H.
+    subcells : int, default 1
+        Sub-cell snapping factor s.
+    feedbacks : sequence, optional
+        Candidate feedback shares (default :data:`FEEDBACK_SHARES`).
+    region_widths : array_like of shape (p,), optional
+        Narrowest labelled box per output axis (default from the model's regions).
 
     Returns
     -------

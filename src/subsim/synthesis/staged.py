@@ -25,6 +25,13 @@ def round_down(values: np.ndarray, dtype) -> np.ndarray:
     A plain cast rounds to nearest, up as often as down; stepping the entries that came
     out above their float64 original one ulp towards −∞ makes every stored value a lower
     bound of the one computed.
+
+    Parameters
+    ----------
+    values : ndarray of float64
+        Values to store.
+    dtype : numpy dtype
+        The storage type.
     """
     values = np.ascontiguousarray(values, dtype=np.float64)
     out = np.empty(values.shape, dtype=dtype)
@@ -100,21 +107,45 @@ class StagedArray:
         return self.shape[0]
 
     def stage(self, k: int) -> np.ndarray:
-        """Stage k as a full ``(n_states, n_cells)`` array."""
+        """Stage k as a full ``(n_states, n_cells)`` array.
+
+        Parameters
+        ----------
+        k : int
+            Stage (steps to go).
+        """
         out = np.empty(self.shape[1:], dtype=self.dtype)
         out[:] = self.fill[:, None]
         out[self.rows] = self.data[k]
         return out
 
     def row(self, k: int, q: int) -> np.ndarray:
-        """The stored row of state q at stage k (a view into the storage)."""
+        """The stored row of state q at stage k (a view into the storage).
+
+        Parameters
+        ----------
+        k : int
+            Stage (steps to go).
+        q : int
+            DFA state.
+        """
         j = self.row_of[q]
         if j < 0:
             raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
         return self.data[k, j]
 
     def set_row(self, k: int, q: int, row: np.ndarray) -> None:
-        """Store state q's row of stage k, rounded down to the storage type."""
+        """Store state q's row of stage k, rounded down to the storage type.
+
+        Parameters
+        ----------
+        k : int
+            Stage (steps to go).
+        q : int
+            DFA state.
+        row : ndarray of shape (n_cells,)
+            The values to store.
+        """
         j = self.row_of[q]
         if j < 0:
             raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
@@ -132,13 +163,27 @@ class StagedArray:
         return full if dtype is None else full.astype(dtype)
 
     def to_arrays(self, name: str) -> dict[str, np.ndarray]:
-        """The arrays that :meth:`from_arrays` reads back, under keys prefixed by ``name``."""
+        """The arrays that :meth:`from_arrays` reads back, under keys prefixed by ``name``.
+
+        Parameters
+        ----------
+        name : str
+            Prefix of the keys.
+        """
         return {f"{name}_data": self.data, f"{name}_rows": self.rows, f"{name}_fill": self.fill,
                 f"{name}_shape": np.asarray(self.shape)}
 
     @classmethod
     def from_arrays(cls, arrays: dict, name: str) -> "StagedArray | np.ndarray | None":
-        """Rebuild from :meth:`to_arrays` output; a plain array stored under ``name`` is returned as is."""
+        """Rebuild from :meth:`to_arrays` output; a plain array stored under ``name`` is returned as is.
+
+        Parameters
+        ----------
+        arrays : dict of str to ndarray
+            Fields read from an npz file.
+        name : str
+            The prefix the array was stored under.
+        """
         if name in arrays:
             return arrays[name]
         if f"{name}_data" not in arrays:
@@ -154,5 +199,13 @@ class StagedArray:
 
 
 def npz_fields(name: str, array) -> dict[str, np.ndarray]:
-    """The npz fields of a value or policy array: itself, or a StagedArray in its compact form."""
+    """The npz fields of a value or policy array: itself, or a StagedArray in its compact form.
+
+    Parameters
+    ----------
+    name : str
+        Field name.
+    array : ndarray or StagedArray
+        The values or the policy.
+    """
     return array.to_arrays(name) if isinstance(array, StagedArray) else {name: np.asarray(array)}

@@ -161,7 +161,21 @@ class RobustValueIteration:
 
 @dataclass
 class SCCReport:
-    """Convergence of one strongly connected component of the DFA."""
+    """Convergence of one strongly connected component of the DFA.
+
+    Parameters
+    ----------
+    states : list of int
+        The DFA states of the component.
+    iterations : int
+        Sweeps made.
+    last_change : float
+        Sup-norm change of the last sweep.
+    converged : bool
+        Whether the change fell below the tolerance (False: stopped at the cap).
+    seconds : float
+        Time spent.
+    """
 
     states: list[int]
     iterations: int
@@ -176,6 +190,16 @@ class SynthesisResult:
 
     Attributes
     ----------
+    grid : Grid
+        The abstraction's grid.
+    inputs : ndarray of shape (n_choices, m_ext)
+        The controller's input choices (external components only).
+    dfa : DFA
+        The specification's automaton.
+    epsilon : float
+        Precision ε of the relation.
+    D : ndarray of shape (n, n)
+        Metric of the relation ``eᵀ D e ≤ ε²``.
     value : ndarray of shape (n_dfa_states, n_cells), or StagedArray of shape (H + 1, n_dfa_states, n_cells)
         ``V(q, x̂)``: lower bound on the probability of satisfying the spec from a
         concrete state related to ``x̂`` whose DFA state (after reading its own
@@ -184,10 +208,20 @@ class SynthesisResult:
         gives all stages.
     policy : ndarray of int, or StagedArray, same shape as ``value``
         Index of the controller's abstract input (a row of ``inputs``).
-    inputs : ndarray of shape (n_choices, m_ext)
-        The controller's input choices (external components only).
+    reports : list of SCCReport
+        Convergence of each strongly connected component of the DFA.
+    regions : dict of str to Region
+        The labelled regions (the DFA's atoms).
+    output_matrix : ndarray of shape (p, n), optional
+        Output map C (None: identity).
+    K : ndarray of shape (m_ext, n), optional
+        Interface gain of ``u = û + K e`` (None: K = 0).
     horizon : int or None
         The finite horizon, or None.
+    output_precision : ndarray of shape (p,), optional
+        Per-axis precisions of the relation (None: the scalar ε).
+    halfwidths : ndarray of shape (H + 1, n), optional
+        Per-step half-widths of a growing relation (None otherwise).
     covers : dict or None
         The model class the bound holds for, from the relation's certification
         (:func:`~subsim.coupling.certificate.model_class`: Θ, the noise, the dynamics);
@@ -229,7 +263,13 @@ class SynthesisResult:
         return sum(r.iterations for r in self.reports)
 
     def initial_states(self, x0) -> np.ndarray:
-        """DFA state after reading the exact label of each initial state."""
+        """DFA state after reading the exact label of each initial state.
+
+        Parameters
+        ----------
+        x0 : array_like of shape (k, n)
+            Initial states.
+        """
         x0 = np.atleast_2d(np.asarray(x0, dtype=float))
         y = x0 @ self._C().T
         return self.dfa.transitions[self.dfa.initial, letters({a: self.regions[a] for a in self.dfa.atoms}, y)]
@@ -262,11 +302,23 @@ class SynthesisResult:
         return float(best[0]) if arr.ndim == 1 else best
 
     def value_map(self, labelling) -> np.ndarray:
-        """Per-cell bound for the initial DFA state with the worst letter of L_ε (for figures)."""
+        """Per-cell bound for the initial DFA state with the worst letter of L_ε (for figures).
+
+        Parameters
+        ----------
+        labelling : RobustLabelling
+            Robust labels of the cells.
+        """
         return labelling.worst_case(self.final_value, self.dfa.transitions, self.dfa.initial)
 
     def save(self, path: str | Path) -> None:
-        """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata)."""
+        """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination of the npz file.
+        """
         path = Path(path)
         meta = {
             **header("SynthesisResult"),
@@ -293,6 +345,13 @@ class SynthesisResult:
 
     @classmethod
     def load(cls, path: str | Path) -> "SynthesisResult":
+        """Read a result written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or Path
+            File written by :meth:`save`.
+        """
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
         check_header(meta, "SynthesisResult", path.with_suffix(".json"))
@@ -561,6 +620,21 @@ def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,
     The abstraction's input set may carry adversarial levels (internal inputs of a
     network subsystem): the Bellman step then takes the min over them for each
     controller choice (DESIGN §7).
+
+    Parameters
+    ----------
+    abstraction : GridAbstraction
+        The finite abstraction.
+    dfa : DFA
+        The specification's automaton.
+    relation : Relation
+        The relation between abstraction and model.
+    allow_uncertified : bool, default False
+        Accept a relation without a certification of this abstraction (hand-built).
+    model : System or UncertainSystem, optional
+        The model the bound is claimed for, checked against the relation's certification.
+    **options
+        Keywords of :class:`RobustValueIteration`.
     """
     return solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified, model),
                  RobustValueIteration(**options))
