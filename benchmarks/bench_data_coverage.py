@@ -1,4 +1,4 @@
-"""Coverage of Θ learned from data when the noise has a non-zero mean (issue 14, DESIGN §9).
+"""Coverage of Θ learned from data when the noise has a non-zero mean (issue 14, docs/method.md §9).
 
 Usage: python benchmarks/bench_data_coverage.py [--sets 40] [--transitions 400] [--seed 0] [--delivery-sets 0]
 

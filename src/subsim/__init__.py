@@ -1,6 +1,6 @@
 """subsim: controllers with formal guarantees for stochastic systems with partly known models.
 
-The package follows the pipeline of DESIGN §1; each stage is a function a user can call
+The package follows the pipeline of docs/method.md §1; each stage is a function a user can call
 on its own, and each intermediate object can be saved and loaded back.
 """
 

@@ -130,7 +130,7 @@ class GridTooLargeError(SubsimError, MemoryError):
 
 
 class ProblemFileError(ModelError):
-    """A problem file (DESIGN §11) has an unknown, missing or invalid key.
+    """A problem file (docs/method.md §11) has an unknown, missing or invalid key.
 
     Parameters
     ----------

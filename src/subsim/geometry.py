@@ -2,7 +2,7 @@
 
 Labels of a specification are regions of the output space; the robust synthesis
 needs, for every grid cell, whether *all*, *some* or *none* of the outputs within
-distance ε of the cell's output lie in a region (DESIGN §3, "Labels").
+distance ε of the cell's output lie in a region (docs/method.md §3, "Labels").
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ class Region:
         """Whether the closed ball of ``radius`` around each point meets the region.
 
         A scalar radius is the Euclidean ball (exact for a union of boxes). An array of
-        per-axis radii ε_i (DESIGN §5.6) is the box ``∏ [−ε_i, ε_i]``, which contains the
+        per-axis radii ε_i (docs/method.md §5.6) is the box ``∏ [−ε_i, ε_i]``, which contains the
         relation's output ellipse: "meets" is then reported at least as often as for the
         ellipse, the safe direction for robust labelling.
 

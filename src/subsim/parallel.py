@@ -1,4 +1,4 @@
-"""Independent work across a Dask cluster, or serially without one (DESIGN §4.1, "Past one machine").
+"""Independent work across a Dask cluster, or serially without one (docs/method.md §4.1, "Past one machine").
 
 Local syntheses of a network are independent once the bounds C are fixed, and so are the
 Monte Carlo checks at the vertices of Θ. :func:`run_tasks` runs a list of such tasks on

@@ -1,4 +1,4 @@
-"""Tests of the gridding coupling (DESIGN §5.2)."""
+"""Tests of the gridding coupling (docs/method.md §5.2)."""
 
 import itertools
 

@@ -1,4 +1,4 @@
-"""Growing box relations (DESIGN §5.5): the recursion contains every coupled error, and the bounds hold."""
+"""Growing box relations (docs/method.md §5.5): the recursion contains every coupled error, and the bounds hold."""
 
 import numpy as np
 import pytest

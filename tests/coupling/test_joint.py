@@ -1,4 +1,4 @@
-"""The joint coupling of DESIGN §5.4 against closed forms and the transitive construction."""
+"""The joint coupling of docs/method.md §5.4 against closed forms and the transitive construction."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests of the mixture coupling δ1 (DESIGN §5.1, with the erratum)."""
+"""Tests of the mixture coupling δ1 (docs/method.md §5.1, with the erratum)."""
 
 import doctest
 import math
@@ -115,7 +115,7 @@ def test_component_overlap_matches_1d_quadrature(pi, pi_hat):
 
 
 def test_design_example():
-    # DESIGN §5.1: π = 0.5, π̂ = 0.1, r = 2 -> 0.0600 (the paper's formula: 0.2148)
+    # docs/method.md §5.1: π = 0.5, π̂ = 0.1, r = 2 -> 0.0600 (the paper's formula: 0.2148)
     assert component_overlap(0.5, 0.1, 2.0) == pytest.approx(0.0600, abs=5e-5)
     assert paper_overlap(0.5, 0.1, 2.0) == pytest.approx(0.2148, abs=1e-4)
     assert component_overlap(0.5, 0.1, 2.0) == pytest.approx(quad_overlap_1d(0.5, 0.1, 2.0), abs=1e-12)
@@ -394,7 +394,7 @@ BAD_INPUT = [
         (_GM2, _GM2_OTHER_COV),
         r"component 1 has covariance \[\[1\.0, 0\.0\], \[0\.0, 1\.0\]\] in `true` but "
         r"\[\[2\.0, 0\.0\], \[0\.0, 2\.0\]\] in `nominal`; the mixture coupling pairs components "
-        r"with equal covariances \(DESIGN §5\.1\)",
+        r"with equal covariances \(docs/method\.md §5\.1\)",
         "nominal",
     ),
     (coupling_delta, (_GM2, _GM2, [0.0, 0.0, 0.0]), r"offset; expected \(\.\.\., 2\)", "offset"),

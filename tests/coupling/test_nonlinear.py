@@ -1,4 +1,4 @@
-"""Tests of the nonlinear (piecewise-linearised) gridding coupling (DESIGN §5.2)."""
+"""Tests of the nonlinear (piecewise-linearised) gridding coupling (docs/method.md §5.2)."""
 
 import itertools
 import json

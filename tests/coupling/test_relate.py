@@ -1,4 +1,4 @@
-"""relation_for: the one entry point over the relation constructions (DESIGN §5)."""
+"""relation_for: the one entry point over the relation constructions (docs/method.md §5)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests of the (ε, δ) sub-simulation relation object (DESIGN §5.3)."""
+"""Tests of the (ε, δ) sub-simulation relation object (docs/method.md §5.3)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Tests of symbolic dynamics: evaluation, Jacobians, enclosures, structure (DESIGN §2, §5.1)."""
+"""Tests of symbolic dynamics: evaluation, Jacobians, enclosures, structure (docs/method.md §2, §5.1)."""
 
 import numpy as np
 import pytest

@@ -30,7 +30,7 @@ def cascade():
                    [Wire("leader", 0, "follower", 1)], {("leader", 0): (-1.0, 1.0)})
 
 
-DESIGN = LocalDesign(grid=(200,), input_levels=(9,), epsilon=0.1, internal_levels=9, feedback=(0.05,))
+BASE_LOCAL = LocalDesign(grid=(200,), input_levels=(9,), epsilon=0.1, internal_levels=9, feedback=(0.05,))
 
 
 def test_internal_levels_cover_the_interval():
@@ -43,7 +43,7 @@ def test_internal_levels_cover_the_interval():
 @pytest.mark.parametrize("build", [cascade, cyclic_pair])
 def test_monte_carlo_of_the_network_is_never_below_the_global_bound(build):
     net = build()
-    designs = {n: DESIGN for n in net.subsystems}
+    designs = {n: BASE_LOCAL for n in net.subsystems}
     nr = synthesize_network(net, designs, horizon=10)
     rng = np.random.default_rng(0)
     informative = 0
@@ -60,16 +60,16 @@ def test_monte_carlo_of_the_network_is_never_below_the_global_bound(build):
 
 def test_hold_and_adversary_only_lower_the_bound():
     net = cascade()
-    with_hold = local_synthesis(net, "leader", DESIGN, horizon=10)
+    with_hold = local_synthesis(net, "leader", BASE_LOCAL, horizon=10)
     assert with_hold.info["hold"]
     alone = Network([Subsystem("leader", net.subsystems["leader"].model, "F goal")], [], {})
-    free = local_synthesis(alone, "leader", DESIGN, horizon=10)
+    free = local_synthesis(alone, "leader", BASE_LOCAL, horizon=10)
     xs = np.linspace(-0.9, 0.9, 19)[:, None]
     assert np.all(with_hold.lower_bound(xs) <= free.lower_bound(xs) + 1e-12)
     assert np.any(with_hold.lower_bound(xs) < free.lower_bound(xs) - 1e-7)
     # a wider range of internal inputs (the bound widened by the source's epsilon) only lowers the bound
-    wide = local_synthesis(net, "follower", DESIGN, horizon=10, source_epsilon={"leader": 0.15})
-    narrow = local_synthesis(net, "follower", DESIGN, horizon=10, source_epsilon={"leader": 0.0})
+    wide = local_synthesis(net, "follower", BASE_LOCAL, horizon=10, source_epsilon={"leader": 0.15})
+    narrow = local_synthesis(net, "follower", BASE_LOCAL, horizon=10, source_epsilon={"leader": 0.0})
     assert np.all(wide.lower_bound(xs) <= narrow.lower_bound(xs) + 1e-3)
     assert wide.info["residual"][0] > narrow.info["residual"][0]
 
@@ -77,7 +77,7 @@ def test_hold_and_adversary_only_lower_the_bound():
 def test_widened_bound_must_fit_the_input_space():
     net = cascade()
     with pytest.raises(ModelError, match="outside the input space"):
-        local_synthesis(net, "follower", DESIGN, horizon=5, source_epsilon={"leader": 0.5})
+        local_synthesis(net, "follower", BASE_LOCAL, horizon=5, source_epsilon={"leader": 0.5})
 
 
 def test_cyclic_pair_case_runs(tmp_path):
@@ -110,7 +110,7 @@ def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
                    Subsystem("follower", uncertain_agent("follower", ([-0.8], [-0.4]), True), "F goal",
                              internal=[1])],
                   [Wire("leader", 0, "follower", 1)], {("leader", 0): (-1.0, 1.0)})
-    nr = synthesize_network(net, {n: DESIGN for n in net.subsystems}, horizon=10)
+    nr = synthesize_network(net, {n: BASE_LOCAL for n in net.subsystems}, horizon=10)
     rng = np.random.default_rng(1)
     thetas = validation_thetas(net, rng, n_vertices=4, n_interior=2)
     assert len(thetas) == 6 and thetas[0]["leader"]["g"] == 0.99 and thetas[1]["follower"]["g"] == 1.01
@@ -152,7 +152,7 @@ def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
 def test_dask_cluster_gives_the_serial_results():
     distributed = pytest.importorskip("distributed")
     net = cascade()
-    designs = {n: DESIGN for n in net.subsystems}
+    designs = {n: BASE_LOCAL for n in net.subsystems}
     serial = synthesize_network(net, designs, horizon=6)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
@@ -215,6 +215,6 @@ def test_the_checked_epsilon_floor_is_where_the_local_coupling_becomes_feasible(
 def test_repeated_controller_levels_keep_their_adversarial_structure(relation):
     # a feedback share that uses up the whole input range leaves one controller level, repeated:
     # the certification takes the adversarial count from the input set, not from the order of rows
-    design = dataclasses.replace(DESIGN, grid=(60,), feedback=(0.4,), epsilon=0.3, relation=relation)
+    design = dataclasses.replace(BASE_LOCAL, grid=(60,), feedback=(0.4,), epsilon=0.3, relation=relation)
     result = local_synthesis(cascade(), "follower", design, horizon=5)
-    assert result.relation.certified_for.adversarial == DESIGN.internal_levels
+    assert result.relation.certified_for.adversarial == BASE_LOCAL.internal_levels

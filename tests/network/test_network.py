@@ -21,7 +21,7 @@ SPEC = "init & X(safe U targ)"
 
 
 def leader_model(v_space=(0.95, 1.05)):
-    """The platoon's leading car at its nominal parameters (DESIGN §10)."""
+    """The platoon's leading car at its nominal parameters (docs/method.md §10)."""
     return LinearSystem(
         [[1, TAU], [0, 0.9]], [[0], [TAU / 4]],
         GaussianMixture.from_gains([0.3, 0.7], [[0.1, 0], [0, 0]], np.diag([0.05, 0.025])),
@@ -276,7 +276,7 @@ def test_compose_epsilon():
 
 
 def test_compose_delta():
-    # The platoon's δ₂ values (DESIGN §10).
+    # The platoon's δ₂ values (docs/method.md §10).
     assert compose_delta([0.002, 0.007]) == pytest.approx(1 - 0.998 * 0.993, rel=1e-12)
     assert compose_delta([0.1, 0.2, 0.5]) == pytest.approx(1 - 0.9 * 0.8 * 0.5)
     assert compose_delta([0.3]) == pytest.approx(0.3)

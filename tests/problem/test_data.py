@@ -1,4 +1,4 @@
-"""Θ learned from data with a drifting noise, end to end (issue 14, DESIGN §9).
+"""Θ learned from data with a drifting noise, end to end (issue 14, docs/method.md §9).
 
 The true system x⁺ = 0.9x + 0.5u + w has a noise with mean 0.4 (a two-component mixture
 with means 0.2 and 0.6): without an intercept the least-squares box missed the true

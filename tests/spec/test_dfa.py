@@ -1,4 +1,4 @@
-"""DFAs of scLTL formulas (DESIGN §3), checked against independent semantics.
+"""DFAs of scLTL formulas (docs/method.md §3), checked against independent semantics.
 
 Two oracles, neither of which uses progression or the package's normal form; both
 work on this module's own tuple representation of formulas, which reaches the
@@ -437,7 +437,7 @@ P = ("p1", "p2", "p3")
 
 
 def test_package_delivery_has_three_states():
-    dfa = to_dfa("F(p1 & (!p2 U p3))", P)  # DESIGN §3
+    dfa = to_dfa("F(p1 & (!p2 U p3))", P)  # docs/method.md §3
     assert dfa.n_states == 3 and dfa.rejecting is None and dfa.accepting == 2
     assert dfa.labels == ("F(p1 & (!p2 U p3))", "F(p1 & (!p2 U p3)) | (!p2 U p3)", "true")
     assert repr(dfa) == "DFA(3 states, atoms=('p1', 'p2', 'p3'), accepting=2)"

@@ -1,4 +1,4 @@
-"""scLTL formulas (DESIGN §3): parser and printer (``subsim.spec.scltl``), normal form
+"""scLTL formulas (docs/method.md §3): parser and printer (``subsim.spec.scltl``), normal form
 and progression (``subsim.spec.progression``).
 
 The semantic checks of normalize/progress (against an exact evaluation on lasso

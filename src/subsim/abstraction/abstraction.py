@@ -1,4 +1,4 @@
-"""Finite grid abstraction of a nominal model (DESIGN §4)."""
+"""Finite grid abstraction of a nominal model (docs/method.md §4)."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ class GridAbstraction:
         return len(self.inputs)
 
     def residual_halfwidths(self) -> np.ndarray:
-        """Half-widths ``(g/2)(1 + 1/s)`` of the projection-plus-snapping residual box (DESIGN §4)."""
+        """Half-widths ``(g/2)(1 + 1/s)`` of the projection-plus-snapping residual box (docs/method.md §4)."""
         return residual_halfwidths(self.grid.widths, self.subcells)
 
     def labelling(self, epsilon: float, atoms=None) -> RobustLabelling:
@@ -129,7 +129,7 @@ def abstract(
 
     Notes
     -----
-    DESIGN §4. Mass that leaves the grid is lost (counts as failure).
+    docs/method.md §4. Mass that leaves the grid is lost (counts as failure).
     """
     if not isinstance(system, System):
         raise ModelError("system must be a System", argument="system")
@@ -159,7 +159,7 @@ def abstract(
         shift = input_set.points @ np.asarray(B).T + np.asarray(c)  # (U, n): B û + c for every input
 
         def means(cells: slice) -> np.ndarray:
-            # affine f: one matrix product per chunk, the inputs' part broadcast (DESIGN §4.1)
+            # affine f: one matrix product per chunk, the inputs' part broadcast (docs/method.md §4.1)
             return (centers[cells] @ np.asarray(A).T)[:, None, :] + shift[None, :, :]
     else:
         def means(cells: slice) -> np.ndarray:

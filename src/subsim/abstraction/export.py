@@ -1,4 +1,4 @@
-"""Export of the abstraction × DFA product as an explicit MDP for Storm or PRISM (DESIGN §4).
+"""Export of the abstraction × DFA product as an explicit MDP for Storm or PRISM (docs/method.md §4).
 
 The product MDP of a grid abstraction and the DFA of a specification is written
 in Storm's explicit DRN format (:func:`write_drn`) or in PRISM's explicit
@@ -20,7 +20,7 @@ Layout of the exported model
   cell ``c'`` with probability ``P_j[c, c']`` (:meth:`TransitionOperator.sparse_matrix`)
   and the DFA reads the exact letter ``L(c')`` of the cell centre's output:
   the successor is ``(τ(q, L(c')), c')``. The mass missing from a row (it left
-  the grid or the kernel support, DESIGN §4) goes to ``fail``, so each row sums
+  the grid or the kernel support, docs/method.md §4) goes to ``fail``, so each row sums
   to 1 and "lost mass counts as failure" is kept.
 - Initial states: the real initial condition is "DFA state ``τ(q0, L(c))`` at
   any cell ``c``", one initial state per cell. Every state ``(τ(q0, L(c)), c)``
@@ -153,7 +153,7 @@ def _check_arguments(abstraction, dfa, epsilon, delta, max_states) -> int:
     if eps > 0:
         raise ModelError(
             f"epsilon = {eps:g} > 0: with the robust labels L_eps a cell may read several letters "
-            "and the adversary picks one (DESIGN §6), so the product is a stochastic game, not an "
+            "and the adversary picks one (docs/method.md §6), so the product is a stochastic game, not an "
             "MDP; only the epsilon = 0 product (exact labels) is exported",
             argument="epsilon",
         )
@@ -164,7 +164,7 @@ def _check_arguments(abstraction, dfa, epsilon, delta, max_states) -> int:
     if d.size and np.any(d != 0):
         raise ModelError(
             "delta != 0 cannot be exported: the synthesis subtracts delta from each expected value "
-            "and clips at 0 (DESIGN §6), which no transition probability can express (moving delta "
+            "and clips at 0 (docs/method.md §6), which no transition probability can express (moving delta "
             "of mass to 'fail' is a different, non-equivalent model); export with delta = 0 and "
             "account for delta separately",
             argument="delta",
@@ -299,7 +299,7 @@ def write_drn(path, abstraction: GridAbstraction, dfa: DFA, *, epsilon: float = 
 
     Notes
     -----
-    DESIGN §4 (export) and §6. The layout (``accept`` = 0, ``fail`` = 1, product
+    docs/method.md §4 (export) and §6. The layout (``accept`` = 0, ``fail`` = 1, product
     states sorted by ``(q, c)``, one action per abstract input, lost mass to
     ``fail``, one ``init`` state per cell) is described in the module docstring.
     Probabilities are written with ``repr``, which round-trips every double

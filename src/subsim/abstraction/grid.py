@@ -1,4 +1,4 @@
-"""Uniform grids of cells over a box, and finite input sets (DESIGN §4)."""
+"""Uniform grids of cells over a box, and finite input sets (docs/method.md §4)."""
 
 from __future__ import annotations
 
@@ -145,7 +145,7 @@ class InputSet:
         adversary level j.
     adversarial : int, default 1
         Number of adversarial levels per controller choice (internal inputs of a
-        network subsystem, DESIGN §7); the synthesis takes the min over them.
+        network subsystem, docs/method.md §7); the synthesis takes the min over them.
     external : sequence of int, optional
         Components of the input vector the controller sets (default: all).
 
@@ -248,7 +248,7 @@ def level_grid(box: Box, levels) -> np.ndarray:
 
 
 def residual_halfwidths(cell_widths, subcells: int) -> np.ndarray:
-    r"""Half-widths of the abstraction's residual box (DESIGN §4).
+    r"""Half-widths of the abstraction's residual box (docs/method.md §4).
 
     .. math:: b_d = \tfrac{g_d}{2} \left(1 + \tfrac{1}{s}\right)
 

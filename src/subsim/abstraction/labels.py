@@ -1,4 +1,4 @@
-"""Robust labelling of grid cells: the letters L_ε(x̂) some ε-close output could carry (DESIGN §3)."""
+"""Robust labelling of grid cells: the letters L_ε(x̂) some ε-close output could carry (docs/method.md §3)."""
 
 from __future__ import annotations
 
@@ -25,13 +25,13 @@ class RobustLabelling:
         Abstract outputs ``ĥ(x̂)`` of the cells.
     epsilon : float or array_like of shape (p,)
         Output precision of the relation: a Euclidean radius, or one precision per
-        output axis (DESIGN §5.6).
+        output axis (docs/method.md §5.6).
 
     Notes
     -----
     An atom is certain to hold if the ε-ball around the output lies in its region,
     certain not to hold if the ball misses the region, and undecided otherwise;
-    L_ε(x̂) is every combination of the undecided atoms (DESIGN §3). With ε = 0
+    L_ε(x̂) is every combination of the undecided atoms (docs/method.md §3). With ε = 0
     the labelling is exact.
     """
 
@@ -117,7 +117,7 @@ class RobustLabelling:
         return group_of_signature.astype(small)[self.signature_of_cell], table
 
     def worst_case(self, values: np.ndarray, transitions: np.ndarray, q: int) -> np.ndarray:
-        """``min_{σ ∈ L_ε(x̂)} values[τ(q, σ), x̂]`` for every cell (DESIGN §6).
+        """``min_{σ ∈ L_ε(x̂)} values[τ(q, σ), x̂]`` for every cell (docs/method.md §6).
 
         Parameters
         ----------

@@ -1,4 +1,4 @@
-"""Memory before allocation: the peak of an abstraction plus its synthesis, estimated (DESIGN §4.1).
+"""Memory before allocation: the peak of an abstraction plus its synthesis, estimated (docs/method.md §4.1).
 
 The abstraction refuses a grid whose estimate exceeds the budget before anything is
 allocated; the synthesis decides from :data:`AUTO_FLOAT32_BYTES` whether it stores its
@@ -98,7 +98,7 @@ def estimate_memory(
     if horizon is None:
         synthesis += n_dfa_states * N * 9
     else:
-        # stored stages (DESIGN §4.1): the varying rows only (at least the accepting one is constant)
+        # stored stages (docs/method.md §4.1): the varying rows only (at least the accepting one is constant)
         rows = max(n_dfa_states - 1, 1)
         value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
         synthesis += (horizon + 1) * rows * N * (value_bytes + 1)

@@ -1,4 +1,4 @@
-"""The one-step expectation operator of the grid abstraction (DESIGN §4).
+"""The one-step expectation operator of the grid abstraction (docs/method.md §4).
 
 The abstract model is ``x̂⁺ = Π(m̃(x̂, û) + ŵ)``: the nominal mean snapped to a
 lattice of ``s`` points per cell per axis, plus the nominal mixture noise,
@@ -113,7 +113,7 @@ class TransitionOperator:
         Nominal successor means ``f(x̂, û)`` for every cell centre and input, or a
         function mapping a slice of cells to theirs (shape (len, n_inputs, n)), which
         is evaluated chunk by chunk so that only the integer gather index is stored
-        (DESIGN §4.1).
+        (docs/method.md §4.1).
     noise : GaussianMixture
         Nominal noise; covariances must be diagonal in grid coordinates.
     subcells : int
@@ -124,7 +124,7 @@ class TransitionOperator:
 
     Notes
     -----
-    DESIGN §4. Cost per application: one forward FFT of the padded grid and
+    docs/method.md §4. Cost per application: one forward FFT of the padded grid and
     ``s**n`` inverse FFTs, plus one gather of ``n_cells * n_inputs`` values.
     """
 
@@ -170,7 +170,7 @@ class TransitionOperator:
         block = int(np.prod(self.padded_shape))
         self._n_combos = s**n
         self._sentinel = self._n_combos * block
-        # the smallest index type that holds the sentinel (DESIGN §4.1: stored arrays stay O(cells))
+        # the smallest index type that holds the sentinel (docs/method.md §4.1: stored arrays stay O(cells))
         dtype = np.int32 if self._sentinel < np.iinfo(np.int32).max else np.int64
         if chunked:
             first = np.asarray(means(slice(0, 1)), dtype=float)

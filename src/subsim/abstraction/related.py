@@ -1,4 +1,4 @@
-"""Grid cells related to a concrete state: ``{x̂ : (x − x̂)ᵀ D (x − x̂) ≤ ε²}`` (DESIGN §6, §8)."""
+"""Grid cells related to a concrete state: ``{x̂ : (x − x̂)ᵀ D (x − x̂) ≤ ε²}`` (docs/method.md §6, §8)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ class RelatedCells:
     epsilon : float
         Relation radius.
     halfwidths : ndarray of shape (n,), optional
-        A box relation ``|x_i − x̂_i| ≤ h_i`` instead of the ellipsoid (DESIGN §5.5);
+        A box relation ``|x_i − x̂_i| ≤ h_i`` instead of the ellipsoid (docs/method.md §5.5);
         ``D`` and ``epsilon`` are then ignored.
 
     Notes

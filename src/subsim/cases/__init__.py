@@ -1,6 +1,6 @@
 """Built-in case studies, by command-line name.
 
-Every case is a problem file (DESIGN §11) shipped as package data in ``problems/``;
+Every case is a problem file (docs/method.md §11) shipped as package data in ``problems/``;
 ``subsim show NAME`` prints one.
 """
 

@@ -1,4 +1,4 @@
-"""Refined controller for the concrete system (DESIGN §8)."""
+"""Refined controller for the concrete system (docs/method.md §8)."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ class RefinedController:
         Interface feedback (zero if omitted).
     halfwidths : ndarray of shape (H + 1, n), optional
         Growing box relations ``R_t = {|x − x̂| ≤ h_t}`` of a time-indexed controller
-        (DESIGN §5.5); at step t the related cells are those of ``R_t``.
+        (docs/method.md §5.5); at step t the related cells are those of ``R_t``.
     covers : dict, optional
         The model class its bounds hold for (``SynthesisResult.covers``: Θ, the noise,
         the dynamics); None if unknown (a hand-built relation).

@@ -1,4 +1,4 @@
-"""Closed-loop simulation and Monte Carlo validation (DESIGN §8)."""
+"""Closed-loop simulation and Monte Carlo validation (docs/method.md §8)."""
 
 from __future__ import annotations
 
@@ -192,7 +192,7 @@ def monte_carlo(
     chunk: int = 20000,
     noise_sampler=None,
 ) -> MonteCarloEstimate:
-    """Estimate ``P(ψ)`` of the closed loop from ``x0`` with a Clopper–Pearson interval (DESIGN §8).
+    """Estimate ``P(ψ)`` of the closed loop from ``x0`` with a Clopper–Pearson interval (docs/method.md §8).
 
     The guarantee is consistent with the estimate iff the lower bound is at most
     the upper end of ``ci95``. ``stopped`` counts the runs stopped as non-finite or far

@@ -1,10 +1,10 @@
-"""Couplings and the sub-simulation relation (DESIGN §5).
+"""Couplings and the sub-simulation relation (docs/method.md §5).
 
 Gridding (ε2, δ2): :func:`gridding_coupling` (linear, LMI) and
 :func:`nonlinear_gridding_coupling` (piecewise linearisation with a rigorous remainder).
 Mixture and parameters (δ1): :func:`coupling_delta` (corrected overlap) and
 :func:`parametric_delta` (sup over Θ by vertex enumeration where exact).
-Beyond the paper: :func:`joint_relation` (one coupling for grid and parameters, DESIGN
+Beyond the paper: :func:`joint_relation` (one coupling for grid and parameters, docs/method.md
 §5.4) and :func:`growing_relation` (box relations that grow over a horizon, §5.5).
 Relation: :class:`Relation` (ε, D, δ over cells and inputs; transitivity by ``compose``),
 carrying the :class:`Certification` of the abstraction it holds for;

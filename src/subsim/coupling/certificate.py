@@ -7,7 +7,7 @@ feedback K. It also only holds for the class of models it was solved against: th
 parameter set Θ, the parametric noise and the dynamics with their parameters free.
 :class:`Certification` records these facts when a coupling is certified;
 :meth:`Certification.check` refuses an abstraction that differs and
-:meth:`Certification.check_model` a model class that differs (DESIGN §5.3,
+:meth:`Certification.check_model` a model class that differs (docs/method.md §5.3,
 docs/soundness.md "What ties a bound to its inputs").
 
 The nominal model is recorded exactly, not sampled: symbolic dynamics by their
@@ -272,7 +272,7 @@ class Certification:
         ModelError
             If the nominal dynamics are a plain Python callable (they cannot be recorded
             exactly), or if the abstract inputs, moved by the feedback bounds, leave the
-            input space: the applied input ``û + K e`` must stay in U (DESIGN §5.2).
+            input space: the applied input ``û + K e`` must stay in U (docs/method.md §5.2).
         """
         system = model.nominal
         identity = model_identity(system)

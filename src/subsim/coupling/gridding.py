@@ -1,6 +1,6 @@
 r"""Gridding coupling: the (ε2, δ2) relation between a grid abstraction and a model.
 
-The coupling compensator of van Huijgevoort & Haesaert (2020), as fixed in DESIGN §5.2,
+The coupling compensator of van Huijgevoort & Haesaert (2020), as fixed in docs/method.md §5.2,
 generalised to a stack of linear pieces so that one code path serves linear systems and
 piecewise-linearised nonlinear ones. The error ``e = x − x̂`` between the model and its
 grid abstraction evolves as
@@ -55,7 +55,7 @@ _SOLVERS = ("CLARABEL", "SCS")
 
 @dataclass(frozen=True, eq=False)
 class GriddingCoupling:
-    r"""A certified gridding coupling (DESIGN §5.2).
+    r"""A certified gridding coupling (docs/method.md §5.2).
 
     Attributes
     ----------
@@ -365,10 +365,10 @@ def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, 
 
 
 class _Program:
-    """The LMI program of DESIGN §5.2 for fixed ε, with λ a cvxpy parameter.
+    """The LMI program of docs/method.md §5.2 for fixed ε, with λ a cvxpy parameter.
 
     Written in the error coordinates scaled by 1/ε (so that the constant corner of each
-    LMI is O(1)); each block is a congruence transform of the one in DESIGN §5.2.
+    LMI is O(1)); each block is a congruence transform of the one in docs/method.md §5.2.
     """
 
     def __init__(self, prob: _Problem, epsilon: float, solver: str, floor: float):
@@ -618,7 +618,7 @@ def _attempt(prob: _Problem, epsilon: float, solver: str, floor: float, lambdas)
 
 
 def split_precision(epsilon):
-    """``(radius, weights, per-axis list or None)`` from a scalar or per-axis ε (DESIGN §5.6)."""
+    """``(radius, weights, per-axis list or None)`` from a scalar or per-axis ε (docs/method.md §5.6)."""
     eps = np.asarray(epsilon, dtype=float) if not isinstance(epsilon, (int, float)) else None
     if eps is None or eps.ndim == 0:
         return check_positive(epsilon, "epsilon"), None, None
@@ -658,7 +658,7 @@ def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=N
     full-rank noise, so the dynamics never limit feasibility; they only change r.
     Feasibility is monotone in ε (the LMIs in D only contain ε² in the constant
     corner), hence ``eps_max = inf``; a large ε costs a large r, not infeasibility.
-    See DESIGN §5.2 and van Huijgevoort & Haesaert (2020).
+    See docs/method.md §5.2 and van Huijgevoort & Haesaert (2020).
 
     Examples
     --------
@@ -672,7 +672,7 @@ def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=N
 
 def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedback=None,
                       lambdas=None, solver="CLARABEL", center=None) -> GriddingCoupling:
-    r"""Synthesise and certify the gridding coupling of DESIGN §5.2.
+    r"""Synthesise and certify the gridding coupling of docs/method.md §5.2.
 
     For the error ``e = x − x̂``, interface ``u = û + K e`` and noise coupling
     ``ŵ = w + F_i e`` on piece i,
@@ -696,7 +696,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
         Lower-triangular Cholesky factors L_k of the noise components' covariances
         (identical factors are used once).
     epsilon : float or array_like of shape (q,)
-        Precision ε > 0, or one precision ε_i > 0 per output axis (DESIGN §5.6): the
+        Precision ε > 0, or one precision ε_i > 0 per output axis (docs/method.md §5.6): the
         output condition is then ``‖diag(ε)⁻¹ C e‖₂ ≤ 1`` on R. The relation's radius
         is ``max ε_i`` and ``info["output_precision"]`` holds the ε_i.
     C : array_like of shape (q, n), optional
@@ -713,7 +713,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     center : array_like of shape (n,) or (p, n), optional
         Centre of each piece's residual box (default 0): the box is
         ``center ± residual`` and all 2ⁿ vertices enter the invariance condition
-        (a parametric deviation carried in the residual, DESIGN §5.4, is not symmetric).
+        (a parametric deviation carried in the residual, docs/method.md §5.4, is not symmetric).
 
     Returns
     -------
@@ -759,7 +759,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     λ values are tried, then larger floors on Z (:data:`Z_FLOORS`), and if none passes
     an :class:`InfeasibleCouplingError` is raised. The checks are exact up to
     floating-point rounding of small dense linear algebra (no tolerance is added).
-    See DESIGN §5.2 and van Huijgevoort & Haesaert (2020).
+    See docs/method.md §5.2 and van Huijgevoort & Haesaert (2020).
 
     Examples
     --------
@@ -834,7 +834,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
 
 
 class _FixedMetric:
-    """With D and K fixed, the smallest shift r of one piece (DESIGN §5.4).
+    """With D and K fixed, the smallest shift r of one piece (docs/method.md §5.4).
 
     The piece's dynamics and residual vertices are cvxpy parameters, so one compiled
     program serves every (region, input) piece.
@@ -909,7 +909,7 @@ def certify_pieces(coupling: GriddingCoupling, A, B, residual, center, noise_cho
 
     Notes
     -----
-    DESIGN §5.4: D, ε and K stay those of one solve (the controller implements them);
+    docs/method.md §5.4: D, ε and K stay those of one solve (the controller implements them);
     only F, which appears in the proof alone, is chosen per piece, by minimising r over
     the S-procedure multiplier λ (a few values and a short golden section; the fallback
     gain is kept when its δ is already below 1e-5). Pieces that are equal up to the sign

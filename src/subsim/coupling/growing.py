@@ -1,4 +1,4 @@
-r"""Relations that grow with time, for finite-horizon guarantees (DESIGN §5.5).
+r"""Relations that grow with time, for finite-horizon guarantees (docs/method.md §5.5).
 
 Along a direction the interface cannot steer (an integrator), a stationary relation has
 no slack, and every residual must be paid by the noise coupling at every step, δ ≈ |β|/σ.
@@ -44,7 +44,7 @@ _OUTWARD = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class GrowingRelation:
-    """Box relations ``R_t = {|e_i| ≤ h_{t,i}}``, t = 0..H, with δ per step (DESIGN §5.5).
+    """Box relations ``R_t = {|e_i| ≤ h_{t,i}}``, t = 0..H, with δ per step (docs/method.md §5.5).
 
     Attributes
     ----------
@@ -174,7 +174,7 @@ def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
 def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                      input_halfwidths=None, region_widths=None, initial=None) -> GrowingRelation:
-    r"""Growing box relations for an affine (uncertain) model over a horizon (DESIGN §5.5).
+    r"""Growing box relations for an affine (uncertain) model over a horizon (docs/method.md §5.5).
 
     Parameters
     ----------

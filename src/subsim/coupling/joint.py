@@ -1,6 +1,6 @@
-r"""One coupling for grid and parameters (DESIGN §5.4, beyond the paper).
+r"""One coupling for grid and parameters (docs/method.md §5.4, beyond the paper).
 
-Transitivity (DESIGN §5.3) relates the grid abstraction of the nominal model to every
+Transitivity (docs/method.md §5.3) relates the grid abstraction of the nominal model to every
 model in Θ in two steps and pays the whole parametric deviation in δ1, with ε1 = 0.
 Here the abstraction is related to each model in Θ directly. With the interface
 ``u = û + K e`` and component k of the true noise paired with component k of the
@@ -15,7 +15,7 @@ with β the abstraction's residual (plus the nominal linearisation remainder) an
 F and the shift ``s_k`` may depend on θ, x̂ and û: they appear in the proof only. Per
 axis, the part ``c ⊙ d_k`` of the deviation is *carried* (added to the residual box, so
 the ε-slack of the relation absorbs it) and the rest ``(1 − c) ⊙ d_k`` is *paid* by the
-noise shift. δ is one overlap of the summed shift (DESIGN §5.1 formula),
+noise shift. δ is one overlap of the summed shift (docs/method.md §5.1 formula),
 
 .. math:: \delta(\hat x, \hat u) = 1 - \sum_k O_k\bigl(\pi_k^{\min}, \hat\pi_k,\;
           r_F + \max \lVert L_k^{-1} (1 - c) \odot d_k \rVert\bigr).
@@ -352,7 +352,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
                    regions: Sequence[int] | None = None, feedback: Sequence[float] | None = None,
                    external: Sequence[int] | None = None, input_halfwidths=None, carry="auto",
                    tighten: bool = True, solver: str = "CLARABEL") -> tuple[Relation, dict]:
-    r"""The relation of DESIGN §5.4 between the grid abstraction of θ̂ and every model in Θ.
+    r"""The relation of docs/method.md §5.4 between the grid abstraction of θ̂ and every model in Θ.
 
     Parameters
     ----------
@@ -365,7 +365,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     subcells : int
         Sub-cell snapping factor s.
     epsilon : float or array_like of shape (n,)
-        Precision ε, or one per output axis (DESIGN §5.6).
+        Precision ε, or one per output axis (docs/method.md §5.6).
     regions : sequence of int, optional
         Regions per axis of the piecewise linearisation (nonlinear f).
     feedback : array_like of shape (m_ext,), optional
@@ -374,7 +374,7 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     external : sequence of int, optional
         Input components the controller sets (default all); the others are internal.
     input_halfwidths : array_like of shape (m,), optional
-        Half-spacing of the internal-input levels (DESIGN §7): every internal input the
+        Half-spacing of the internal-input levels (docs/method.md §7): every internal input the
         subsystem receives lies within it of a level. Its effect enters the residual as
         ``|B_int| h`` for a constant internal gain, and for a gain that depends on the
         state or the input as the sup of ``|∂f/∂v|`` over each region's grid points and

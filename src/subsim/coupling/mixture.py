@@ -1,6 +1,6 @@
 r"""Mixture coupling: δ1 between a Gaussian-mixture model and its nominal twin.
 
-The coupling of DESIGN §5.1 (paper Thm. "GMM δ", corrected): the same external input,
+The coupling of docs/method.md §5.1 (paper Thm. "GMM δ", corrected): the same external input,
 the noise shifted by the offset ``ŵ = w + γ`` with ``γ = f(x, u; θ) − f(x, u; θ̂)``, the
 identity relation (ε1 = 0), and component k of the true mixture
 ``(π_k, μ_k, Σ_k)`` paired with component k of the nominal one ``(π̂_k, μ̂_k, Σ_k)``.
@@ -94,7 +94,7 @@ def component_overlap(weight, weight_nominal, r) -> np.ndarray:
 
     Notes
     -----
-    DESIGN §5.1, correcting the sign error of the paper's Eq. (deltafcn) (erratum there).
+    docs/method.md §5.1, correcting the sign error of the paper's Eq. (deltafcn) (erratum there).
     In whitened coordinates along the shift the two scaled densities cross at
     ``x* = r/2 + c/r``; integrating the smaller one on each side gives the formula.
     The limits are handled exactly: ``O = min(π, π̂)`` at ``r = 0``; for ``c ≠ 0`` and
@@ -156,7 +156,7 @@ def mahalanobis_shift(nominal: GaussianMixture, shift) -> np.ndarray:
 
     Notes
     -----
-    DESIGN §5.1: the distance must be the Mahalanobis one (the paper's β_k is unwhitened,
+    docs/method.md §5.1: the distance must be the Mahalanobis one (the paper's β_k is unwhitened,
     see the erratum). One triangular solve per component, vectorised over the leading
     axes.
 
@@ -216,7 +216,7 @@ def coupling_delta(true: GaussianMixture, nominal: GaussianMixture, offset=None)
 
     Notes
     -----
-    DESIGN §5.1 (paper Thm. "GMM δ" with the erratum's sign correction and the
+    docs/method.md §5.1 (paper Thm. "GMM δ" with the erratum's sign correction and the
     Mahalanobis distance). The sum over components uses
     ``min{Σ f_k, Σ g_k} ≥ Σ min{f_k, g_k}``, so ``1 − δ1`` lower-bounds the overlap of
     the whole mixtures: δ1 is sound, not exact.
@@ -279,7 +279,7 @@ def robust_coupling_delta(r_max, weight_min, weight_nominal) -> np.ndarray:
 
     Notes
     -----
-    DESIGN §5.1, "Sup over Θ". With ``x* = r/2 + c/r`` the crossing point of the two
+    docs/method.md §5.1, "Sup over Θ". With ``x* = r/2 + c/r`` the crossing point of the two
     scaled densities, ``O = π Φ(x* − r) + π̂ Φ(−x*)``, and at ``x*`` the densities are
     equal, ``π φ(x* − r) = π̂ φ(x*)``; the terms in ``∂x*`` cancel (envelope argument),
     leaving
@@ -333,7 +333,7 @@ def _check_pair(true: GaussianMixture, nominal: GaussianMixture) -> None:
         raise ModelError(
             f"unpaired mixtures: `true` has {true.n_components} components but `nominal` has "
             f"{nominal.n_components}; the mixture coupling pairs component k with component k "
-            "(DESIGN §5.1)",
+            "(docs/method.md §5.1)",
             argument="nominal",
         )
     if true.dim != nominal.dim:
@@ -347,6 +347,6 @@ def _check_pair(true: GaussianMixture, nominal: GaussianMixture) -> None:
             raise ModelError(
                 f"component {i} has covariance {a.tolist()} in `true` but {b.tolist()} in "
                 "`nominal`; the mixture coupling pairs components with equal covariances "
-                "(DESIGN §5.1)",
+                "(docs/method.md §5.1)",
                 argument="nominal",
             )

@@ -1,4 +1,4 @@
-r"""Gridding coupling for nonlinear dynamics by rigorous piecewise linearisation (DESIGN §5.2).
+r"""Gridding coupling for nonlinear dynamics by rigorous piecewise linearisation (docs/method.md §5.2).
 
 The grid box is split into regions; on each region the error dynamics between the
 nominal model ``x⁺ = f(x, u; θ̂) + w`` and its grid abstraction are written as a linear
@@ -113,7 +113,7 @@ def _round_up(q: Fraction) -> float:
 def region_pieces(setup: _Setup, epsilon) -> dict:
     """Linear pieces and enlarged residuals for a given ε (Notes of the public function).
 
-    ``epsilon`` may be one bound per axis on ``|e_d|`` (DESIGN §5.6); the remainder of
+    ``epsilon`` may be one bound per axis on ``|e_d|`` (docs/method.md §5.6); the remainder of
     axis d is then ``Σ_j ε_j · spread_dj``.
     """
     dyn, n = setup.dynamics, setup.dynamics.n
@@ -244,7 +244,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
                                 epsilon: float, *, regions=None, C=None, feedback=None,
                                 lambdas=None, solver: str = "CLARABEL",
                                 ) -> tuple[GriddingCoupling, np.ndarray]:
-    r"""Gridding coupling (ε2, δ2 per region) for nonlinear symbolic dynamics, DESIGN §5.2.
+    r"""Gridding coupling (ε2, δ2 per region) for nonlinear symbolic dynamics, docs/method.md §5.2.
 
     Parameters
     ----------
@@ -255,7 +255,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
     grid : Grid
         The abstraction's grid; abstract states are its cell centres.
     subcells : int
-        Sub-cell lattice points per cell per axis, s ≥ 1 (DESIGN §4).
+        Sub-cell lattice points per cell per axis, s ≥ 1 (docs/method.md §4).
     input_lower, input_upper : array_like of shape (m,)
         Input box U (the abstract inputs lie in it).
     noise_cholesky : array_like of shape (n, n) or (k, n, n)
@@ -326,7 +326,7 @@ def nonlinear_gridding_coupling(dynamics: SymbolicDynamics, theta_nominal: Mappi
     constant B, which is checked symbolically (:meth:`SymbolicDynamics.input_gain`); the
     ``B`` passed on is the input Jacobian at the region's centre and the centre of U.
 
-    See DESIGN §5.2 ("Nonlinear f") and van Huijgevoort & Haesaert (2020).
+    See docs/method.md §5.2 ("Nonlinear f") and van Huijgevoort & Haesaert (2020).
 
     Examples
     --------

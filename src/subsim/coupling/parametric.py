@@ -1,4 +1,4 @@
-"""δ1(x̂, û): the mixture coupling between the nominal model and every model in Θ (DESIGN §5.1)."""
+"""δ1(x̂, û): the mixture coupling between the nominal model and every model in Θ (docs/method.md §5.1)."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D
     input_halfwidths : array_like of shape (m,), optional
         The true input may differ from the abstract one by up to this much per
         component (internal inputs of a network subsystem represented by levels,
-        DESIGN §7); adds ``Σ_j h_j ‖L_k⁻¹ (B(θ) − B(θ̂))_{:, j}‖`` to r_k.
+        docs/method.md §7); adds ``Σ_j h_j ‖L_k⁻¹ (B(θ) − B(θ̂))_{:, j}‖`` to r_k.
 
     Returns
     -------
@@ -52,7 +52,7 @@ def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D
 
     Notes
     -----
-    DESIGN §5.1 and the corrected Thm. "GMM δ". With the noise coupling
+    docs/method.md §5.1 and the corrected Thm. "GMM δ". With the noise coupling
     ``ŵ = w + γ``, ``γ = f(x, u; θ) − f(x, u; θ̂)``, component k is shifted by
     ``s_k = μ_k(θ) − μ̂_k + γ`` and ``O_k`` decreases in ``r_k = ‖L_k⁻¹ s_k‖`` and
     increases in ``π_k``. So ``δ1 ≤ 1 − Σ_k O_k(π_k^min, π̂_k, r_k^max)``.
@@ -144,7 +144,7 @@ def _inverse_sqrt(D: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class VertexModel:
-    """An uncertain model whose sup over Θ is attained at the vertices of Θ (DESIGN §5.1).
+    """An uncertain model whose sup over Θ is attained at the vertices of Θ (docs/method.md §5.1).
 
     Attributes
     ----------
@@ -166,7 +166,7 @@ class VertexModel:
 
 
 def vertex_model(system: UncertainSystem, *, need_gain: bool) -> VertexModel:
-    """Check that vertex enumeration over Θ is exact for ``system`` (DESIGN §5.1).
+    """Check that vertex enumeration over Θ is exact for ``system`` (docs/method.md §5.1).
 
     Parameters
     ----------

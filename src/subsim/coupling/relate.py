@@ -1,6 +1,6 @@
 """The relation between the grid abstraction of a nominal model and every model of the class.
 
-Every construction of DESIGN §5 plugs into one registry, :data:`CONSTRUCTIONS`, through one
+Every construction of docs/method.md §5 plugs into one registry, :data:`CONSTRUCTIONS`, through one
 interface over one :class:`CouplingSetup` (the model, the grid, the abstract inputs, the
 sub-cells, the coupling regions, the feedback share and the internal inputs' half-spacing):
 
@@ -212,7 +212,7 @@ def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
 
 
 class Gridding:
-    """The gridding coupling alone (DESIGN §5.2), for a known system.
+    """The gridding coupling alone (docs/method.md §5.2), for a known system.
 
     Affine dynamics get the linear LMI (with the internal inputs' ``|B| h`` in the residual);
     other symbolic dynamics the piecewise linearisation with its rigorous remainder (no
@@ -289,7 +289,7 @@ class Gridding:
 
 
 class Transitive(Gridding):
-    """The paper's construction (DESIGN §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
+    """The paper's construction (docs/method.md §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
 
     name = "transitive"
     covers_uncertainty = True
@@ -312,7 +312,7 @@ class Transitive(Gridding):
 
 
 class Joint:
-    """One coupling for grid and parameters (DESIGN §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
+    """One coupling for grid and parameters (docs/method.md §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
 
     name = "joint"
     covers_uncertainty = True
@@ -330,7 +330,7 @@ class Joint:
 
 
 class Growing:
-    """Box relations that grow over a horizon (DESIGN §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
+    """Box relations that grow over a horizon (docs/method.md §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
 
     name = "growing"
     covers_uncertainty = True
@@ -370,12 +370,12 @@ def relation_for(
     says of uncertain ones. For an :class:`UncertainSystem`:
 
     - ``coupling="joint"`` (default): one coupling for grid and parameters
-      (:func:`~subsim.coupling.joint.joint_relation`, DESIGN §5.4), never worse than
+      (:func:`~subsim.coupling.joint.joint_relation`, docs/method.md §5.4), never worse than
       transitivity at the same (D, ε, K); if the model is outside what it supports
       (not symbolic, y ≠ x) the transitive construction is used and ``info["why"]``
       says why;
     - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
-      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3);
+      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (docs/method.md §5.3);
     - any other name registered in :data:`CONSTRUCTIONS` but ``"growing"``, which needs a
       horizon (:func:`~subsim.coupling.growing.growing_relation`).
 
@@ -390,7 +390,7 @@ def relation_for(
         The abstract inputs (an array: every component the controller's).
     subcells : int
     epsilon : float or array_like
-        The precision; one per output axis for the joint coupling (DESIGN §5.6).
+        The precision; one per output axis for the joint coupling (docs/method.md §5.6).
     regions : sequence of int, optional
         Coupling regions per axis.
     feedback : sequence of float, optional

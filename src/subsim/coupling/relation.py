@@ -1,4 +1,4 @@
-"""The (ε, δ) sub-simulation relation between a grid abstraction and a model (DESIGN §5.3)."""
+"""The (ε, δ) sub-simulation relation between a grid abstraction and a model (docs/method.md §5.3)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ class Relation:
         was certified for; the synthesis refuses any other. Relations built by
         :func:`~subsim.coupling.relation_for` or ``coupling.to_relation`` carry it.
     output_precision : array_like of shape (q,), optional
-        Per output axis, a bound ε_i on ``|(C e)_i|`` over R (DESIGN §5.6); the robust
+        Per output axis, a bound ε_i on ``|(C e)_i|`` over R (docs/method.md §5.6); the robust
         labels then shrink or grow each axis by its own ε_i. None: the Euclidean ball of
         radius ε (``‖C e‖₂ ≤ ε``).
 
@@ -122,7 +122,7 @@ class Relation:
 
     @property
     def label_precision(self):
-        """What the robust labels inflate each region by: ε, or the per-axis ε_i (DESIGN §5.6)."""
+        """What the robust labels inflate each region by: ε, or the per-axis ε_i (docs/method.md §5.6)."""
         return self.epsilon if self.output_precision is None else self.output_precision
 
     @classmethod
@@ -172,13 +172,13 @@ class Relation:
         return np.einsum("ij,jk,ik->i", diff, self.D, diff) <= self.epsilon**2
 
     def compose(self, other: Relation) -> Relation:
-        """Transitivity M̃ ⪯ M̂ ⪯ M(θ) (DESIGN §5.3): ε = ε1 + ε2, δ = δ1 + δ2.
+        """Transitivity M̃ ⪯ M̂ ⪯ M(θ) (docs/method.md §5.3): ε = ε1 + ε2, δ = δ1 + δ2.
 
         Parameters
         ----------
         other : Relation
             The relation of the second step, which must (for now) be an identity relation
-            (ε = 0, no interface feedback), as the δ1 coupling of DESIGN §5.1 gives.
+            (ε = 0, no interface feedback), as the δ1 coupling of docs/method.md §5.1 gives.
 
         Returns
         -------

@@ -1,4 +1,4 @@
-"""Data: learning the parameter box Θ and the noise mixture from transitions (DESIGN §9)."""
+"""Data: learning the parameter box Θ and the noise mixture from transitions (docs/method.md §9)."""
 
 from .identification import (
     LinearFit,

@@ -1,4 +1,4 @@
-r"""Learning Θ from data: least-squares dynamics and a Gaussian mixture for the noise (DESIGN §9).
+r"""Learning Θ from data: least-squares dynamics and a Gaussian mixture for the noise (docs/method.md §9).
 
 From observed transitions :math:`(x_t, u_t, x_{t+1})` of the true system, two fits give
 the parameter set Θ of an :class:`~subsim.models.uncertain.UncertainSystem`:
@@ -220,7 +220,7 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     :math:`\alpha = 1 - \text{confidence}`. Each interval is the Student-t interval at
     level :math:`1 - \alpha/p`, so by Bonferroni all p hold at once with probability at
     least :math:`1 - \alpha`. The constants are not boxed: they are the noise's mean,
-    which the noise mixture carries (DESIGN §9). When every parameter enters one output
+    which the noise mixture carries (docs/method.md §9). When every parameter enters one output
     only (each state's equation has parameters of its own, the usual case), each output
     is fitted with its own variance :math:`s_i^2` and degrees of freedom :math:`T - k_i`
     (the same estimate, since the stacked least squares then decouples), so the states'
@@ -268,7 +268,7 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
     noise. Departures, and what they cost:
 
     - Non-Gaussian residuals, in particular a Gaussian *mixture* (the noise model of
-      DESIGN §2): θ̂ is still unbiased and the intervals are asymptotically valid
+      docs/method.md §2): θ̂ is still unbiased and the intervals are asymptotically valid
       (central limit theorem), but for finite T the coverage is only approximate.
       ``LinearFit.approximate`` flags residuals that a normality test rejects.
     - Different noise variances per output with a shared parameter: the pooled
@@ -284,7 +284,7 @@ def fit_linear_in_parameters(features, targets, *, names: Sequence[str],
       to the noise mixture.
 
     The residuals are not the noise itself, :math:`\hat e = (I - H) e`; for T·d ≫ p
-    the difference is small. See DESIGN §9.
+    the difference is small. See docs/method.md §9.
 
     Examples
     --------
@@ -562,7 +562,7 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
         Simultaneous level 1 − α of the box.
     covariance : {"shared", "diag", "full"}, default "shared"
         One covariance for all components (scikit-learn's ``"tied"``; the homoscedastic
-        mixture of DESIGN §2), diagonal per component, or full per component.
+        mixture of docs/method.md §2), diagonal per component, or full per component.
     prefix : str, default ""
         Prepended to the parameter names (``"x1_"`` gives ``x1_w0``, ``x1_mu0_0``), so
         that boxes of several subsystems can be merged.
@@ -595,7 +595,7 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
       (B = 200; 93 % at N = 150 with B = 1000);
     - the box is conditional on the chosen K, which is itself estimated;
     - the covariances are not boxed: they are fixed at the estimate, because the
-      mixture coupling of DESIGN §5.1 pairs components with equal covariances;
+      mixture coupling of docs/method.md §5.1 pairs components with equal covariances;
     - residuals of a least-squares fit stand in for the noise (see
       :func:`fit_linear_in_parameters`). Given the fit itself, the bootstrap resamples
       transitions and repeats the least squares before the mixture (a pairs
@@ -604,7 +604,7 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
       by that error.
 
     The weights' box is not constrained to the simplex: a point of Θ may have weights
-    that do not sum to 1. The coupling of DESIGN §5.1 only uses each weight's smallest
+    that do not sum to 1. The coupling of docs/method.md §5.1 only uses each weight's smallest
     value over Θ; evaluating ``parametric.at(theta)`` at such a point raises.
 
     Examples

@@ -3,7 +3,7 @@
 The natural interval extension of an expression over a box of its symbols: every
 operation of the tree is evaluated on intervals whose endpoints are rounded outward, so
 the result encloses every value the expression takes on the box. This is what makes
-Jacobian enclosures and sign checks rigorous rather than sampled (DESIGN §2); the
+Jacobian enclosures and sign checks rigorous rather than sampled (docs/method.md §2); the
 expressions are the ones of :class:`~subsim.models.symbolic.SymbolicDynamics`.
 """
 

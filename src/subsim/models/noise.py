@@ -1,4 +1,4 @@
-"""Gaussian-mixture noise ``w ~ Σ_k π_k N(μ_k, Σ_k)`` (paper Def. 1, DESIGN §2)."""
+"""Gaussian-mixture noise ``w ~ Σ_k π_k N(μ_k, Σ_k)`` (paper Def. 1, docs/method.md §2)."""
 
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ class GaussianMixture:
     def from_gains(cls, weights, means, gains) -> "GaussianMixture":
         """Build a mixture whose covariances are ``G G^T`` for noise gains ``G``.
 
-        The paper's Σ̄ matrices are noise gains (standard deviations), DESIGN §10.
+        The paper's Σ̄ matrices are noise gains (standard deviations), docs/method.md §10.
 
         Parameters
         ----------

@@ -1,4 +1,4 @@
-"""Parameter sets Θ: boxes over named parameters with a nominal point θ̂ (DESIGN §2)."""
+"""Parameter sets Θ: boxes over named parameters with a nominal point θ̂ (docs/method.md §2)."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
-r"""Dynamics given symbolically: ``f(x, u; θ)`` as sympy expressions (DESIGN §2).
+r"""Dynamics given symbolically: ``f(x, u; θ)`` as sympy expressions (docs/method.md §2).
 
 The symbolic form is what lets subsim derive the bounds the couplings need by itself:
 exact Jacobians (by differentiation), rigorous interval enclosures of them over boxes
 (by outward-rounded interval arithmetic, :mod:`mpmath.iv`, over the expression tree),
-and the structure conditions of DESIGN §5.1 (how the parameters and the parameter
+and the structure conditions of docs/method.md §5.1 (how the parameters and the parameter
 offset enter), decided symbolically rather than by sampling.
 """
 
@@ -73,7 +73,7 @@ class SymbolicDynamics:
     as their exact values. Supported there: ``+``, ``*``, powers, ``sin``, ``cos``,
     ``tan``, ``exp``, ``log``, ``sqrt``, ``sinh``, ``cosh``, ``tanh``, ``Abs``, and
     ``sign`` where its argument keeps its sign on the box; anything else raises
-    :class:`~subsim.errors.ModelError` rather than guess. See DESIGN §2: a bound that
+    :class:`~subsim.errors.ModelError` rather than guess. See docs/method.md §2: a bound that
     only sampling produced is never used.
 
     Examples
@@ -429,7 +429,7 @@ class SymbolicDynamics:
         lo, hi = self._enclose_matrix(self.expressions, env, "f")
         return lo[:, 0], hi[:, 0]
 
-    # ------------------------------------------------------------------ structure (DESIGN §5.1)
+    # ------------------------------------------------------------------ structure (docs/method.md §5.1)
 
     def input_gain(self, theta=None) -> np.ndarray | None:
         """The constant input matrix B if ``f = g(x; θ) + B u`` exactly, else None.
@@ -511,7 +511,7 @@ class SymbolicDynamics:
 
         Notes
         -----
-        δ1 of DESIGN §5.1 is evaluated at the nominal model's state, which is only
+        δ1 of docs/method.md §5.1 is evaluated at the nominal model's state, which is only
         ε2-close to the grid point; a state-independent γ makes that sup trivial.
         """
         if self._free_of_parameters(list(self._jac)):
@@ -525,7 +525,7 @@ class SymbolicDynamics:
         r"""Pairs of parameters whose second derivative ``∂²f/∂θ_i∂θ_j`` sympy cannot prove zero.
 
         Empty exactly when ``f(x, u; θ) = f(x, u; 0) + Σ_j θ_j g_j(x, u)`` for every x and
-        u, which least squares needs (DESIGN §9). The mixed pairs (i ≠ j) catch products
+        u, which least squares needs (docs/method.md §9). The mixed pairs (i ≠ j) catch products
         θ_iθ_j, which a check along one parameter axis at a time cannot see.
 
         Returns
@@ -573,7 +573,7 @@ class SymbolicDynamics:
 
         Notes
         -----
-        This is the condition of DESIGN §5.1 under which the Mahalanobis distance
+        This is the condition of docs/method.md §5.1 under which the Mahalanobis distance
         ``r_k`` is convex in the transformed parameters ``g_j(θ_j)`` (γ is affine in them
         and the image of the box is a box), so its maximum over Θ is at a vertex. The
         checks are symbolic and interval-based, never sampled; a derivative that sympy

@@ -1,4 +1,4 @@
-"""Stochastic systems ``x⁺ = f(x, u) + w``, ``y = C x`` with labelled output regions (DESIGN §2)."""
+"""Stochastic systems ``x⁺ = f(x, u) + w``, ``y = C x`` with labelled output regions (docs/method.md §2)."""
 
 from __future__ import annotations
 
@@ -205,7 +205,7 @@ class System:
         Known for a :class:`LinearSystem` and for a model bound from symbolic dynamics
         (:meth:`UncertainSystem.at`), where it is decided symbolically on first use. The
         abstraction then computes the successor means by one matrix product per chunk
-        of cells (DESIGN §4.1).
+        of cells (docs/method.md §4.1).
         """
         if callable(self._affine):
             self._affine = self._affine()

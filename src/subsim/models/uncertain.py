@@ -1,4 +1,4 @@
-"""Uncertain systems: dynamics and noise known up to parameters in a box Θ (paper §II-A, DESIGN §2)."""
+"""Uncertain systems: dynamics and noise known up to parameters in a box Θ (paper §II-A, docs/method.md §2)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ class ParametricMixture:
         Mean coordinates, numbers or parameter names.
     covariances : array_like of shape (K, n, n) or (n, n)
         Known covariances; the mixture coupling pairs components with equal
-        covariances (DESIGN §5.1), so they are not uncertain.
+        covariances (docs/method.md §5.1), so they are not uncertain.
 
     Examples
     --------

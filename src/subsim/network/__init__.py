@@ -1,4 +1,4 @@
-"""Networks of stochastic subsystems (paper §II-A, §III; DESIGN §5.3, §7).
+"""Networks of stochastic subsystems (paper §II-A, §III; docs/method.md §5.3, §7).
 
 Structure
     :class:`Subsystem`, :class:`Wire` and :class:`Network`: subsystems, the

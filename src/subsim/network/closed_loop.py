@@ -1,4 +1,4 @@
-"""Closed-loop simulation of a controlled network and Monte Carlo validation (DESIGN §7, §8).
+"""Closed-loop simulation of a controlled network and Monte Carlo validation (docs/method.md §7, §8).
 
 Controllers are duck-typed: any object with
 
@@ -292,7 +292,7 @@ def monte_carlo_network(
         Number of runs.
     horizon : int
         Steps per run; long enough that truncation does not matter for
-        unbounded specifications (DESIGN §8).
+        unbounded specifications (docs/method.md §8).
     theta, rng
         As for :func:`simulate_network`.
     chunk : int, default 20000
@@ -304,7 +304,7 @@ def monte_carlo_network(
 
     Notes
     -----
-    DESIGN §8. A global lower bound (:func:`~subsim.network.global_lower_bound`)
+    docs/method.md §8. A global lower bound (:func:`~subsim.network.global_lower_bound`)
     is consistent with the simulation iff it is at most the upper end of ``ci95``.
     """
     if not isinstance(network, Network):

@@ -1,4 +1,4 @@
-"""Local synthesis for the subsystems of a network, and the global guarantee (DESIGN §7).
+"""Local synthesis for the subsystems of a network, and the global guarantee (docs/method.md §7).
 
 Each subsystem is abstracted on its own grid. Its internal inputs (outputs of
 other subsystems, bounded by C^j) become adversarial levels: the Bellman step
@@ -49,7 +49,7 @@ class LocalDesign:
     input_levels : tuple of int
         Levels per external input.
     epsilon : float or tuple of float
-        Precision ε of the relation, or one per output axis (DESIGN §5.6).
+        Precision ε of the relation, or one per output axis (docs/method.md §5.6).
     internal_levels : int or tuple of int, default 3
         Levels per internal input inside its bound C^j.
     subcells : int, default 1
@@ -57,10 +57,10 @@ class LocalDesign:
         Share of each external input reserved for the interface feedback ``K e``.
     coupling : {"joint", "transitive"}, default "joint"
         The relation between the abstraction and the uncertain subsystem: one coupling
-        for grid and parameters (DESIGN §5.4), or the paper's transitive one (§5.3).
+        for grid and parameters (docs/method.md §5.4), or the paper's transitive one (§5.3).
     relation : {"stationary", "growing"}, default "stationary"
         One relation for every step, or box relations that grow over the horizon and
-        carry the residual instead of paying it (DESIGN §5.5; ``epsilon`` is then unused,
+        carry the residual instead of paying it (docs/method.md §5.5; ``epsilon`` is then unused,
         and the coupling is the one of :func:`~subsim.coupling.growing.growing_relation`).
     """
 
@@ -172,7 +172,7 @@ def internal_input_levels(network: Network, name: str, design: LocalDesign,
     Returns ``(bounds, level_sets, half)``: ``bounds[i] = (lo, hi)`` per internal input
     index, one array of levels per internal input (in the subsystem's order), and the
     half-spacing per input index (0 for external inputs), which enters the residual box
-    as ``|B| half`` (DESIGN §7).
+    as ``|B| half`` (docs/method.md §7).
 
     Parameters
     ----------
@@ -219,7 +219,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
 
     Notes
     -----
-    DESIGN §7 and paper §III, §V-B. The residual box is the gridding residual
+    docs/method.md §7 and paper §III, §V-B. The residual box is the gridding residual
     ``(g/2)(1 + 1/s)`` plus ``|B_int| h`` (h the half-spacing of the internal
     levels). For an uncertain subsystem δ1 also covers the internal inputs'
     deviation from their levels and the feedback ``K e``.

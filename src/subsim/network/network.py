@@ -1,4 +1,4 @@
-"""Networks of subsystems: wiring, output bounds and the composition of guarantees (DESIGN §5.3, §7).
+"""Networks of subsystems: wiring, output bounds and the composition of guarantees (docs/method.md §5.3, §7).
 
 Subsystem i receives, on each of its *internal* inputs, an output of another
 subsystem: ``u^{ij}_t = y^{ji}_t`` (paper §II-A). Every wired output carries a bound
@@ -160,7 +160,7 @@ class Subsystem:
 
 
 class Network:
-    """Subsystems and the wires between them, with a bound on every wired output (DESIGN §7).
+    """Subsystems and the wires between them, with a bound on every wired output (docs/method.md §7).
 
     Parameters
     ----------
@@ -195,12 +195,12 @@ class Network:
     -----
     *The bound is enforced by the predecessor.* The interval of ``c·x`` over the
     source's state space (``c`` the wired row of its output matrix) must lie
-    inside ``C``. The abstraction counts leaving its grid as failure (DESIGN §4),
+    inside ``C``. The abstraction counts leaving its grid as failure (docs/method.md §4),
     so while the predecessor's local value is positive its output lies in ``C``
     widened by its relation's ε, which the successor's synthesis covers
     (:func:`~subsim.network.local.local_synthesis`). A co-safe specification stops
     constraining the state once it is satisfied, so a predecessor keeps its state
-    in X until the horizon ends (``hold``, DESIGN §7: □C^j as part of ψ_j).
+    in X until the horizon ends (``hold``, docs/method.md §7: □C^j as part of ψ_j).
 
     *The input space contains the bound.* The successor's input space on that
     internal input must contain ``C``, so the local synthesis can treat every
@@ -477,7 +477,7 @@ def compose_epsilon(epsilons: Sequence[float]) -> float:
 
     Notes
     -----
-    Paper Thm. 1 (induced compositional SSR), DESIGN §5.3: the network output
+    Paper Thm. 1 (induced compositional SSR), docs/method.md §5.3: the network output
     stacks the local outputs, and the local ε-closeness conditions add up.
 
     Examples
@@ -514,7 +514,7 @@ def compose_delta(deltas: Sequence[float]) -> float:
 
     Notes
     -----
-    Paper Thm. 1, DESIGN §5.3: the product of the local sub-probability
+    Paper Thm. 1, docs/method.md §5.3: the product of the local sub-probability
     couplings has mass at least :math:`\prod_i (1 - \delta_i)` on the product of
     the local relations. Computed as ``-expm1(Σ log1p(-δᵢ))`` so that small δᵢ
     keep their digits.
@@ -555,7 +555,7 @@ def global_lower_bound(local_bounds: Sequence, *, cyclic: bool) -> np.ndarray:
 
     Notes
     -----
-    Paper Thms. 2 (cascaded) and 3 (cyclic), DESIGN §7. The product is sound for
+    Paper Thms. 2 (cascaded) and 3 (cyclic), docs/method.md §7. The product is sound for
     both structures *given local bounds of the kind subsim computes*: finite-horizon
     values that are robust to internal inputs chosen adaptively (the worst level of
     C in every Bellman step, knowing the subsystem's state), and predecessors that

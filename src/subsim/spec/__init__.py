@@ -1,4 +1,4 @@
-"""Specifications: scLTL formulas and their automata (DESIGN §3).
+"""Specifications: scLTL formulas and their automata (docs/method.md §3).
 
 Syntax
     :func:`parse` and the syntax-tree nodes (:mod:`subsim.spec.scltl`).

@@ -1,4 +1,4 @@
-"""Deterministic finite automata of scLTL formulas (DESIGN §3).
+"""Deterministic finite automata of scLTL formulas (docs/method.md §3).
 
 A :class:`DFA` reads letters of the alphabet :math:`2^{AP}`; a letter is stored as
 the bitmask over ``atoms`` (bit ``i`` set iff ``atoms[i]`` holds). It has one
@@ -114,7 +114,7 @@ class DFA:
 
     Notes
     -----
-    DESIGN §3. State 0 is the initial state. A finite word is accepted iff its run
+    docs/method.md §3. State 0 is the initial state. A finite word is accepted iff its run
     ends in ``accepting``; since that state is absorbing, a word is accepted iff some
     prefix is. The object is immutable.
 
@@ -344,7 +344,7 @@ class DFA:
 
         Notes
         -----
-        Tarjan's algorithm, which emits components in this order. DESIGN §6.
+        Tarjan's algorithm, which emits components in this order. docs/method.md §6.
         """
         n = self.n_states
         succ = [np.unique(row).tolist() for row in self._transitions]
@@ -508,7 +508,7 @@ def to_dfa(formula: str | Formula, atoms: Sequence[str]) -> DFA:
 
     Notes
     -----
-    DESIGN §3. States are formulas in the normal form of
+    docs/method.md §3. States are formulas in the normal form of
     :func:`subsim.spec.progression.normalize`, explored breadth-first from the input; the
     letter :math:`\\sigma` rewrites a state by progression. Progression alone accepts
     only once the state has become ``true``, which for a formula such as

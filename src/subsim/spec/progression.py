@@ -1,6 +1,6 @@
 """Normal form and progression of scLTL formulas (the DFA's states and transitions).
 
-DESIGN §3 translates a specification to a DFA by *formula progression*: a DFA state
+docs/method.md §3 translates a specification to a DFA by *formula progression*: a DFA state
 is a formula in a normal form, reading a letter :math:`\\sigma \\subseteq AP`
 rewrites it, ``true`` is the accepting and ``false`` the rejecting state, and the
 normal form (flatten, sort and deduplicate ``&``/``|``, simplify with ``true`` and
@@ -266,7 +266,7 @@ def normalize(formula: Formula) -> Formula:
 
     Notes
     -----
-    DESIGN §3. ``normalize`` is idempotent. Distributing into disjunctive form can
+    docs/method.md §3. ``normalize`` is idempotent. Distributing into disjunctive form can
     grow a formula exponentially in the number of nested ``&``-over-``|``; it is what
     keeps the number of progression states finite.
 
@@ -299,7 +299,7 @@ def progress(formula: Formula, letter: Collection[str]) -> Formula:
 
     Notes
     -----
-    DESIGN §3: ``prog(p) = true`` iff ``p`` is in the letter, ``prog(!p)`` dually,
+    docs/method.md §3: ``prog(p) = true`` iff ``p`` is in the letter, ``prog(!p)`` dually,
     ``prog`` distributes over ``&`` and ``|``, ``prog(X a) = a``,
     ``prog(a U b) = prog(b) | (prog(a) & (a U b))`` and ``F a = true U a``.
 

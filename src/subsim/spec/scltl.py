@@ -1,6 +1,6 @@
 """scLTL formulas: syntax tree, parser and printer.
 
-This module is the *syntax* of the specifications of DESIGN §3: the immutable,
+This module is the *syntax* of the specifications of docs/method.md §3: the immutable,
 hashable syntax-tree nodes (:class:`Formula` and its subclasses, :data:`TRUE`,
 :data:`FALSE`), the tokenizer and recursive-descent :func:`parse`, and printing
 (``str(formula)``, which :func:`parse` reads back). What formulas *mean* for the
@@ -30,7 +30,7 @@ nothing new and the DFA counts the steps. ``G`` without bounds is rejected.
 Atoms are identifiers ``[A-Za-z_][A-Za-z0-9_]*`` other than the keywords
 ``true``, ``false``, ``X``, ``F``, ``U``, ``G``, ``R`` and ``W``. Operators must be
 separated from atoms by a space or a parenthesis (``F p1``, ``F(p1)``; ``Fp1`` is an
-atom). As DESIGN §3 asks, formulas outside scLTL (``G``, ``R``, ``W``, implication,
+atom). As docs/method.md §3 asks, formulas outside scLTL (``G``, ``R``, ``W``, implication,
 negation of a non-atom) are rejected with an error that says why and where.
 """
 
@@ -583,7 +583,7 @@ def parse(formula: str, atoms: Sequence[str] | None = None) -> Formula:
 
     Notes
     -----
-    DESIGN §3: only co-safe formulas are accepted, and errors say why and where.
+    docs/method.md §3: only co-safe formulas are accepted, and errors say why and where.
 
     Examples
     --------

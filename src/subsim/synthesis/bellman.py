@@ -1,4 +1,4 @@
-"""The robust Bellman step as one compiled pass over the cells (DESIGN §4.1, §6).
+"""The robust Bellman step as one compiled pass over the cells (docs/method.md §4.1, §6).
 
 ``V⁺(x̂) = clip(max_û min_v̂ (E[W | x̂, û, v̂] − δ(x̂, û, v̂)), 0, 1)`` reads, per cell and
 input, one entry of the correlation ``W ⋆ κ`` through the gather index. In numpy this is

@@ -301,7 +301,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
 
 def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_levels, *, horizon: int,
                    subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None):
-    """The feedback share whose growing relation (DESIGN §5.5) grows least over the horizon.
+    """The feedback share whose growing relation (docs/method.md §5.5) grows least over the horizon.
 
     The growth ``Σ_t Σ_i h_{t,i} / w_i`` (w the narrowest labelled box per axis) is the
     surrogate: a growing relation pays nothing in δ, so its bound is set by how much the

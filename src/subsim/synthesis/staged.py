@@ -1,4 +1,4 @@
-"""Per-stage arrays over (DFA state, cell) that store only the rows that vary (DESIGN §4.1).
+"""Per-stage arrays over (DFA state, cell) that store only the rows that vary (docs/method.md §4.1).
 
 A finite-horizon synthesis keeps ``V_k(q, x̂)`` and the policy for every stage k, because
 the refined controller needs them. The accepting and rejecting DFA states have constant

@@ -1,4 +1,4 @@
-"""Robust value iteration on the product of the grid abstraction and the DFA (DESIGN §6)."""
+"""Robust value iteration on the product of the grid abstraction and the DFA (docs/method.md §6)."""
 
 from __future__ import annotations
 
@@ -128,7 +128,7 @@ class RobustValueIteration:
     hold : bool, default False
         With a horizon: after acceptance the state must still stay in X until the
         horizon ends (a network predecessor keeping the bound its successors rely
-        on, DESIGN §7). The accepting state's value is then the probability of
+        on, docs/method.md §7). The accepting state's value is then the probability of
         staying in X for the remaining steps instead of 1.
     value_storage : {"auto", "float64", "float32"}, default "auto"
         Storage of the per-stage values of a finite horizon (the refined controller
@@ -246,7 +246,7 @@ class SynthesisResult:
 
     @property
     def label_precision(self):
-        """What the robust labels used: ε, or the per-axis precisions (DESIGN §5.6)."""
+        """What the robust labels used: ε, or the per-axis precisions (docs/method.md §5.6)."""
         return self.epsilon if self.output_precision is None else self.output_precision
 
     @property
@@ -289,7 +289,7 @@ class SynthesisResult:
         -------
         float or ndarray of shape (k,)
             ``max {V(q, x̂) : (x0 − x̂)ᵀD(x0 − x̂) ≤ ε²}`` with ``q = τ(q0, L(h(x0)))``
-            (DESIGN §6); 0 where no grid state is related.
+            (docs/method.md §6); 0 where no grid state is related.
         """
         arr = np.asarray(x0, dtype=float)
         pts = np.atleast_2d(arr)
@@ -405,7 +405,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
 
     Notes
     -----
-    DESIGN §6. The operator is monotone, so the iterates rise to the least fixed
+    docs/method.md §6. The operator is monotone, so the iterates rise to the least fixed
     point and each iterate is a lower bound. DFA components are processed in
     reverse topological order; inside a component the states are updated in
     place (Gauss–Seidel), which is monotone too.
@@ -490,7 +490,7 @@ class _Bellman:
 
 
 def _policy_dtype(n_choices: int):
-    """The smallest integer type that holds every input index (DESIGN §4.1)."""
+    """The smallest integer type that holds every input index (docs/method.md §4.1)."""
     for dtype in (np.int8, np.int16, np.int32):
         if n_choices - 1 <= np.iinfo(dtype).max:
             return dtype
@@ -500,7 +500,7 @@ def _policy_dtype(n_choices: int):
 class _StepGroups:
     """The successor groups of each step's labels, built when the step needs them.
 
-    Only the last box's groups are kept (O(cells), DESIGN §4.1): the backward pass visits
+    Only the last box's groups are kept (O(cells), docs/method.md §4.1): the backward pass visits
     the steps once, and consecutive equal boxes (a relation that stopped growing) share them.
     """
 
@@ -576,7 +576,7 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     uses only ``value[k−1]``, so the time-indexed argmax policy attains the values
     exactly (no tie-breaking issue as in the unbounded case). ``steps[t]`` holds the
     successor groups of the labels at time t, and ``step_delta[t]`` (if given) the δ of
-    the step from t to t + 1 (growing relations, DESIGN §5.5).
+    the step from t to t + 1 (growing relations, docs/method.md §5.5).
     """
     H, N = algo.horizon, bellman.n_cells
     inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
@@ -619,7 +619,7 @@ def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,
 
     The abstraction's input set may carry adversarial levels (internal inputs of a
     network subsystem): the Bellman step then takes the min over them for each
-    controller choice (DESIGN §7).
+    controller choice (docs/method.md §7).
 
     Parameters
     ----------
