@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from subsim import LinearSystem, System, UncertainSystem
-from subsim.cases import CASES, PROBLEM_FILES, NetworkProblem, problem_text
+from subsim.cases import CASES, PROBLEM_FILES, problem_text
+from subsim.problem import NetworkProblem
 from subsim.errors import ProblemFileError
 from subsim.problem import load_problem, parse_problem
 from subsim.network import Wire

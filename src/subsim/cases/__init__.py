@@ -1,6 +1,6 @@
 """Built-in case studies, by command-line name.
 
-Every case is a problem file (DESIGN §11) shipped as package data in ``problems/``;
+Every case is a problem file (docs/method.md §11) shipped as package data in ``problems/``;
 ``subsim show NAME`` prints one.
 """
 
@@ -9,7 +9,7 @@ from importlib import resources
 from ..problem.problem import Problem, NetworkProblem
 from ..problem.file import parse_problem
 
-__all__ = ["Problem", "NetworkProblem", "CASES", "get_case", "problem_text", "PROBLEM_FILES"]
+__all__ = ["CASES", "get_case", "problem_text", "PROBLEM_FILES"]
 
 #: The built-in problem files, in the order ``subsim list`` shows them.
 PROBLEM_FILES = ("package-delivery", "package-delivery-from-data", "package-delivery-lti", "carpark2d", "car-platoon",
@@ -17,7 +17,13 @@ PROBLEM_FILES = ("package-delivery", "package-delivery-from-data", "package-deli
 
 
 def problem_text(name: str) -> str:
-    """The text of a built-in problem file."""
+    """The text of a built-in problem file.
+
+    Parameters
+    ----------
+    name : str
+        Name of a built-in problem file, without the ``.toml`` suffix.
+    """
     return resources.files(__package__).joinpath("problems", f"{name}.toml").read_text()
 
 
@@ -36,7 +42,13 @@ def __getattr__(name: str):
 
 
 def get_case(name: str) -> Problem | NetworkProblem:
-    """Look up a built-in case by name."""
+    """Look up a built-in case by name.
+
+    Parameters
+    ----------
+    name : str
+        Name of a built-in problem file (see :data:`PROBLEM_FILES`).
+    """
     cases = globals().get("CASES") or __getattr__("CASES")
     try:
         return cases[name]

@@ -1,6 +1,6 @@
 """The relation between the grid abstraction of a nominal model and every model of the class.
 
-Every construction of DESIGN §5 plugs into one registry, :data:`CONSTRUCTIONS`, through one
+Every construction of docs/method.md §5 plugs into one registry, :data:`CONSTRUCTIONS`, through one
 interface over one :class:`CouplingSetup` (the model, the grid, the abstract inputs, the
 sub-cells, the coupling regions, the feedback share and the internal inputs' half-spacing):
 
@@ -127,7 +127,13 @@ class CouplingSetup:
         return None if form is None else (np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float))
 
     def linear_residual(self, B: np.ndarray) -> np.ndarray:
-        """The grid residual plus what the internal inputs' levels leave: ``|B| h``."""
+        """The grid residual plus what the internal inputs' levels leave: ``|B| h``.
+
+        Parameters
+        ----------
+        B : ndarray of shape (n, m)
+            Input matrix of the (linearised) dynamics.
+        """
         return residual_halfwidths(self.grid.widths, self.subcells) + np.abs(B) @ self.half
 
 
@@ -141,6 +147,11 @@ def register(construction) -> None:
     A construction whose δ pays for the parameter set Θ says so with a true
     ``covers_uncertainty`` attribute; :func:`relate` refuses an uncertain model to any other,
     since the certification of a setup covers the whole class.
+
+    Parameters
+    ----------
+    construction : object
+        The construction to add.
 
     Raises
     ------
@@ -165,6 +176,17 @@ def _construction(name: str):
 def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Relation | object, CouplingReport]:
     """The relation of the construction named ``coupling`` over ``setup`` (``options`` are its own).
 
+    Parameters
+    ----------
+    setup : CouplingSetup
+        The model, grid and inputs to relate.
+    epsilon : float or array_like of shape (p,)
+        Precision ε (one per output axis allowed).
+    coupling : str
+        Name of a registered construction.
+    **options
+        Keywords of that construction.
+
     Raises
     ------
     ModelError
@@ -180,12 +202,20 @@ def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Rel
 
 
 def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
-    """The smallest feasible ε of the construction named ``coupling``, and how it was found."""
+    """The smallest feasible ε of the construction named ``coupling``, and how it was found.
+
+    Parameters
+    ----------
+    setup : CouplingSetup
+        The model, grid and inputs to relate.
+    coupling : str
+        Name of a registered construction.
+    """
     return _construction(coupling).floor(setup)
 
 
 class Gridding:
-    """The gridding coupling alone (DESIGN §5.2), for a known system.
+    """The gridding coupling alone (docs/method.md §5.2), for a known system.
 
     Affine dynamics get the linear LMI (with the internal inputs' ``|B| h`` in the residual);
     other symbolic dynamics the piecewise linearisation with its rigorous remainder (no
@@ -260,7 +290,7 @@ class Gridding:
 
 
 class Transitive(Gridding):
-    """The paper's construction (DESIGN §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
+    """The paper's construction (docs/method.md §5.3): the nominal model's gridding coupling, then δ1 over Θ."""
 
     name = "transitive"
     covers_uncertainty = True
@@ -281,7 +311,7 @@ class Transitive(Gridding):
 
 
 class Joint:
-    """One coupling for grid and parameters (DESIGN §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
+    """One coupling for grid and parameters (docs/method.md §5.4), :func:`~subsim.coupling.joint.joint_relation`."""
 
     name = "joint"
     covers_uncertainty = True
@@ -307,7 +337,7 @@ def growing_report(relation, candidates: list | None = None) -> CouplingReport:
 
 
 class Growing:
-    """Box relations that grow over a horizon (DESIGN §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
+    """Box relations that grow over a horizon (docs/method.md §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
 
     name = "growing"
     covers_uncertainty = True
@@ -347,12 +377,12 @@ def relation_for(
     says of uncertain ones. For an :class:`UncertainSystem`:
 
     - ``coupling="joint"`` (default): one coupling for grid and parameters
-      (:func:`~subsim.coupling.joint.joint_relation`, DESIGN §5.4), never worse than
+      (:func:`~subsim.coupling.joint.joint_relation`, docs/method.md §5.4), never worse than
       transitivity at the same (D, ε, K); if the model is outside what it supports
       (not symbolic, y ≠ x) the transitive construction is used and ``report.why``
       says why;
     - ``coupling="transitive"``: the paper's construction, ε = ε1 + ε2 with ε1 = 0,
-      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (DESIGN §5.3);
+      ``δ(x̂, û) = δ1(x̂, û) + δ2(x̂)`` (docs/method.md §5.3);
     - any other name registered in :data:`CONSTRUCTIONS` but ``"growing"``, which needs a
       horizon (:func:`~subsim.coupling.growing.growing_relation`).
 
@@ -367,7 +397,7 @@ def relation_for(
         The abstract inputs (an array: every component the controller's).
     subcells : int
     epsilon : float or array_like
-        The precision; one per output axis for the joint coupling (DESIGN §5.6).
+        The precision; one per output axis for the joint coupling (docs/method.md §5.6).
     regions : sequence of int, optional
         Coupling regions per axis.
     feedback : sequence of float, optional

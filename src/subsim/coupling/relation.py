@@ -1,4 +1,4 @@
-"""The (ε, δ) sub-simulation relation between a grid abstraction and a model (DESIGN §5.3)."""
+"""The (ε, δ) sub-simulation relation between a grid abstraction and a model (docs/method.md §5.3)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ class Relation:
         was certified for; the synthesis refuses any other. Relations built by
         :func:`~subsim.coupling.relation_for` or ``coupling.to_relation`` carry it.
     output_precision : array_like of shape (q,), optional
-        Per output axis, a bound ε_i on ``|(C e)_i|`` over R (DESIGN §5.6); the robust
+        Per output axis, a bound ε_i on ``|(C e)_i|`` over R (docs/method.md §5.6); the robust
         labels then shrink or grow each axis by its own ε_i. None: the Euclidean ball of
         radius ε (``‖C e‖₂ ≤ ε``).
 
@@ -122,12 +122,22 @@ class Relation:
 
     @property
     def label_precision(self):
-        """What the robust labels inflate each region by: ε, or the per-axis ε_i (DESIGN §5.6)."""
+        """What the robust labels inflate each region by: ε, or the per-axis ε_i (docs/method.md §5.6)."""
         return self.epsilon if self.output_precision is None else self.output_precision
 
     @classmethod
     def identity(cls, n: int, delta, *, info=None) -> Relation:
-        """The identity relation (ε = 0) in dimension n, e.g. from the δ1 coupling (§5.1)."""
+        """The identity relation (ε = 0) in dimension n, e.g. from the δ1 coupling (§5.1).
+
+        Parameters
+        ----------
+        n : int
+            State dimension.
+        delta : float or array_like
+            δ over (cell, input), scalars broadcast.
+        info : dict, optional
+            Provenance (construction, δ ranges) kept with the relation.
+        """
         return cls(0.0, np.eye(int(n)), delta, info=info)
 
     @property
@@ -162,13 +172,13 @@ class Relation:
         return np.einsum("ij,jk,ik->i", diff, self.D, diff) <= self.epsilon**2
 
     def compose(self, other: Relation) -> Relation:
-        """Transitivity M̃ ⪯ M̂ ⪯ M(θ) (DESIGN §5.3): ε = ε1 + ε2, δ = δ1 + δ2.
+        """Transitivity M̃ ⪯ M̂ ⪯ M(θ) (docs/method.md §5.3): ε = ε1 + ε2, δ = δ1 + δ2.
 
         Parameters
         ----------
         other : Relation
             The relation of the second step, which must (for now) be an identity relation
-            (ε = 0, no interface feedback), as the δ1 coupling of DESIGN §5.1 gives.
+            (ε = 0, no interface feedback), as the δ1 coupling of docs/method.md §5.1 gives.
 
         Returns
         -------
@@ -235,7 +245,15 @@ class Relation:
 
     @classmethod
     def from_dict(cls, data: Mapping, delta=None) -> Relation:
-        """Rebuild from :meth:`to_dict`; pass ``delta`` when the dictionary holds none."""
+        """Rebuild from :meth:`to_dict`; pass ``delta`` when the dictionary holds none.
+
+        Parameters
+        ----------
+        data : mapping
+            The output of :meth:`to_dict`.
+        delta : array_like, optional
+            δ, when ``data`` holds none (e.g. stored beside it as an array).
+        """
         try:
             stored = data["delta"]
             if delta is None:
@@ -256,7 +274,13 @@ class Relation:
             raise ModelError(f"relation dictionary lacks the key {exc}", argument="data") from exc
 
     def save(self, path) -> None:
-        """Write to a NumPy ``.npz`` file (δ as an array, metadata as JSON)."""
+        """Write to a NumPy ``.npz`` file (δ as an array, metadata as JSON).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination; ``.npz`` is appended if missing.
+        """
         meta = self.to_dict()
         path = os.fspath(path)
         if not path.endswith(".npz"):
@@ -276,7 +300,13 @@ class Relation:
 
     @classmethod
     def load(cls, path) -> Relation:
-        """Read a file written by :meth:`save` (the ``.npz`` suffix may be omitted)."""
+        """Read a file written by :meth:`save` (the ``.npz`` suffix may be omitted).
+
+        Parameters
+        ----------
+        path : str or Path
+            File written by :meth:`save`.
+        """
         path = os.fspath(path)
         if not os.path.exists(path) and os.path.exists(path + ".npz"):
             path += ".npz"

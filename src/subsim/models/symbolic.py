@@ -1,9 +1,9 @@
-r"""Dynamics given symbolically: ``f(x, u; θ)`` as sympy expressions (DESIGN §2).
+r"""Dynamics given symbolically: ``f(x, u; θ)`` as sympy expressions (docs/method.md §2).
 
 The symbolic form is what lets subsim derive the bounds the couplings need by itself:
 exact Jacobians (by differentiation), rigorous interval enclosures of them over boxes
 (by outward-rounded interval arithmetic, :mod:`mpmath.iv`, over the expression tree),
-and the structure conditions of DESIGN §5.1 (how the parameters and the parameter
+and the structure conditions of docs/method.md §5.1 (how the parameters and the parameter
 offset enter), decided symbolically rather than by sampling.
 """
 
@@ -73,7 +73,7 @@ class SymbolicDynamics:
     as their exact values. Supported there: ``+``, ``*``, powers, ``sin``, ``cos``,
     ``tan``, ``exp``, ``log``, ``sqrt``, ``sinh``, ``cosh``, ``tanh``, ``Abs``, and
     ``sign`` where its argument keeps its sign on the box; anything else raises
-    :class:`~subsim.errors.ModelError` rather than guess. See DESIGN §2: a bound that
+    :class:`~subsim.errors.ModelError` rather than guess. See docs/method.md §2: a bound that
     only sampling produced is never used.
 
     Examples
@@ -274,11 +274,23 @@ class SymbolicDynamics:
         return out[0] if single else out
 
     def parameter_values(self, theta: Mapping[str, float] | None = None) -> dict[str, float]:
-        """``theta`` checked against the declared parameters (every one given, finite)."""
+        """``theta`` checked against the declared parameters (every one given, finite).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values.
+        """
         return dict(zip(self.parameter_names, self._theta(theta)))
 
     def bind(self, theta: Mapping[str, float] | None = None) -> Callable[..., np.ndarray]:
-        """The plain vectorised callable ``f(x, u)`` at fixed θ (for :class:`~subsim.System`)."""
+        """The plain vectorised callable ``f(x, u)`` at fixed θ (for :class:`~subsim.System`).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         values = self._theta(theta)
         bound = dict(zip(self.parameter_names, values))
 
@@ -289,13 +301,33 @@ class SymbolicDynamics:
         return f
 
     def jacobian(self, x, u, theta: Mapping[str, float] | None = None) -> np.ndarray:
-        """State Jacobian ``∂f/∂x``, shape (N, n, n) (exact derivative, evaluated in numpy)."""
+        """State Jacobian ``∂f/∂x``, shape (N, n, n) (exact derivative, evaluated in numpy).
+
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         x, u, single = self._points(x, u)
         out = self._evaluate(self._jac_num, x, u, self._theta(theta), (self.n, self.n), "df/dx")
         return out[0] if single else out
 
     def input_jacobian(self, x, u, theta: Mapping[str, float] | None = None) -> np.ndarray:
-        """Input Jacobian ``∂f/∂u``, shape (N, n, m)."""
+        """Input Jacobian ``∂f/∂u``, shape (N, n, m).
+
+        Parameters
+        ----------
+        x : array_like of shape (N, n)
+            States.
+        u : array_like of shape (N, m)
+            Inputs.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         x, u, single = self._points(x, u)
         if self.m == 0:
             out = np.zeros((x.shape[0], self.n, 0))
@@ -367,22 +399,47 @@ class SymbolicDynamics:
         return self._enclose_matrix(self._jac, env, "df/dx")
 
     def input_jacobian_enclosure(self, x_lower, x_upper, u_lower, u_upper, theta=None):
-        """Rigorous elementwise bounds of ``∂f/∂u`` over a box (as :meth:`jacobian_enclosure`)."""
+        """Rigorous elementwise bounds of ``∂f/∂u`` over a box (as :meth:`jacobian_enclosure`).
+
+        Parameters
+        ----------
+        x_lower, x_upper : array_like of shape (n,)
+            The state box.
+        u_lower, u_upper : array_like of shape (m,)
+            The input box.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         env = self._box_env(x_lower, x_upper, u_lower, u_upper, theta)
         return self._enclose_matrix(self._ijac, env, "df/du")
 
     def enclosure(self, x_lower, x_upper, u_lower, u_upper, theta=None):
-        """Rigorous bounds of ``f`` itself over a box; returns ``(lower, upper)`` of shape (n,)."""
+        """Rigorous bounds of ``f`` itself over a box; returns ``(lower, upper)`` of shape (n,).
+
+        Parameters
+        ----------
+        x_lower, x_upper : array_like of shape (n,)
+            The state box.
+        u_lower, u_upper : array_like of shape (m,)
+            The input box.
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
+        """
         env = self._box_env(x_lower, x_upper, u_lower, u_upper, theta)
         lo, hi = self._enclose_matrix(self.expressions, env, "f")
         return lo[:, 0], hi[:, 0]
 
-    # ------------------------------------------------------------------ structure (DESIGN §5.1)
+    # ------------------------------------------------------------------ structure (docs/method.md §5.1)
 
     def input_gain(self, theta=None) -> np.ndarray | None:
         """The constant input matrix B if ``f = g(x; θ) + B u`` exactly, else None.
 
         Decided symbolically: ``∂f/∂u`` (with θ substituted) must be free of x and u.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         return self._constant(self._ijac, theta)
 
@@ -391,6 +448,11 @@ class SymbolicDynamics:
 
         Then ``f(x, u) − f(x̂, u) = A(u) (x − x̂)`` exactly for every input, however the
         input enters (bilinear ``u·x`` terms, ``cos u``, ...).
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         M = self._jac.xreplace(dict(zip(self._p, (sympy.Float(v) for v in self._theta(theta)))))
         states = set(self._x)
@@ -417,6 +479,11 @@ class SymbolicDynamics:
 
         Decided symbolically at the given θ: every entry of ``∂f/∂(x, u)`` must be
         free of x and u.
+
+        Parameters
+        ----------
+        theta : mapping of str to float, optional
+            Parameter values (every declared parameter).
         """
         A, B = self._constant(self._jac, theta), self._constant(self._ijac, theta)
         if A is None or B is None:
@@ -444,7 +511,7 @@ class SymbolicDynamics:
 
         Notes
         -----
-        δ1 of DESIGN §5.1 is evaluated at the nominal model's state, which is only
+        δ1 of docs/method.md §5.1 is evaluated at the nominal model's state, which is only
         ε2-close to the grid point; a state-independent γ makes that sup trivial.
         """
         if self._free_of_parameters(list(self._jac)):
@@ -458,7 +525,7 @@ class SymbolicDynamics:
         r"""Pairs of parameters whose second derivative ``∂²f/∂θ_i∂θ_j`` sympy cannot prove zero.
 
         Empty exactly when ``f(x, u; θ) = f(x, u; 0) + Σ_j θ_j g_j(x, u)`` for every x and
-        u, which least squares needs (DESIGN §9). The mixed pairs (i ≠ j) catch products
+        u, which least squares needs (docs/method.md §9). The mixed pairs (i ≠ j) catch products
         θ_iθ_j, which a check along one parameter axis at a time cannot see.
 
         Returns
@@ -506,7 +573,7 @@ class SymbolicDynamics:
 
         Notes
         -----
-        This is the condition of DESIGN §5.1 under which the Mahalanobis distance
+        This is the condition of docs/method.md §5.1 under which the Mahalanobis distance
         ``r_k`` is convex in the transformed parameters ``g_j(θ_j)`` (γ is affine in them
         and the image of the box is a box), so its maximum over Θ is at a vertex. The
         checks are symbolic and interval-based, never sampled; a derivative that sympy
@@ -578,6 +645,11 @@ class SymbolicDynamics:
 
         The strings are parsed by :func:`sympy.sympify`, which evaluates Python code:
         load only trusted files.
+
+        Parameters
+        ----------
+        data : dict
+            The output of :meth:`to_dict`.
         """
         try:
             return cls(data["expressions"], data["states"], data["inputs"],

@@ -1,4 +1,4 @@
-"""Robust value iteration on the product of the grid abstraction and the DFA (DESIGN §6)."""
+"""Robust value iteration on the product of the grid abstraction and the DFA (docs/method.md §6)."""
 
 from __future__ import annotations
 
@@ -128,7 +128,7 @@ class RobustValueIteration:
     hold : bool, default False
         With a horizon: after acceptance the state must still stay in X until the
         horizon ends (a network predecessor keeping the bound its successors rely
-        on, DESIGN §7). The accepting state's value is then the probability of
+        on, docs/method.md §7). The accepting state's value is then the probability of
         staying in X for the remaining steps instead of 1.
     value_storage : {"auto", "float64", "float32"}, default "auto"
         Storage of the per-stage values of a finite horizon (the refined controller
@@ -161,7 +161,21 @@ class RobustValueIteration:
 
 @dataclass
 class SCCReport:
-    """Convergence of one strongly connected component of the DFA."""
+    """Convergence of one strongly connected component of the DFA.
+
+    Parameters
+    ----------
+    states : list of int
+        The DFA states of the component.
+    iterations : int
+        Sweeps made.
+    last_change : float
+        Sup-norm change of the last sweep.
+    converged : bool
+        Whether the change fell below the tolerance (False: stopped at the cap).
+    seconds : float
+        Time spent.
+    """
 
     states: list[int]
     iterations: int
@@ -176,6 +190,16 @@ class SynthesisResult:
 
     Attributes
     ----------
+    grid : Grid
+        The abstraction's grid.
+    inputs : ndarray of shape (n_choices, m_ext)
+        The controller's input choices (external components only).
+    dfa : DFA
+        The specification's automaton.
+    epsilon : float
+        Precision ε of the relation.
+    D : ndarray of shape (n, n)
+        Metric of the relation ``eᵀ D e ≤ ε²``.
     value : ndarray of shape (n_dfa_states, n_cells), or StagedArray of shape (H + 1, n_dfa_states, n_cells)
         ``V(q, x̂)``: lower bound on the probability of satisfying the spec from a
         concrete state related to ``x̂`` whose DFA state (after reading its own
@@ -184,10 +208,20 @@ class SynthesisResult:
         gives all stages.
     policy : ndarray of int, or StagedArray, same shape as ``value``
         Index of the controller's abstract input (a row of ``inputs``).
-    inputs : ndarray of shape (n_choices, m_ext)
-        The controller's input choices (external components only).
+    reports : list of SCCReport
+        Convergence of each strongly connected component of the DFA.
+    regions : dict of str to Region
+        The labelled regions (the DFA's atoms).
+    output_matrix : ndarray of shape (p, n), optional
+        Output map C (None: identity).
+    K : ndarray of shape (m_ext, n), optional
+        Interface gain of ``u = û + K e`` (None: K = 0).
     horizon : int or None
         The finite horizon, or None.
+    output_precision : ndarray of shape (p,), optional
+        Per-axis precisions of the relation (None: the scalar ε).
+    halfwidths : ndarray of shape (H + 1, n), optional
+        Per-step half-widths of a growing relation (None otherwise).
     covers : dict or None
         The model class the bound holds for, from the relation's certification
         (:func:`~subsim.coupling.certificate.model_class`: Θ, the noise, the dynamics);
@@ -212,7 +246,7 @@ class SynthesisResult:
 
     @property
     def label_precision(self):
-        """What the robust labels used: ε, or the per-axis precisions (DESIGN §5.6)."""
+        """What the robust labels used: ε, or the per-axis precisions (docs/method.md §5.6)."""
         return self.epsilon if self.output_precision is None else self.output_precision
 
     @property
@@ -229,7 +263,13 @@ class SynthesisResult:
         return sum(r.iterations for r in self.reports)
 
     def initial_states(self, x0) -> np.ndarray:
-        """DFA state after reading the exact label of each initial state."""
+        """DFA state after reading the exact label of each initial state.
+
+        Parameters
+        ----------
+        x0 : array_like of shape (k, n)
+            Initial states.
+        """
         x0 = np.atleast_2d(np.asarray(x0, dtype=float))
         y = x0 @ self._C().T
         return self.dfa.transitions[self.dfa.initial, letters({a: self.regions[a] for a in self.dfa.atoms}, y)]
@@ -249,7 +289,7 @@ class SynthesisResult:
         -------
         float or ndarray of shape (k,)
             ``max {V(q, x̂) : (x0 − x̂)ᵀD(x0 − x̂) ≤ ε²}`` with ``q = τ(q0, L(h(x0)))``
-            (DESIGN §6); 0 where no grid state is related.
+            (docs/method.md §6); 0 where no grid state is related.
         """
         arr = np.asarray(x0, dtype=float)
         pts = np.atleast_2d(arr)
@@ -262,11 +302,23 @@ class SynthesisResult:
         return float(best[0]) if arr.ndim == 1 else best
 
     def value_map(self, labelling) -> np.ndarray:
-        """Per-cell bound for the initial DFA state with the worst letter of L_ε (for figures)."""
+        """Per-cell bound for the initial DFA state with the worst letter of L_ε (for figures).
+
+        Parameters
+        ----------
+        labelling : RobustLabelling
+            Robust labels of the cells.
+        """
         return labelling.worst_case(self.final_value, self.dfa.transitions, self.dfa.initial)
 
     def save(self, path: str | Path) -> None:
-        """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata)."""
+        """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination of the npz file.
+        """
         path = Path(path)
         meta = {
             **header("SynthesisResult"),
@@ -293,6 +345,13 @@ class SynthesisResult:
 
     @classmethod
     def load(cls, path: str | Path) -> "SynthesisResult":
+        """Read a result written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or Path
+            File written by :meth:`save`.
+        """
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
         check_header(meta, "SynthesisResult", path.with_suffix(".json"))
@@ -346,7 +405,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
 
     Notes
     -----
-    DESIGN §6. The operator is monotone, so the iterates rise to the least fixed
+    docs/method.md §6. The operator is monotone, so the iterates rise to the least fixed
     point and each iterate is a lower bound. DFA components are processed in
     reverse topological order; inside a component the states are updated in
     place (Gauss–Seidel), which is monotone too.
@@ -431,7 +490,7 @@ class _Bellman:
 
 
 def _policy_dtype(n_choices: int):
-    """The smallest integer type that holds every input index (DESIGN §4.1)."""
+    """The smallest integer type that holds every input index (docs/method.md §4.1)."""
     for dtype in (np.int8, np.int16, np.int32):
         if n_choices - 1 <= np.iinfo(dtype).max:
             return dtype
@@ -441,7 +500,7 @@ def _policy_dtype(n_choices: int):
 class _StepGroups:
     """The successor groups of each step's labels, built when the step needs them.
 
-    Only the last box's groups are kept (O(cells), DESIGN §4.1): the backward pass visits
+    Only the last box's groups are kept (O(cells), docs/method.md §4.1): the backward pass visits
     the steps once, and consecutive equal boxes (a relation that stopped growing) share them.
     """
 
@@ -517,7 +576,7 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     uses only ``value[k−1]``, so the time-indexed argmax policy attains the values
     exactly (no tie-breaking issue as in the unbounded case). ``steps[t]`` holds the
     successor groups of the labels at time t, and ``step_delta[t]`` (if given) the δ of
-    the step from t to t + 1 (growing relations, DESIGN §5.5).
+    the step from t to t + 1 (growing relations, docs/method.md §5.5).
     """
     H, N = algo.horizon, bellman.n_cells
     inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
@@ -560,7 +619,22 @@ def synthesize(abstraction: GridAbstraction, dfa: DFA, relation: Relation, *,
 
     The abstraction's input set may carry adversarial levels (internal inputs of a
     network subsystem): the Bellman step then takes the min over them for each
-    controller choice (DESIGN §7).
+    controller choice (docs/method.md §7).
+
+    Parameters
+    ----------
+    abstraction : GridAbstraction
+        The finite abstraction.
+    dfa : DFA
+        The specification's automaton.
+    relation : Relation
+        The relation between abstraction and model.
+    allow_uncertified : bool, default False
+        Accept a relation without a certification of this abstraction (hand-built).
+    model : System or UncertainSystem, optional
+        The model the bound is claimed for, checked against the relation's certification.
+    **options
+        Keywords of :class:`RobustValueIteration`.
     """
     return solve(SynthesisProblem(abstraction, dfa, relation, allow_uncertified, model),
                  RobustValueIteration(**options))
