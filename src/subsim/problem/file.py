@@ -460,7 +460,7 @@ def _true_parameters(val: _Table, params: dict) -> dict:
 
 
 def _network(top: _Table, path: str) -> NetworkProblem:
-    """A network problem: [[subsystem]] tables of the monolithic shape, [[wire]] tables (DESIGN §7, §11)."""
+    """A network problem: [[subsystem]] tables of the monolithic shape, [[wire]] tables (docs/method.md §7, §11)."""
     top.known = ["name", "description", "subsystem", "wire", "specification", "initial", "validation", "figures"]
     name = top.get("name", _string, required=True)
     description = top.get("description", _string, default=f"problem file {path}")
@@ -469,51 +469,11 @@ def _network(top: _Table, path: str) -> NetworkProblem:
     horizon = spec.get("horizon", _positive_int, required=True)
     spec.finish()
 
-    tables = top.tables("subsystem", required=True)
-    models: dict[str, _Model] = {}
-    for t in tables:
-        t.known = ["name", *_MODEL_KEYS, "abstraction", "validation"]
-        sub = t.get("name", _string, required=True)
-        if not sub.isidentifier():
-            t.fail("name", f"must be an identifier (letters, digits, _), got {sub!r}")
-        if sub in models:
-            t.fail("name", f"a second subsystem named {sub!r}")
-        models[sub] = _model(t, sub, path)
-        models[sub].spec_table.finish()
-
-    wires, bounds, wire_tables = [], {}, {}
-    for w in top.tables("wire", required=True):
-        w.known = ["source", "output", "target", "input", "bound"]
-        ends = []
-        for end, index_key, what in (("source", "output", "outputs"), ("target", "input", "inputs")):
-            sub = w.get(end, _string, required=True)
-            if sub not in models:
-                w.fail(end, f"unknown subsystem {sub!r}; subsystems: {list(models)}")
-            model = models[sub]
-            C = _output_matrix(model.system)
-            names = model.inputs if end == "target" else (
-                model.states if C.shape[0] == C.shape[1] and np.array_equal(C, np.eye(len(C))) else [])
-            count = len(model.inputs) if end == "target" else C.shape[0]
-            index = w.get(index_key, _index_or_name(names, count, f"{sub!r} {what}"), required=True)
-            ends.append((sub, index))
-        (source, output), (target, inp) = ends
-        bound = w.get("bound", _vector(2, "end"), required=True)
-        if not bound[0] < bound[1]:
-            w.fail("bound", f"needs lo < hi, got {bound}")
-        key = (source, output)
-        if key in bounds and bounds[key] != tuple(bound):
-            w.fail("bound", f"{source} output {output} already has the bound {list(bounds[key])} on another wire")
-        bounds[key] = tuple(bound)
-        wire = Wire(source, output, target, inp)
-        wires.append(wire)
-        wire_tables[wire] = w
-        w.finish()
-
+    tables, models = _subsystems(top, path)
+    wires, bounds, wire_tables = _wires(top, models)
     internal = {sub: sorted({w.input for w in wires if w.target == sub}) for sub in models}
-    designs = {}
-    for t, (sub, model) in zip(tables, models.items()):
-        designs[sub] = _local_design(t.table("abstraction"), model, internal[sub])
-
+    designs = {sub: _local_design(t.table("abstraction"), model, internal[sub])
+               for t, (sub, model) in zip(tables, models.items())}
     set_names = list(dict.fromkeys(k for m in models.values() for k in m.sets)) or ["known"]
 
     def build(set_name: str) -> Network:
@@ -527,6 +487,78 @@ def _network(top: _Table, path: str) -> NetworkProblem:
         bad = next((w for w in wires if str(w) in str(exc)), wires[0])
         wire_tables[bad].fail(None, str(exc))
 
+    true = _subsystem_truths(tables, models)
+    points = _network_initial(top.table("initial"), models)
+    val = top.table("validation")
+    val.known = ["runs", "compare"]
+    runs = val.get("runs", _non_negative_int, default=2000)
+    compare = val.get("compare", _boolean, default=False)
+    val.finish()
+    if compare:
+        missing = [sub for sub, d in designs.items() if d.epsilon is None]
+        if missing:
+            val.fail("compare", f"the comparison runs stationary relations: give abstraction.epsilon for {missing}")
+    figure_reference, figure_slice = _network_figures(top.table("figures"), models)
+    top.finish()
+    return NetworkProblem(name=name, description=description, networks=networks, designs=designs,
+                          horizon=horizon, x0=points, mc_runs=runs, true_theta=true,
+                          figure_reference=figure_reference, figure_slice=figure_slice, compare_couplings=compare,
+                          state_names={sub: m.states for sub, m in models.items()})
+
+
+def _subsystems(top: _Table, path: str) -> tuple[list[_Table], dict[str, _Model]]:
+    """The [[subsystem]] tables and each one's system and formula, by name."""
+    tables = top.tables("subsystem", required=True)
+    models: dict[str, _Model] = {}
+    for t in tables:
+        t.known = ["name", *_MODEL_KEYS, "abstraction", "validation"]
+        sub = t.get("name", _string, required=True)
+        if not sub.isidentifier():
+            t.fail("name", f"must be an identifier (letters, digits, _), got {sub!r}")
+        if sub in models:
+            t.fail("name", f"a second subsystem named {sub!r}")
+        models[sub] = _model(t, sub, path)
+        models[sub].spec_table.finish()
+    return tables, models
+
+
+def _wires(top: _Table, models: dict[str, _Model]) -> tuple[list[Wire], dict, dict]:
+    """The [[wire]] tables: the wires, the bound on each wired output, and the table of each wire."""
+    wires, bounds, wire_tables = [], {}, {}
+    for w in top.tables("wire", required=True):
+        w.known = ["source", "output", "target", "input", "bound"]
+        (source, output), (target, inp) = (_wire_end(w, models, *end) for end in
+                                           (("source", "output", "outputs"), ("target", "input", "inputs")))
+        bound = w.get("bound", _vector(2, "end"), required=True)
+        if not bound[0] < bound[1]:
+            w.fail("bound", f"needs lo < hi, got {bound}")
+        key = (source, output)
+        if key in bounds and bounds[key] != tuple(bound):
+            w.fail("bound", f"{source} output {output} already has the bound {list(bounds[key])} on another wire")
+        bounds[key] = tuple(bound)
+        wire = Wire(source, output, target, inp)
+        wires.append(wire)
+        wire_tables[wire] = w
+        w.finish()
+    return wires, bounds, wire_tables
+
+
+def _wire_end(w: _Table, models: dict[str, _Model], end: str, index_key: str, what: str) -> tuple[str, int]:
+    """One end of a wire: the subsystem and the index of its output (source) or input (target)."""
+    sub = w.get(end, _string, required=True)
+    if sub not in models:
+        w.fail(end, f"unknown subsystem {sub!r}; subsystems: {list(models)}")
+    model = models[sub]
+    C = _output_matrix(model.system)
+    # outputs have names only where y = x
+    names = model.inputs if end == "target" else (
+        model.states if C.shape[0] == C.shape[1] and np.array_equal(C, np.eye(len(C))) else [])
+    count = len(model.inputs) if end == "target" else C.shape[0]
+    return sub, w.get(index_key, _index_or_name(names, count, f"{sub!r} {what}"), required=True)
+
+
+def _subsystem_truths(tables: list[_Table], models: dict[str, _Model]) -> dict:
+    """Each subsystem's [validation] true parameters (and the end of its table)."""
     true = {}
     for t, (sub, model) in zip(tables, models.items()):
         val = t.table("validation")
@@ -536,8 +568,11 @@ def _network(top: _Table, path: str) -> NetworkProblem:
         if values:
             true[sub] = values
         t.finish()
+    return true
 
-    initial = top.table("initial")
+
+def _network_initial(initial: _Table, models: dict[str, _Model]) -> list[dict]:
+    """The [initial] network states: one state per subsystem, each inside its state space."""
     x0 = initial.get("states", lambda v: v if isinstance(v, list) else _expect("a list of tables")(v), default=[])
     points = []
     for i, point in enumerate(x0):
@@ -556,18 +591,11 @@ def _network(top: _Table, path: str) -> NetworkProblem:
             state[sub] = tuple(xi)
         points.append(state)
     initial.finish()
+    return points
 
-    val = top.table("validation")
-    val.known = ["runs", "compare"]
-    runs = val.get("runs", _non_negative_int, default=2000)
-    compare = val.get("compare", _boolean, default=False)
-    val.finish()
-    if compare:
-        missing = [sub for sub, d in designs.items() if d.epsilon is None]
-        if missing:
-            val.fail("compare", f"the comparison runs stationary relations: give abstraction.epsilon for {missing}")
 
-    figures = top.table("figures")
+def _network_figures(figures: _Table, models: dict[str, _Model]) -> tuple[dict, dict]:
+    """The [figures] table: the other subsystems' states in the global panel, and fixed coordinates."""
     figures.known = ["reference", "slice"]
     reference = figures.get("reference", _table_of("a table {subsystem = [state]}"), default={})
     slices = figures.get("slice", _table_of("a table {subsystem = {state = value}}"), default={})
@@ -582,11 +610,7 @@ def _network(top: _Table, path: str) -> NetworkProblem:
         if sub not in models or not isinstance(fixed, dict) or not set(fixed) <= set(models[sub].states):
             figures.fail("slice", f"{sub} = {fixed!r}: needs a subsystem and {{state = value}} of its states")
         figure_slice[sub] = {models[sub].states.index(k): _number(v) for k, v in fixed.items()}
-    top.finish()
-    return NetworkProblem(name=name, description=description, networks=networks,
-                       designs=designs, horizon=horizon, x0=points, mc_runs=runs,
-                       true_theta=true, figure_reference=figure_reference, figure_slice=figure_slice,
-                       compare_couplings=compare, state_names={sub: m.states for sub, m in models.items()})
+    return figure_reference, figure_slice
 
 
 def _output_matrix(system) -> np.ndarray:

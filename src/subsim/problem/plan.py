@@ -236,6 +236,32 @@ def _points(points, system: System) -> np.ndarray:
     return pts
 
 
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ModelError(f"{name} must be a positive integer, got {value!r}", argument=name)
+    return int(value)
+
+
+def _grid(counts, n_states: int) -> tuple[int, ...]:
+    counts = tuple(counts)
+    if len(counts) != n_states or any(int(c) < 1 for c in counts):
+        raise ModelError(f"grid needs {n_states} cell counts (positive integers), got {list(counts)}",
+                         argument="grid")
+    return tuple(int(c) for c in counts)
+
+
+def _sets(problem: Problem, theta) -> tuple[dict, dict]:
+    """The model restricted to each uncertainty set, and the true parameters (none without Θ)."""
+    model = problem.system
+    if isinstance(model, UncertainSystem):
+        sets = {name: model.with_parameters(box) for name, box in problem.parameter_sets.items()}
+        return sets, model.parameters.complete({**problem.true_theta, **(theta or {})})
+    if theta:
+        raise ModelError(f"problem {problem.name!r} has no uncertain parameters; theta is not used",
+                         argument="theta")
+    return {"known": model}, {}
+
+
 def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, subcells: int | None = None,
           horizon: int | None = None, feedback=None, coupling: str = "joint", compare: bool | None = None,
           relation: str | None = None, x0: Sequence[Sequence[float]] = (), theta: Mapping[str, float] | None = None,
@@ -243,41 +269,27 @@ def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, 
           progress: bool = True, client=None) -> Plan:
     model = problem.system
     base = model.nominal
-    counts = tuple(problem.grid if grid is None else grid)
-    if len(counts) != base.n_states or any(int(c) < 1 for c in counts):
-        raise ModelError(f"grid needs {base.n_states} cell counts (positive integers), got {list(counts)}", argument="grid")
-    counts = tuple(int(c) for c in counts)
+    counts = _grid(problem.grid if grid is None else grid, base.n_states)
     eps = _epsilon(problem.epsilon if epsilon is None else epsilon)
-    s = problem.subcells if subcells is None else subcells
-    if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
-        raise ModelError(f"subcells must be a positive integer, got {s!r}", argument="subcells")
-    T = problem.horizon if horizon is None else horizon
-    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or T < 1:
-        raise ModelError(f"horizon must be a positive integer, got {T!r}", argument="horizon")
+    s = _positive_int(problem.subcells if subcells is None else subcells, "subcells")
+    T = _positive_int(problem.horizon if horizon is None else horizon, "horizon")
     kind = problem.relation if relation is None else relation
     if kind not in ("stationary", "growing"):
         raise ModelError(f"relation must be 'stationary' or 'growing', got {kind!r}", argument="relation")
     runs, n_vertex_runs = _runs(problem, mc_runs, vertex_runs)
-    compare = problem.compare_couplings if compare is None else bool(compare)
-    uncertain = isinstance(model, UncertainSystem)
-    if uncertain:
-        sets = {name: model.with_parameters(box) for name, box in problem.parameter_sets.items()}
-        true_theta = model.parameters.complete({**problem.true_theta, **(theta or {})})
-    else:
-        if theta:
-            raise ModelError(f"problem {problem.name!r} has no uncertain parameters; theta is not used",
-                             argument="theta")
-        sets, true_theta, compare = {"known": model}, {}, False
+    sets, true_theta = _sets(problem, theta)
+    # a known system has one relation: there is no other coupling to compare it with
+    compare = isinstance(model, UncertainSystem) and (problem.compare_couplings if compare is None else bool(compare))
     couplings = _couplings(coupling, compare)
     if kind == "growing":
         # the stationary comparison needs an epsilon
-        couplings = ("growing",) + (couplings if compare and eps != "auto" else ())
+        couplings = ("growing",) + (COUPLINGS if compare and eps != "auto" else ())
     truth = problem.true_system if problem.true_system is not None else (
-        model.at(true_theta) if uncertain else model)
+        model.at(true_theta) if isinstance(model, UncertainSystem) else model)
     dfa = to_dfa(problem.spec, base.atoms)
-    estimate = check_memory(base, counts, int(np.prod(problem.input_levels)), subcells=int(s),
-                            n_dfa_states=dfa.n_states, horizon=int(T))
-    return Plan(problem=problem, grid=counts, epsilon=eps, subcells=int(s), horizon=int(T),
+    estimate = check_memory(base, counts, int(np.prod(problem.input_levels)), subcells=s,
+                            n_dfa_states=dfa.n_states, horizon=T)
+    return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T,
                 feedback=_feedback(problem.feedback if feedback is None else feedback, base.n_inputs),
                 couplings=couplings, points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
                 sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
