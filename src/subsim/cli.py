@@ -49,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a problem file without solving it: feasible epsilon, memory "
                                          "and time estimates")
     check.add_argument("name", metavar="FILE", help="problem file (.toml) or built-in case name")
+    check.add_argument("--coupling", choices=("joint", "transitive"), default="joint",
+                       help="the construction whose feasible epsilon is reported (uncertain monolithic problems)")
     run = sub.add_parser("run", help="run a built-in case or a problem file end to end")
     run.add_argument("name", metavar="NAME|FILE", help="case name (see `subsim list`) or problem file (.toml)")
     run.add_argument("--out", default=None, help="output folder (default: runs/NAME)")
@@ -131,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "check":
             from .problem.check import check_problem
 
-            print(check_problem(case))
+            print(check_problem(case, coupling=args.coupling))
             return 0
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {_with_flag(exc)}", file=sys.stderr)

@@ -35,7 +35,7 @@ from ..synthesis.value_iteration import SynthesisResult, synthesize
 from .network import Network, compose_delta, compose_epsilon, global_lower_bound
 
 __all__ = ["LocalDesign", "LocalResult", "NetworkResult", "affine_parts", "internal_levels",
-           "internal_input_levels", "local_synthesis", "synthesize_network"]
+           "internal_input_levels", "local_setup", "local_synthesis", "synthesize_network"]
 
 
 @dataclass(frozen=True)
@@ -198,6 +198,60 @@ def internal_input_levels(network: Network, name: str, design: LocalDesign,
     return bounds, level_sets, half
 
 
+def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: int | None = None,
+                source_epsilon: Mapping[str, float] | None = None) -> CouplingSetup:
+    """The coupling setup of one subsystem: its grid, the controller's levels and the internal inputs' levels.
+
+    Parameters
+    ----------
+    network : Network
+    name : str
+        The subsystem.
+    design : LocalDesign
+        Its grid, input levels, sub-cells, feedback share and internal levels.
+    horizon : int, optional
+        The horizon (a growing relation needs it).
+    source_epsilon : mapping of str to float, optional
+        ε of each predecessor's relation: it widens the bounds of the internal inputs.
+
+    Returns
+    -------
+    CouplingSetup
+        What :func:`local_synthesis` and ``subsim check`` relate the subsystem over.
+
+    Raises
+    ------
+    ModelError
+        If the nominal dynamics are not affine, or an internal input's widened bound leaves
+        the input space.
+    """
+    sub = network.subsystems[name]
+    model, nominal = sub.model, sub.nominal
+    affine_parts(model)  # refused here if not affine: the gridding coupling with internal inputs is linear
+    ext, internal = list(sub.external), list(sub.internal)
+    bounds, level_sets, half = internal_input_levels(network, name, design, source_epsilon)
+    space = nominal.input_space
+    for i, (lo, hi) in bounds.items():
+        if lo < space.lower[i] or hi > space.upper[i]:
+            raise ModelError(
+                f"internal input {i} of {name!r} ranges over [{lo:.6g}, {hi:.6g}] (its bound widened by the "
+                f"source's epsilon), outside the input space [{space.lower[i]:g}, {space.upper[i]:g}]",
+                argument="network",
+            )
+    adversary = np.array(np.meshgrid(*level_sets, indexing="ij")).reshape(len(internal), -1).T \
+        if internal else np.zeros((1, 0))
+    lo, hi = space.lower[ext], space.upper[ext]
+    if design.feedback is not None:
+        k = np.asarray(design.feedback, dtype=float)
+        lo, hi = lo + k, hi - k
+    controller_points = level_grid(Box(lo, hi), design.input_levels)
+    inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
+        InputSet(np.asarray(controller_points))
+    return CouplingSetup(model, Grid(nominal.state_space, design.grid), inputs, design.subcells,
+                         feedback=design.feedback, input_halfwidths=half, horizon=horizon,
+                         region_widths=nominal.narrowest_region_widths())
+
+
 def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon: int,
                     source_epsilon: Mapping[str, float] | None = None, progress: bool = False) -> LocalResult:
     """Abstract, couple and synthesise one subsystem, robust to its internal inputs.
@@ -225,41 +279,18 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     deviation from their levels and the feedback ``K e``.
     """
     sub = network.subsystems[name]
-    model = sub.model
-    nominal = sub.nominal
-    A, B = affine_parts(model)
-    ext, internal = list(sub.external), list(sub.internal)
-    bounds, level_sets, half = internal_input_levels(network, name, design, source_epsilon)
-    space = nominal.input_space
-    for i, (lo, hi) in bounds.items():
-        if lo < space.lower[i] or hi > space.upper[i]:
-            raise ModelError(
-                f"internal input {i} of {name!r} ranges over [{lo:.6g}, {hi:.6g}] (its bound widened by the "
-                f"source's epsilon), outside the input space [{space.lower[i]:g}, {space.upper[i]:g}]",
-                argument="network",
-            )
-    adversary = np.array(np.meshgrid(*level_sets, indexing="ij")).reshape(len(internal), -1).T \
-        if internal else np.zeros((1, 0))
-    box = nominal.input_space
-    lo, hi = box.lower[ext], box.upper[ext]
-    if design.feedback is not None:
-        k = np.asarray(design.feedback, dtype=float)
-        lo, hi = lo + k, hi - k
-    controller_points = level_grid(Box(lo, hi), design.input_levels)
-    inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
-        InputSet(np.asarray(controller_points))
-    grid = Grid(nominal.state_space, design.grid)
+    model, nominal = sub.model, sub.nominal
+    if design.relation not in ("stationary", "growing"):
+        raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
+    if design.relation == "stationary" and design.coupling not in ("joint", "transitive"):
+        raise ModelError(f"coupling must be 'joint' or 'transitive', got {design.coupling!r}", argument="designs")
+    setup = local_setup(network, name, design, horizon=horizon, source_epsilon=source_epsilon)
+    grid, inputs = setup.grid, setup.inputs
     dfa = to_dfa(sub.spec, nominal.atoms)
     pair_delta = design.relation != "growing"
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
                  n_dfa_states=dfa.n_states, pair_delta=pair_delta)
     t0 = time.perf_counter()
-    if design.relation not in ("stationary", "growing"):
-        raise ModelError(f"relation must be 'stationary' or 'growing', got {design.relation!r}", argument="designs")
-    if design.relation == "stationary" and design.coupling not in ("joint", "transitive"):
-        raise ModelError(f"coupling must be 'joint' or 'transitive', got {design.coupling!r}", argument="designs")
-    setup = CouplingSetup(model, grid, inputs, design.subcells, feedback=design.feedback, input_halfwidths=half,
-                          horizon=horizon, region_widths=nominal.narrowest_region_widths())
     if design.relation == "growing":
         relation, _ = relate(setup, None, "growing")
         info = {"coupling": "growing", "epsilon": relation.epsilon,

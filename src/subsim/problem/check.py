@@ -9,7 +9,11 @@ from ..abstraction.grid import Grid
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
+from ..coupling.relate import COUPLINGS, floor
+from ..errors import ModelError
+from ..network.local import local_setup
 from ..spec.dfa import to_dfa
+from ..synthesis.design import abstract_inputs, epsilon_floor
 
 __all__ = ["check_problem", "check_network", "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR"]
 
@@ -20,14 +24,18 @@ SECONDS_PER_UPDATE = 1e-8
 SECONDS_PER_PAIR = 5e-8
 
 
-def _epsilon_floor(model, grid: Grid, case: Problem) -> tuple[float, str]:
+def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[float, str]:
     """The smallest feasible ε of the relation the run will build, and how it was found."""
-    from ..synthesis.design import abstract_inputs, epsilon_floor
+    share = _share(case.feedback, model.nominal.n_inputs)
+    return epsilon_floor(model, grid, abstract_inputs(model.nominal, case.input_levels, share), case.subcells,
+                         case.coupling_regions, share, coupling=coupling)
 
-    nominal = model.nominal
-    share = None if case.feedback in (None, "auto") else case.feedback
-    return epsilon_floor(model, grid, abstract_inputs(nominal, case.input_levels, share), case.subcells,
-                         case.coupling_regions, share)
+
+def _share(feedback, n_inputs: int):
+    """The feedback share a fixed setting gives (an "auto" search starts without one)."""
+    if feedback is None or (isinstance(feedback, str) and feedback == "auto"):
+        return None
+    return tuple(np.broadcast_to(np.asarray(feedback, dtype=float), (n_inputs,)).tolist())
 
 
 def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool):
@@ -38,15 +46,29 @@ def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, 
     return need, grid.n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * inner)
 
 
-def check_problem(case: Problem) -> str:
+def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> str:
     """A report on a problem: model, specification, feasible ε, memory and time estimates.
 
     Nothing long runs: the feasible ε comes from closed forms or interval enclosures,
     the memory from :func:`~subsim.abstraction.estimate_memory`, the time from the
     per-update costs measured on the CI machine (:data:`SECONDS_PER_UPDATE`).
+
+    Parameters
+    ----------
+    case : Problem or NetworkProblem
+    coupling : {"joint", "transitive"}, default "joint"
+        The construction the run will use for an uncertain monolithic problem (a network's
+        subsystems name theirs in their designs): the feasible ε is that construction's floor.
+
+    Returns
+    -------
+    str
+        The report, one fact per line.
     """
     if isinstance(case, NetworkProblem):
         return check_network(case)
+    if coupling not in COUPLINGS:
+        raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     model = case.system
     uncertain = isinstance(model, UncertainSystem)
     nominal = model.nominal
@@ -58,7 +80,7 @@ def check_problem(case: Problem) -> str:
     lines = [f"{case.name}: {nominal.n_states} states, {nominal.n_inputs} inputs, {kind}",
              f"  specification {case.spec!r}: {dfa.n_states} DFA states, guarantee over {case.horizon} steps",
              f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
-    floor, how = (np.nan, "") if case.relation == "growing" else _epsilon_floor(model, grid, case)
+    floor, how = (np.nan, "") if case.relation == "growing" else _epsilon_floor(model, grid, case, coupling)
     chosen = case.epsilon
     if case.relation == "growing":
         lines.append("  relation: boxes growing over the horizon (DESIGN §5.5); epsilon is not used, the run reports "
@@ -125,24 +147,16 @@ def check_network(case: NetworkProblem) -> str:
 
 def _local_epsilon_floor(net, name: str, designs) -> str:
     """One line on the feasible ε of a subsystem's stationary relation (see :func:`check_network`)."""
-    from ..abstraction.grid import InputSet
-    from ..coupling.relate import CouplingSetup, floor
-    from ..network.local import internal_input_levels
-
-    design, sub = designs[name], net.subsystems[name]
+    design = designs[name]
     if design.relation == "growing":
-        return "relation: boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
+        return "relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used"
     if any(designs[w.source].relation == "growing" for w in net.incoming(name).values()):
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
-    nominal = sub.nominal
-    _, _, half = internal_input_levels(net, name, design, {n: d.epsilon for n, d in designs.items()})
-    # the nominal model's floor (the joint and transitive couplings are infeasible below it too); the
-    # input points do not enter the gridding floor, only which components are external
-    inputs = InputSet(np.zeros((1, nominal.n_inputs)), external=sub.external)
-    setup = CouplingSetup(nominal, Grid(nominal.state_space, design.grid), inputs, design.subcells,
-                          input_halfwidths=half)
-    found = floor(setup, "gridding")[0]
+    # the setup the local synthesis relates over, with the predecessors' ε widening the internal inputs
+    setup = local_setup(net, name, design, source_epsilon={n: d.epsilon for n, d in designs.items()})
+    construction = design.coupling if setup.uncertain else "gridding"
+    found, how = floor(setup, construction)
     eps = design.epsilon
     verdict = " (the file's epsilon is feasible)" if np.min(eps) > found else \
         f" (the file's epsilon = {eps} is NOT feasible)"
-    return f"feasible epsilon: > {found:.4g} (gridding coupling with the internal inputs' residual){verdict}"
+    return f"feasible epsilon: > {found:.4g} ({how}){verdict}"

@@ -134,15 +134,37 @@ class DesignSearch:
                 "seconds": self.seconds}
 
 
-def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share) -> tuple[float, str]:
+def epsilon_floor(model, grid: Grid, inputs, subcells: int, regions, share,
+                  coupling: str = "joint") -> tuple[float, str]:
     """The smallest feasible ε of the relation :func:`~subsim.coupling.relation_for` builds, and how.
 
-    The joint construction's floor for an uncertain model, the gridding construction's for a
-    known one (the residual's output norm for a linear system, the piecewise-linear coupling's
-    limit for other symbolic dynamics): :func:`~subsim.coupling.relate.floor`; ``inf`` if none.
+    The floor of the construction ``coupling`` for an uncertain model (the joint one by
+    default; the transitive one is bounded by the nominal model's gridding coupling), the
+    gridding construction's for a known one (the residual's output norm for a linear system,
+    the piecewise-linear coupling's limit for other symbolic dynamics):
+    :func:`~subsim.coupling.relate.floor`; ``inf`` if none.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+    inputs : InputSet or array_like of shape (U, m)
+        The abstract inputs.
+    subcells : int
+    regions : sequence of int or None
+        Coupling regions per axis.
+    share : sequence of float or None
+        The feedback share per input.
+    coupling : str, default "joint"
+        The construction of an uncertain model.
+
+    Returns
+    -------
+    epsilon : float
+    how : str
     """
     setup = _setup(model, grid, inputs, subcells, regions, share)
-    return floor(setup, "joint" if setup.uncertain else "gridding")
+    return floor(setup, coupling if setup.uncertain else "gridding")
 
 
 def _setup(model, grid: Grid, inputs, subcells: int, regions, share) -> CouplingSetup:
