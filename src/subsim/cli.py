@@ -109,7 +109,21 @@ def _problem(name: str, cases: dict):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``subsim`` command."""
+    """Entry point of the ``subsim`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name, e.g. ``["run", "problem.toml", "--mc-runs", "200"]``;
+        None reads them from ``sys.argv``.
+
+    Returns
+    -------
+    int
+        The exit status: 0 on success, 2 when the case, the file or an option is invalid
+        (the error is printed on stderr, naming the flag where an option is at fault).
+        Arguments argparse itself rejects exit through :class:`SystemExit` with status 2.
+    """
     args = _parser().parse_args(argv)
     from .cases import CASES
 

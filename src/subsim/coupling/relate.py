@@ -329,7 +329,22 @@ class Joint:
 
 
 def growing_report(relation, candidates: list | None = None) -> CouplingReport:
-    """The report of a growing relation (its δ is the same at every step)."""
+    """The report of a growing relation (its δ is the same at every step).
+
+    Parameters
+    ----------
+    relation : GrowingRelation
+        The relation, as :func:`~subsim.coupling.growing.growing_relation` builds it; its
+        ``info`` gives the report's ``why``, ``residual`` and ``details``.
+    candidates : list of dict, optional
+        The candidates a feedback search tried (the rows of
+        :func:`~subsim.synthesis.design.choose_growing`); None if there was no search.
+
+    Returns
+    -------
+    CouplingReport
+        Construction ``"growing"``, with δ the relation's ``delta_max``.
+    """
     info = relation.info
     return CouplingReport("growing", info.get("why", ""), delta=[relation.delta_max], residual=info.get("residual"),
                           candidates=candidates,

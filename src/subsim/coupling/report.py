@@ -78,5 +78,16 @@ class CouplingReport:
         return {key: list(getattr(self, name)) for name, key in _RANGES if getattr(self, name) is not None}
 
     def with_candidates(self, candidates: list) -> CouplingReport:
-        """This report with the candidates a search tried."""
+        """This report with the candidates a search tried.
+
+        Parameters
+        ----------
+        candidates : list of dict
+            The candidates tried, one dict per candidate; they replace the report's ``candidates``.
+
+        Returns
+        -------
+        CouplingReport
+            A new report, equal to this one but for ``candidates``; this one is unchanged.
+        """
         return CouplingReport(**{**self.__dict__, "candidates": candidates})

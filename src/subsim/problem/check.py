@@ -44,6 +44,17 @@ def check_problem(case: Problem) -> str:
     Nothing long runs: the feasible ε comes from closed forms or interval enclosures,
     the memory from :func:`~subsim.abstraction.estimate_memory`, the time from the
     per-update costs measured on the CI machine (:data:`SECONDS_PER_UPDATE`).
+
+    Parameters
+    ----------
+    case : Problem or NetworkProblem
+        The problem, as :func:`~subsim.problem.load_problem` reads it or the Python API
+        builds it; a network problem is handed to :func:`check_network`.
+
+    Returns
+    -------
+    str
+        The report, one line per item (what ``subsim check`` prints).
     """
     if isinstance(case, NetworkProblem):
         return check_network(case)
@@ -61,8 +72,8 @@ def check_problem(case: Problem) -> str:
     floor, how = (np.nan, "") if case.relation == "growing" else _epsilon_floor(model, grid, case)
     chosen = case.epsilon
     if case.relation == "growing":
-        lines.append("  relation: boxes growing over the horizon (DESIGN §5.5); epsilon is not used, the run reports "
-                     "the boxes' half-widths")
+        lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
+                     "the run reports the boxes' half-widths")
     elif np.isfinite(floor):
         verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
                                                f" (the file's epsilon = {chosen} is NOT feasible)")
@@ -89,6 +100,17 @@ def check_network(case: NetworkProblem) -> str:
     its precision only once synthesised, so its successors' floor is not printed. For an
     uncertain subsystem it is the nominal model's floor, below which the joint and the
     transitive couplings are infeasible too.
+
+    Parameters
+    ----------
+    case : NetworkProblem
+        The network problem; its first uncertainty set's network gives the wiring.
+
+    Returns
+    -------
+    str
+        The report: the network, one line per wire, and per subsystem its model, relation,
+        feasible ε, memory and time; the total time last.
     """
     net = case.networks[case.sets[0]]
     kind = "cyclic" if net.is_cyclic else "cascaded"
@@ -131,7 +153,7 @@ def _local_epsilon_floor(net, name: str, designs) -> str:
 
     design, sub = designs[name], net.subsystems[name]
     if design.relation == "growing":
-        return "relation: boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
+        return "relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used"
     if any(designs[w.source].relation == "growing" for w in net.incoming(name).values()):
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
     nominal = sub.nominal

@@ -1,4 +1,4 @@
-"""Θ learned from a CSV of observed transitions, for a problem file's ``[data]`` table (DESIGN §9)."""
+"""Θ learned from a CSV of observed transitions, for a problem file's ``[data]`` table (docs/method.md §9)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,25 @@ __all__ = ["read_transitions", "learn_theta"]
 
 def read_transitions(path: Path, states, inputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, u, x_next)`` from a CSV with a header naming every state, input and ``next_<state>``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file: a header row, then one transition per row; the columns may come in
+        any order and further columns are ignored.
+    states : sequence of str
+        The state names: the columns of ``x``, and with ``next_`` prepended those of ``x_next``.
+    inputs : sequence of str
+        The input names: the columns of ``u``.
+
+    Returns
+    -------
+    x : ndarray of shape (N, n)
+        The states, in the order of ``states``.
+    u : ndarray of shape (N, m)
+        The inputs, in the order of ``inputs``.
+    x_next : ndarray of shape (N, n)
+        The successor states.
 
     Raises
     ------
@@ -59,6 +78,25 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
     ``1 − α/2`` so that both hold together with confidence at least ``1 − α`` (Bonferroni).
     Which parts of that confidence are exact and which approximate is listed in
     ``info["confidence_parts"]`` (docs/soundness.md, "Θ learned from data").
+
+    Parameters
+    ----------
+    dynamics : SymbolicDynamics
+        The dynamics ``f(x, u; θ)``, linear in their parameters; with no parameters only the
+        noise is learned.
+    x : ndarray of shape (N, n)
+        The states of the transitions.
+    u : ndarray of shape (N, m)
+        Their inputs.
+    x_next : ndarray of shape (N, n)
+        Their successor states, ``f(x, u; θ)`` plus the noise.
+    confidence : float in (0, 1)
+        Joint level ``1 − α`` of the parameter box and the noise box together.
+    max_components : int, default 4
+        Largest number of mixture components tried (chosen by BIC).
+    rng : numpy.random.Generator or int or None, default 0
+        Source of the mixture's EM initialisations and of the bootstrap resamples; the
+        result is reproducible from a seed.
 
     Returns
     -------
@@ -110,7 +148,7 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
         noise_data = lin
     else:
         noise_data = x_next - base
-    # diagonal covariances: the grid operator is separable along the state axes (DESIGN §4)
+    # diagonal covariances: the grid operator is separable along the state axes (docs/method.md §4)
     mix = fit_noise_mixture(noise_data, max_components=max_components, rng=rng, confidence=1 - alpha / 2,
                             covariance="diag", bootstrap=500)
     info["noise"] = {"level": 1 - alpha / 2, "approximate": True, "components": int(mix.K),

@@ -1,4 +1,4 @@
-"""Problem files: a user's problem as TOML, read into the objects the Python API builds (DESIGN §11).
+"""Problem files: a user's problem as TOML, read into the objects the Python API builds (docs/method.md §11).
 
 One file per problem. The monolithic form has the tables ``[dynamics]``, ``[[noise]]``,
 ``[spaces]``, ``[regions]``, ``[specification]`` and optionally ``[parameters]`` (Θ with
@@ -271,16 +271,19 @@ def _choice(*words):
 # ---- the file -----------------------------------------------------------------------------
 
 def load_problem(path: str | Path) -> Problem:
-    """Read a problem file (TOML, DESIGN §11) into a :class:`Problem`.
+    """Read a problem file (TOML, docs/method.md §11) into a :class:`Problem`.
 
     Parameters
     ----------
     path : str or Path
+        The file; the files it names (``[data] csv``, ``[validation] system``) are
+        resolved relative to its folder.
 
     Returns
     -------
-    Problem
-        Runs with :func:`~subsim.solve` or ``subsim run FILE.toml``.
+    Problem or NetworkProblem
+        A :class:`NetworkProblem` if the file has ``[[subsystem]]`` tables. Runs with
+        :func:`~subsim.solve` or ``subsim run FILE.toml``.
 
     Raises
     ------
@@ -297,7 +300,27 @@ def load_problem(path: str | Path) -> Problem:
 
 
 def parse_problem(text: str, *, path: str = "<string>") -> Problem | NetworkProblem:
-    """:func:`load_problem` on the text of a file."""
+    """:func:`load_problem` on the text of a file.
+
+    Parameters
+    ----------
+    text : str
+        The file's text, TOML.
+    path : str, default "<string>"
+        Where the text came from: named in the errors, and the folder of the files the
+        problem names (``[data] csv``, ``[validation] system``).
+
+    Returns
+    -------
+    Problem or NetworkProblem
+        As :func:`load_problem` returns.
+
+    Raises
+    ------
+    ProblemFileError
+        On text that is not valid TOML, a missing, unknown or invalid key; the message
+        names the key and its line.
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -309,8 +332,26 @@ def parse_problem(text: str, *, path: str = "<string>") -> Problem | NetworkProb
 def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Problem | NetworkProblem:
     """A problem from the tables of a file already read (e.g. edited by a script).
 
-    ``text``, the file's text, gives the errors their lines; ``path`` resolves the files
-    the problem names (``[data] csv``, ``[validation] system``).
+    Parameters
+    ----------
+    data : dict
+        The file's tables, as :func:`tomllib.loads` returns them.
+    path : str, default "<dict>"
+        Where the tables came from: named in the errors, and the folder of the files the
+        problem names (``[data] csv``, ``[validation] system``).
+    text : str, default ""
+        The file's text, if any: it gives the errors their lines (none without it).
+
+    Returns
+    -------
+    Problem or NetworkProblem
+        A :class:`NetworkProblem` if ``data`` has ``subsystem`` tables.
+
+    Raises
+    ------
+    ProblemFileError
+        On a missing, unknown or invalid key; the message names the key (and its line
+        when ``text`` is given).
     """
     top = _Table(data, (), (), _Source(path, _Lines(text)))
     if "subsystem" in data:

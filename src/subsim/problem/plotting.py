@@ -20,7 +20,17 @@ _COLOURS = ["tab:green", "tab:red", "tab:blue", "tab:orange", "tab:purple", "tab
 
 
 def plot_regions(ax, regions: Mapping[str, Region], dims: tuple[int, int] = (0, 1)) -> None:
-    """Outline the labelled regions (projected on ``dims``)."""
+    """Outline the labelled regions (projected on ``dims``).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        The axes drawn on; a legend names the regions.
+    regions : mapping of str to Region
+        The labelled regions, each outlined box by box in its own colour.
+    dims : tuple of int, default (0, 1)
+        The two state axes projected on (x and y of the plot).
+    """
     for i, (name, region) in enumerate(regions.items()):
         colour = _COLOURS[i % len(_COLOURS)]
         for j, box in enumerate(region.boxes):
@@ -38,6 +48,30 @@ def plot_value_map(path, grid: Grid, values: np.ndarray, regions: Mapping[str, R
 
     Each marked initial state is annotated with its bound and, if given, the
     Monte Carlo estimate (``bound / MC``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The PNG file written.
+    grid : Grid
+        The 2-D grid the values belong to.
+    values : ndarray of shape (n_cells,)
+        The bound per cell, in ``[0, 1]``, in the grid's cell order.
+    regions : mapping of str to Region
+        The labelled regions, outlined over the map.
+    title : str, default ""
+        The title of the plot.
+    points : sequence of sequence of float, default ()
+        The initial states marked.
+    point_values : sequence of float, default ()
+        The bound at each point, written beside it.
+    point_estimates : sequence of float, default ()
+        The Monte Carlo estimate at each point, written after the bound; none if empty.
+
+    Raises
+    ------
+    ValueError
+        If the grid is not 2-D.
     """
     plot_value_maps(path, grid, [dict(values=values, title=title, point_values=point_values,
                                       point_estimates=point_estimates)], regions, points=points)
@@ -49,6 +83,26 @@ def plot_value_maps(path, grid: Grid, panels: Sequence[dict], regions: Mapping[s
 
     Each panel is a dict with ``values`` (per cell), ``title``, ``point_values`` and
     optionally ``point_estimates`` (Monte Carlo) at ``points``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The PNG file written.
+    grid : Grid
+        The 2-D grid all the panels' values belong to.
+    panels : sequence of dict
+        One dict per panel, with the keys above; the panels fill the rows left to right.
+    regions : mapping of str to Region
+        The labelled regions, outlined on every panel.
+    points : sequence of sequence of float, default ()
+        The initial states marked on every panel.
+    ncols : int, optional
+        Panels per row; all in one row if None.
+
+    Raises
+    ------
+    ValueError
+        If the grid is not 2-D.
     """
     if grid.dim != 2:
         raise ValueError("plot_value_map draws 2-D grids; slice higher-dimensional ones first")
@@ -81,7 +135,25 @@ def plot_value_maps(path, grid: Grid, panels: Sequence[dict], regions: Mapping[s
 
 def plot_trajectories(path, states: np.ndarray, satisfied: np.ndarray, box, regions, *,
                       title: str = "", dims: tuple[int, int] = (0, 1)) -> None:
-    """Sample closed-loop trajectories (green: satisfied, red: not) over the regions."""
+    """Sample closed-loop trajectories (green: satisfied, red: not) over the regions.
+
+    Parameters
+    ----------
+    path : str or Path
+        The PNG file written.
+    states : ndarray of shape (runs, horizon + 1, n)
+        The trajectories' states; each one's initial state is marked with a dot.
+    satisfied : ndarray of bool, shape (runs,)
+        Whether each trajectory satisfied the specification.
+    box : Box
+        The state space: the plot's limits along ``dims``.
+    regions : mapping of str to Region
+        The labelled regions, outlined under the trajectories.
+    title : str, default ""
+        The title of the plot.
+    dims : tuple of int, default (0, 1)
+        The two state axes projected on.
+    """
     fig, ax = plt.subplots(figsize=(6, 5))
     plot_regions(ax, regions, dims)
     for traj, ok in zip(states, satisfied):
@@ -101,6 +173,17 @@ def plot_bound_comparison(path, point_rows: Sequence[dict], *, title: str = "") 
     """Guaranteed lower bound next to the Monte Carlo estimate (95 % interval) per initial state.
 
     One group of bars per initial state, one colour per uncertainty set.
+
+    Parameters
+    ----------
+    path : str or Path
+        The PNG file written.
+    point_rows : sequence of dict
+        One row per initial state and set: ``x0``, ``lower_bound``, optionally ``set``
+        (default ``"known"``), ``coupling`` (a bar per set and coupling) and ``mc`` (a dict
+        with ``estimate`` and ``ci95``, drawn as a point with its 95 % interval).
+    title : str, default ""
+        The title of the plot.
     """
     def key(r):
         return r.get("set", "known") + (f", {r['coupling']}" if "coupling" in r else "")

@@ -49,6 +49,18 @@ def network_figures(out: Path, case, results: dict) -> None:
     Subsystems with more than two states are shown as the slice of the case's
     ``figure_slice``; the global panel is the last subsystem's local bound times the
     others' local bounds at their ``figure_reference`` states (the centre of X if none).
+    When a subsystem has a single state, the figure is instead one line per subsystem: its
+    local bound over its state space.
+
+    Parameters
+    ----------
+    out : str or Path
+        The folder the figures are written to, one ``bounds_<set>.png`` per set.
+    case : NetworkProblem
+        The problem: its ``name``, ``figure_slice``, ``figure_reference`` and
+        ``state_names`` (axis labels; ``x1, x2, ...`` where it has none).
+    results : dict of str to NetworkResult
+        The synthesis of each uncertainty set, by the set's name.
     """
     for set_name, nr in results.items():
         names = list(nr.network.subsystems)

@@ -103,14 +103,14 @@ class Design:
 class DesignSearch:
     """Outcome of :func:`choose_design`: the best design, its artefacts, and the cost.
 
-    Parameters
+    Attributes
     ----------
     best : Design
         The chosen candidate.
     relation : Relation
         Its relation.
-    info : dict
-        The coupling's provenance.
+    report : CouplingReport
+        The account of the construction that built its relation (which one ran, why, its δ).
     abstraction : GridAbstraction
         Its abstraction.
     result : SynthesisResult
