@@ -56,6 +56,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     Parameters
     ----------
     case : Problem or NetworkProblem
+        The problem, as :func:`~subsim.problem.load_problem` reads it or the Python API
+        builds it; a network problem is handed to :func:`check_network`.
     coupling : {"joint", "transitive"}, default "joint"
         The construction the run will use for an uncertain monolithic problem (a network's
         subsystems name theirs in their designs): the feasible ε is that construction's floor.
@@ -63,7 +65,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     Returns
     -------
     str
-        The report, one fact per line.
+        The report, one line per item (what ``subsim check`` prints).
     """
     if isinstance(case, NetworkProblem):
         return check_network(case)
@@ -83,8 +85,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     floor, how = (np.nan, "") if case.relation == "growing" else _epsilon_floor(model, grid, case, coupling)
     chosen = case.epsilon
     if case.relation == "growing":
-        lines.append("  relation: boxes growing over the horizon (DESIGN §5.5); epsilon is not used, the run reports "
-                     "the boxes' half-widths")
+        lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
+                     "the run reports the boxes' half-widths")
     elif np.isfinite(floor):
         verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
                                                f" (the file's epsilon = {chosen} is NOT feasible)")
@@ -111,6 +113,17 @@ def check_network(case: NetworkProblem) -> str:
     its precision only once synthesised, so its successors' floor is not printed. For an
     uncertain subsystem it is the nominal model's floor, below which the joint and the
     transitive couplings are infeasible too.
+
+    Parameters
+    ----------
+    case : NetworkProblem
+        The network problem; its first uncertainty set's network gives the wiring.
+
+    Returns
+    -------
+    str
+        The report: the network, one line per wire, and per subsystem its model, relation,
+        feasible ε, memory and time; the total time last.
     """
     net = case.networks[case.sets[0]]
     kind = "cyclic" if net.is_cyclic else "cascaded"
