@@ -64,7 +64,7 @@ class Problem:
         side-by-side figure ``couplings.png``.
     relation : {"stationary", "growing"}, default "stationary"
         One relation for every step, or box relations growing over the horizon
-        (DESIGN §5.5; affine models).
+        (docs/method.md §5.5; affine models).
     true_system : System, optional
         The system the Monte Carlo check simulates as the truth, when it is not the model
         at ``true_theta`` (a problem learned from data names the file of the
