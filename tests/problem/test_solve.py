@@ -1,0 +1,66 @@
+"""solve computes and writes nothing; report validates and writes; run is the two after make_plan."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from subsim.cases import CASES
+from subsim.errors import ModelError
+from subsim.problem import make_plan, report, run, solve
+from subsim.problem.reporter import summary_of
+from subsim.synthesis.value_iteration import SynthesisResult
+
+SETTINGS = dict(grid=(60, 60), epsilon=0.3, feedback=0.1, horizon=10, mc_runs=30, vertex_runs=10, progress=False)
+
+
+def lti():
+    return dataclasses.replace(CASES["package-delivery-lti"], x0=[(-4.0, 4.0), (3.0, -1.0)])
+
+
+def test_solve_writes_nothing_and_answers_by_set(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    solution = solve(lti(), **SETTINGS)
+    assert not list(tmp_path.iterdir())
+    assert solution.sets == ["known"] and isinstance(solution.results["known"], SynthesisResult)
+    run_ = solution.runs["known"]
+    np.testing.assert_array_equal(solution.lower_bound(solution.plan.points), run_.bounds)
+    np.testing.assert_array_equal(run_.bounds, run_.result.lower_bound(solution.plan.points))
+    assert solution.controller() is run_.controller and solution.relation() is run_.relation
+    assert run_.report.construction == "gridding" and run_.report.delta[1] == run_.relation.delta_max
+    with pytest.raises(ModelError) as err:
+        solution.lower_bound([0.0, 0.0], set="Theta")
+    assert err.value.argument == "set"
+
+
+def test_a_plan_is_solved_as_it_is():
+    plan = make_plan(lti(), **SETTINGS)
+    with pytest.raises(ModelError) as err:
+        solve(plan, grid=(20, 20))
+    assert err.value.argument == "options"
+
+
+def test_report_writes_what_solve_computed_and_run_is_plan_solve_report(tmp_path):
+    solution = solve(lti(), **SETTINGS)
+    before = summary_of(solution)
+    assert before["validation"] == {"status": "running"} and all("mc" not in p for p in before["points"])
+    summary = report(solution, tmp_path / "r")
+    written = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert written["validation"] == {"status": "done"} == summary["validation"]
+    for p, b in zip(written["points"], solution.runs["known"].bounds):
+        # the bound written is the one computed, and the estimate's interval is above it up to chance
+        assert p["lower_bound"] == float(b) and 0 <= p["mc"]["estimate"] <= 1
+    for name in ("synthesis.npz", "controller.npz", "value.png", "bounds.png", "trajectories.png"):
+        assert (tmp_path / "r" / name).stat().st_size > 0
+    # the same numbers from one call (timings and memory aside)
+    again = run(lti(), tmp_path / "again", **SETTINGS)
+    for s in (summary, again):
+        s.pop("timings_s"), s.pop("peak_rss_mb"), s.pop("memory_estimate_mb")
+    assert json.loads(json.dumps(again)) == json.loads(json.dumps(summary))
+
+
+def test_report_refuses_what_is_not_a_solution(tmp_path):
+    with pytest.raises(ModelError) as err:
+        report({"points": []}, tmp_path)
+    assert err.value.argument == "solution" and not list(tmp_path.iterdir())
