@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .problem import Problem, NetworkProblem
+from .checked_toml import (KeyLines, Source, Table, boolean, box_of, choice, expect, int_vector, matrix, name_list,
+                           non_negative_int, number, number_or, positive_int, region_of, string, table_of, vector)
+from .problem import NetworkProblem, Problem
 from ..errors import ModelError, ProblemFileError, SpecificationError
-from ..geometry import Box, Region
 from ..models.noise import GaussianMixture
 from ..models.parameters import ParameterBox
 from ..models.symbolic import SymbolicDynamics
@@ -29,246 +30,6 @@ from ..network.network import Network, Subsystem, Wire
 from ..spec.dfa import to_dfa
 
 __all__ = ["load_problem", "parse_problem", "problem_from_dict", "Problem"]
-
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
-_KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
-
-
-class _Lines:
-    """Line of each key in the file text (tomllib keeps none).
-
-    A table is addressed by its path: one ``(name, index)`` per level, the index counting
-    the ``[[name]]`` tables within the enclosing table (0 for a plain table), so that
-    ``[[subsystem.noise]]`` under the second ``[[subsystem]]`` is
-    ``(("subsystem", 1), ("noise", 0))``.
-    """
-
-    def __init__(self, text: str):
-        self.keys: dict[tuple, int] = {}
-        self.headers: dict[tuple, int] = {}
-        latest: dict[tuple, int] = {}
-        path: tuple = ()
-        for no, line in enumerate(text.splitlines(), start=1):
-            m = _HEADER.match(line)
-            if m:
-                parts = m.group(2).split(".")
-                path = ()
-                for part in parts[:-1]:
-                    path += ((part, latest.get(path + (part,), 0)),)
-                key = path + (parts[-1],)
-                index = latest.get(key, -1) + 1 if m.group(1) == "[[" else 0
-                latest[key] = index
-                path += ((parts[-1], index),)
-                self.headers.setdefault(path, no)
-                continue
-            k = _KEY.match(line)
-            if k:
-                self.keys.setdefault((path, k.group(1)), no)
-
-    def line(self, path: tuple, key: str | None) -> int | None:
-        if key is not None and (path, key) in self.keys:
-            return self.keys[(path, key)]
-        while path:
-            if path in self.headers:
-                return self.headers[path]
-            parent, (name, _) = path[:-1], path[-1]
-            if (parent, name) in self.keys:  # an inline table: the line of its key
-                return self.keys[(parent, name)]
-            path = parent
-        return None
-
-
-@dataclass
-class _Table:
-    """One table of the file: typed access to its keys, and an error for every key left unread."""
-
-    data: dict
-    path: tuple  # ((name, index), ...) as in _Lines; () for the top level
-    labels: tuple  # ("subsystem[2]", "noise[1]"): how errors name it
-    source: "_Source"
-
-    def __post_init__(self):
-        self.unread = set(self.data)
-
-    def fail(self, key: str | None, message: str):
-        dotted = ".".join((*self.labels, key) if key else self.labels)
-        raise ProblemFileError(message, path=self.source.path, key=dotted, line=self.source.lines.line(self.path, key))
-
-    def get(self, key: str, convert, *, required: bool = False, default=None):
-        if key not in self.data:
-            if required:
-                self.fail(None, f"missing key {key!r}")
-            return default
-        self.unread.discard(key)
-        try:
-            return convert(self.data[key])
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ProblemFileError):
-                raise
-            self.fail(key, str(exc))
-
-    def table(self, key: str, *, required: bool = False) -> "_Table":
-        child = _Table({}, self.path + ((key, 0),), self.labels + (key,), self.source)
-        if key not in self.data:
-            if required:
-                self.fail(None, f"missing table [{'.'.join(child.labels)}]")
-            return child
-        self.unread.discard(key)
-        value = self.data[key]
-        if not isinstance(value, dict):
-            self.fail(key, f"must be a table [{'.'.join(child.labels)}], got {type(value).__name__}")
-        return _Table(value, child.path, child.labels, self.source)
-
-    def tables(self, key: str, *, required: bool = False) -> list["_Table"]:
-        if key not in self.data:
-            if required:
-                self.fail(None, f"missing [[{'.'.join(self.labels + (key,))}]] tables")
-            return []
-        self.unread.discard(key)
-        value = self.data[key]
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            self.fail(key, f"must be [[{'.'.join(self.labels + (key,))}]] tables")
-        return [_Table(v, self.path + ((key, i),), self.labels + (f"{key}[{i + 1}]",), self.source)
-                for i, v in enumerate(value)]
-
-    def finish(self):
-        if self.unread:
-            key = sorted(self.unread)[0]
-            known = getattr(self, "known", None)
-            self.fail(key, "unknown key" + (f"; known keys: {', '.join(known)}" if known else ""))
-
-
-@dataclass
-class _Source:
-    path: str
-    lines: _Lines
-
-
-# ---- converters: each raises ValueError with a message that reads after "key: " ----------
-
-def _expect(what: str):
-    def fail(v):
-        raise ValueError(f"must be {what}, got {v!r}")
-    return fail
-
-
-def _table_of(what: str, convert=None):
-    def check(v):
-        if not isinstance(v, dict):
-            _expect(what)(v)
-        return v if convert is None else convert(v)
-    return check
-
-
-def _string(v) -> str:
-    if not isinstance(v, str):
-        raise ValueError(f"must be a string, got {v!r}")
-    return v
-
-
-def _names(v) -> list[str]:
-    if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
-        raise ValueError(f"must be a list of names, got {v!r}")
-    if len(set(v)) != len(v):
-        raise ValueError(f"names must be distinct, got {v}")
-    return list(v)
-
-
-def _number(v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise ValueError(f"must be a finite number, got {v!r}")
-    return float(v)
-
-
-def _positive_int(v) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"must be a positive integer, got {v!r}")
-    return int(v)
-
-
-def _non_negative_int(v) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-        raise ValueError(f"must be a non-negative integer, got {v!r}")
-    return int(v)
-
-
-def _boolean(v) -> bool:
-    if not isinstance(v, bool):
-        raise ValueError(f"must be true or false, got {v!r}")
-    return v
-
-
-def _vector(length: int | None, what: str = "numbers"):
-    def convert(v):
-        if not isinstance(v, list):
-            raise ValueError(f"must be a list of {what}, got {v!r}")
-        out = [_number(x) for x in v]
-        if length is not None and len(out) != length:
-            raise ValueError(f"must have {length} entries (one per {what}), got {len(out)}")
-        return out
-    return convert
-
-
-def _int_vector(length: int, what: str):
-    def convert(v):
-        if isinstance(v, int) and not isinstance(v, bool):
-            v = [v] * length
-        if not isinstance(v, list) or len(v) != length:
-            raise ValueError(f"must be a list of {length} positive integers (one per {what}), got {v!r}")
-        return [_positive_int(x) for x in v]
-    return convert
-
-
-def _box(dim: int, what: str):
-    def convert(v) -> Box:
-        if not isinstance(v, list) or len(v) != dim or not all(isinstance(r, list) and len(r) == 2 for r in v):
-            raise ValueError(f"must be {dim} intervals [lo, hi] (one per {what}), got {v!r}")
-        lo = [_number(r[0]) for r in v]
-        hi = [_number(r[1]) for r in v]
-        if any(a >= b for a, b in zip(lo, hi)):
-            raise ValueError(f"every interval needs lo < hi, got {v!r}")
-        return Box(lo, hi)
-    return convert
-
-
-def _region(dim: int):
-    box = _box(dim, "output")
-
-    def convert(v) -> Region:
-        # a box is a list of [lo, hi] pairs; a union is a list of such boxes
-        if isinstance(v, list) and v and isinstance(v[0], list) and v[0] and isinstance(v[0][0], list):
-            return Region([box(b) for b in v])
-        return Region([box(v)])
-    return convert
-
-
-def _matrix(rows: int, cols: int, what: str):
-    def convert(v) -> np.ndarray:
-        if not isinstance(v, list) or len(v) != rows or not all(isinstance(r, list) and len(r) == cols for r in v):
-            raise ValueError(f"must be a {rows}x{cols} matrix ({what}), got {v!r}")
-        return np.array([[_number(x) for x in r] for r in v])
-    return convert
-
-
-def _number_or(*words):
-    def convert(v):
-        if isinstance(v, str):
-            if v not in words:
-                raise ValueError(f"must be a number or one of {list(words)}, got {v!r}")
-            return v
-        return _number(v)
-    return convert
-
-
-def _choice(*words):
-    def convert(v):
-        if v not in words:
-            raise ValueError(f"must be one of {list(words)}, got {v!r}")
-        return v
-    return convert
-
-
-# ---- the file -----------------------------------------------------------------------------
 
 def load_problem(path: str | Path) -> Problem:
     """Read a problem file (TOML, docs/method.md §11) into a :class:`Problem`.
@@ -353,21 +114,21 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
         On a missing, unknown or invalid key; the message names the key (and its line
         when ``text`` is given).
     """
-    top = _Table(data, (), (), _Source(path, _Lines(text)))
+    top = Table(data, (), (), Source(path, KeyLines(text)))
     if "subsystem" in data:
         return _network(top, path)
     top.known = ["name", "description", *_MODEL_KEYS, "initial", "abstraction", "validation"]
-    name = top.get("name", _string, required=True)
-    description = top.get("description", _string, default=f"problem file {path}")
+    name = top.get("name", string, required=True)
+    description = top.get("description", string, default=f"problem file {path}")
     model = _model(top, name, path)
     n, m = len(model.states), len(model.inputs)
     X = model.system.state_space
     spec_table = model.spec_table
-    horizon = spec_table.get("horizon", _positive_int)
+    horizon = spec_table.get("horizon", positive_int)
     spec_table.finish()
 
     initial = top.table("initial")
-    x0 = initial.get("states", lambda v: [tuple(_vector(n, "state")(x)) for x in v], default=[])
+    x0 = initial.get("states", lambda v: [tuple(vector(n, "state")(x)) for x in v], default=[])
     initial.finish()
     for i, x in enumerate(x0):
         if not X.contains(np.array(x)):
@@ -375,25 +136,25 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
 
     ab = top.table("abstraction")
     settings = dict(
-        grid=tuple(ab.get("grid", _int_vector(n, "state"), default=[100] * n)),
-        input_levels=tuple(ab.get("inputs", _int_vector(m, "input"), default=[3] * m)),
-        epsilon=ab.get("epsilon", _number_or("auto"), default="auto"),
-        subcells=ab.get("subcells", _positive_int, default=1),
+        grid=tuple(ab.get("grid", int_vector(n, "state"), default=[100] * n)),
+        input_levels=tuple(ab.get("inputs", int_vector(m, "input"), default=[3] * m)),
+        epsilon=ab.get("epsilon", number_or("auto"), default="auto"),
+        subcells=ab.get("subcells", positive_int, default=1),
         feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
-                                                                     tuple(_vector(m, "input")(v)))),
-        coupling_regions=ab.get("coupling_regions", lambda v: tuple(_int_vector(n, "state")(v))),
-        relation=ab.get("relation", _choice("stationary", "growing"), default="stationary"),
-        compare_couplings=ab.get("compare", _boolean, default=False),
+                                                                     tuple(vector(m, "input")(v)))),
+        coupling_regions=ab.get("coupling_regions", lambda v: tuple(int_vector(n, "state")(v))),
+        relation=ab.get("relation", choice("stationary", "growing"), default="stationary"),
+        compare_couplings=ab.get("compare", boolean, default=False),
     )
     ab.finish()
     if isinstance(settings["epsilon"], float) and settings["epsilon"] <= 0:
         ab.fail("epsilon", f"must be positive or \"auto\", got {settings['epsilon']}")
 
     val = top.table("validation")
-    runs = val.get("runs", _non_negative_int, default=2000)
-    steps = val.get("steps", _positive_int)
+    runs = val.get("runs", non_negative_int, default=2000)
+    steps = val.get("steps", positive_int)
     true = _true_parameters(val, model.params)
-    reference = val.get("system", _string)
+    reference = val.get("system", string)
     val.finish()
     true_system = None
     if reference is not None:
@@ -434,19 +195,19 @@ class _Model:
     params: dict
     sets: dict
     formula: str
-    spec_table: _Table  # left open: a problem file also reads its horizon there
+    spec_table: Table  # left open: a problem file also reads its horizon there
     learned: dict
 
 
-def _model(top: _Table, name: str, path: str) -> _Model:
+def _model(top: Table, name: str, path: str) -> _Model:
     """The system and the formula of a problem file or of one [[subsystem]] table."""
-    states = top.get("states", _names, required=True)
-    inputs = top.get("inputs", _names, required=True)
+    states = top.get("states", name_list, required=True)
+    inputs = top.get("inputs", name_list, required=True)
     n, m = len(states), len(inputs)
     if n == 0 or m == 0:
         top.fail("states" if n == 0 else "inputs", "needs at least one name")
     C = top.get("output_matrix", lambda v: np.array(v, dtype=float) if isinstance(v, list) else
-                _expect("a matrix (list of rows)")(v))
+                expect("a matrix (list of rows)")(v))
     if C is not None and (C.ndim != 2 or C.shape[1] != n):
         top.fail("output_matrix", f"must be a p x {n} matrix, got shape {np.shape(C)}")
     p = n if C is None else C.shape[0]
@@ -457,7 +218,7 @@ def _model(top: _Table, name: str, path: str) -> _Model:
         for key in ("parameters", "noise"):
             if key in top.data:
                 top.fail(key, "the parameters and the noise are learned from [data]; remove this table")
-        names = data.get("parameters", _names, default=[])
+        names = data.get("parameters", name_list, default=[])
         dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, names, all_listed=True)
         theta_box, noise, learned = _learn(data, dynamics, states, inputs, path)
         params = {k: None for k in theta_box.names}
@@ -466,11 +227,11 @@ def _model(top: _Table, name: str, path: str) -> _Model:
         dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
         noise = _noise(top.tables("noise", required=True), n, params)
     spaces = top.table("spaces", required=True)
-    X = spaces.get("state", _box(n, "state"), required=True)
-    U = spaces.get("input", _box(m, "input"), required=True)
+    X = spaces.get("state", box_of(n, "state"), required=True)
+    U = spaces.get("input", box_of(m, "input"), required=True)
     spaces.finish()
     regions_table = top.table("regions", required=True)
-    regions = {key: regions_table.get(key, _region(p)) for key in list(regions_table.data)}
+    regions = {key: regions_table.get(key, region_of(p)) for key in list(regions_table.data)}
     regions_table.finish()
 
     try:
@@ -482,7 +243,7 @@ def _model(top: _Table, name: str, path: str) -> _Model:
         top.fail(None, str(exc))
 
     spec_table = top.table("specification", required=True)
-    formula = spec_table.get("formula", _string, required=True)
+    formula = spec_table.get("formula", string, required=True)
     try:
         to_dfa(formula, tuple(regions))
     except SpecificationError as exc:
@@ -491,8 +252,8 @@ def _model(top: _Table, name: str, path: str) -> _Model:
     return _Model(states, inputs, system, params, sets, formula, spec_table, learned)
 
 
-def _true_parameters(val: _Table, params: dict) -> dict:
-    true = val.get("true", _table_of("a table {parameter = value}", lambda v: {k: _number(x) for k, x in v.items()}),
+def _true_parameters(val: Table, params: dict) -> dict:
+    true = val.get("true", table_of("a table {parameter = value}", lambda v: {k: number(x) for k, x in v.items()}),
                    default={})
     unknown = sorted(set(true) - set(params))
     if unknown:
@@ -500,14 +261,14 @@ def _true_parameters(val: _Table, params: dict) -> dict:
     return true
 
 
-def _network(top: _Table, path: str) -> NetworkProblem:
+def _network(top: Table, path: str) -> NetworkProblem:
     """A network problem: [[subsystem]] tables of the monolithic shape, [[wire]] tables (docs/method.md §7, §11)."""
     top.known = ["name", "description", "subsystem", "wire", "specification", "initial", "validation", "figures"]
-    name = top.get("name", _string, required=True)
-    description = top.get("description", _string, default=f"problem file {path}")
+    name = top.get("name", string, required=True)
+    description = top.get("description", string, default=f"problem file {path}")
     spec = top.table("specification", required=True)
     spec.known = ["horizon"]
-    horizon = spec.get("horizon", _positive_int, required=True)
+    horizon = spec.get("horizon", positive_int, required=True)
     spec.finish()
 
     tables, models = _subsystems(top, path)
@@ -532,8 +293,8 @@ def _network(top: _Table, path: str) -> NetworkProblem:
     points = _network_initial(top.table("initial"), models)
     val = top.table("validation")
     val.known = ["runs", "compare"]
-    runs = val.get("runs", _non_negative_int, default=2000)
-    compare = val.get("compare", _boolean, default=False)
+    runs = val.get("runs", non_negative_int, default=2000)
+    compare = val.get("compare", boolean, default=False)
     val.finish()
     if compare:
         missing = [sub for sub, d in designs.items() if d.epsilon is None]
@@ -547,13 +308,13 @@ def _network(top: _Table, path: str) -> NetworkProblem:
                           state_names={sub: m.states for sub, m in models.items()})
 
 
-def _subsystems(top: _Table, path: str) -> tuple[list[_Table], dict[str, _Model]]:
+def _subsystems(top: Table, path: str) -> tuple[list[Table], dict[str, _Model]]:
     """The [[subsystem]] tables and each one's system and formula, by name."""
     tables = top.tables("subsystem", required=True)
     models: dict[str, _Model] = {}
     for t in tables:
         t.known = ["name", *_MODEL_KEYS, "abstraction", "validation"]
-        sub = t.get("name", _string, required=True)
+        sub = t.get("name", string, required=True)
         if not sub.isidentifier():
             t.fail("name", f"must be an identifier (letters, digits, _), got {sub!r}")
         if sub in models:
@@ -563,14 +324,14 @@ def _subsystems(top: _Table, path: str) -> tuple[list[_Table], dict[str, _Model]
     return tables, models
 
 
-def _wires(top: _Table, models: dict[str, _Model]) -> tuple[list[Wire], dict, dict]:
+def _wires(top: Table, models: dict[str, _Model]) -> tuple[list[Wire], dict, dict]:
     """The [[wire]] tables: the wires, the bound on each wired output, and the table of each wire."""
     wires, bounds, wire_tables = [], {}, {}
     for w in top.tables("wire", required=True):
         w.known = ["source", "output", "target", "input", "bound"]
         (source, output), (target, inp) = (_wire_end(w, models, *end) for end in
                                            (("source", "output", "outputs"), ("target", "input", "inputs")))
-        bound = w.get("bound", _vector(2, "end"), required=True)
+        bound = w.get("bound", vector(2, "end"), required=True)
         if not bound[0] < bound[1]:
             w.fail("bound", f"needs lo < hi, got {bound}")
         key = (source, output)
@@ -584,9 +345,9 @@ def _wires(top: _Table, models: dict[str, _Model]) -> tuple[list[Wire], dict, di
     return wires, bounds, wire_tables
 
 
-def _wire_end(w: _Table, models: dict[str, _Model], end: str, index_key: str, what: str) -> tuple[str, int]:
+def _wire_end(w: Table, models: dict[str, _Model], end: str, index_key: str, what: str) -> tuple[str, int]:
     """One end of a wire: the subsystem and the index of its output (source) or input (target)."""
-    sub = w.get(end, _string, required=True)
+    sub = w.get(end, string, required=True)
     if sub not in models:
         w.fail(end, f"unknown subsystem {sub!r}; subsystems: {list(models)}")
     model = models[sub]
@@ -598,7 +359,7 @@ def _wire_end(w: _Table, models: dict[str, _Model], end: str, index_key: str, wh
     return sub, w.get(index_key, _index_or_name(names, count, f"{sub!r} {what}"), required=True)
 
 
-def _subsystem_truths(tables: list[_Table], models: dict[str, _Model]) -> dict:
+def _subsystem_truths(tables: list[Table], models: dict[str, _Model]) -> dict:
     """Each subsystem's [validation] true parameters (and the end of its table)."""
     true = {}
     for t, (sub, model) in zip(tables, models.items()):
@@ -612,9 +373,9 @@ def _subsystem_truths(tables: list[_Table], models: dict[str, _Model]) -> dict:
     return true
 
 
-def _network_initial(initial: _Table, models: dict[str, _Model]) -> list[dict]:
+def _network_initial(initial: Table, models: dict[str, _Model]) -> list[dict]:
     """The [initial] network states: one state per subsystem, each inside its state space."""
-    x0 = initial.get("states", lambda v: v if isinstance(v, list) else _expect("a list of tables")(v), default=[])
+    x0 = initial.get("states", lambda v: v if isinstance(v, list) else expect("a list of tables")(v), default=[])
     points = []
     for i, point in enumerate(x0):
         if not isinstance(point, dict) or set(point) != set(models):
@@ -623,7 +384,7 @@ def _network_initial(initial: _Table, models: dict[str, _Model]) -> list[dict]:
         state = {}
         for sub, model in models.items():
             try:
-                xi = _vector(len(model.states), f"state of {sub}")(point[sub])
+                xi = vector(len(model.states), f"state of {sub}")(point[sub])
             except ValueError as exc:
                 initial.fail("states", f"initial state {i + 1}, {sub}: {exc}")
             X = model.system.state_space
@@ -635,22 +396,22 @@ def _network_initial(initial: _Table, models: dict[str, _Model]) -> list[dict]:
     return points
 
 
-def _network_figures(figures: _Table, models: dict[str, _Model]) -> tuple[dict, dict]:
+def _network_figures(figures: Table, models: dict[str, _Model]) -> tuple[dict, dict]:
     """The [figures] table: the other subsystems' states in the global panel, and fixed coordinates."""
     figures.known = ["reference", "slice"]
-    reference = figures.get("reference", _table_of("a table {subsystem = [state]}"), default={})
-    slices = figures.get("slice", _table_of("a table {subsystem = {state = value}}"), default={})
+    reference = figures.get("reference", table_of("a table {subsystem = [state]}"), default={})
+    slices = figures.get("slice", table_of("a table {subsystem = {state = value}}"), default={})
     figures.finish()
     figure_reference = {}
     for sub, xi in reference.items():
         if sub not in models:
             figures.fail("reference", f"unknown subsystem {sub!r}; subsystems: {list(models)}")
-        figure_reference[sub] = tuple(_vector(len(models[sub].states), f"state of {sub}")(xi))
+        figure_reference[sub] = tuple(vector(len(models[sub].states), f"state of {sub}")(xi))
     figure_slice = {}
     for sub, fixed in slices.items():
         if sub not in models or not isinstance(fixed, dict) or not set(fixed) <= set(models[sub].states):
             figures.fail("slice", f"{sub} = {fixed!r}: needs a subsystem and {{state = value}} of its states")
-        figure_slice[sub] = {models[sub].states.index(k): _number(v) for k, v in fixed.items()}
+        figure_slice[sub] = {models[sub].states.index(k): number(v) for k, v in fixed.items()}
     return figure_reference, figure_slice
 
 
@@ -672,19 +433,19 @@ def _index_or_name(names: list[str], count: int, what: str):
     return convert
 
 
-def _local_design(ab: _Table, model: _Model, internal: list[int]) -> LocalDesign:
+def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
     """A subsystem's [abstraction] table: its LocalDesign (no "auto": a network's designs are explicit)."""
     n = len(model.states)
     n_ext = len(model.inputs) - len(internal)
     n_out = _output_matrix(model.system).shape[0]
     ab.known = ["grid", "inputs", "epsilon", "internal_levels", "subcells", "feedback", "relation"]
-    relation = ab.get("relation", _choice("stationary", "growing"), default="stationary")
+    relation = ab.get("relation", choice("stationary", "growing"), default="stationary")
 
     def epsilon(v):
         if isinstance(v, list):
-            out = tuple(_vector(n_out, "output")(v))
+            out = tuple(vector(n_out, "output")(v))
         else:
-            out = _number(v)
+            out = number(v)
         if min(np.atleast_1d(out)) <= 0:
             raise ValueError(f"must be positive, got {v!r}")
         return out
@@ -692,25 +453,25 @@ def _local_design(ab: _Table, model: _Model, internal: list[int]) -> LocalDesign
     def per_internal(v):
         if isinstance(v, int) and not isinstance(v, bool) and v > 0:
             return v
-        return tuple(_int_vector(len(internal), "internal input")(v))
+        return tuple(int_vector(len(internal), "internal input")(v))
 
     design = LocalDesign(
-        grid=tuple(ab.get("grid", _int_vector(n, "state"), required=True)),
-        input_levels=tuple(ab.get("inputs", _int_vector(n_ext, "external input"), default=[3] * n_ext)),
+        grid=tuple(ab.get("grid", int_vector(n, "state"), required=True)),
+        input_levels=tuple(ab.get("inputs", int_vector(n_ext, "external input"), default=[3] * n_ext)),
         epsilon=ab.get("epsilon", epsilon, required=relation == "stationary"),
         internal_levels=ab.get("internal_levels", per_internal, default=3),
-        subcells=ab.get("subcells", _positive_int, default=1),
-        feedback=ab.get("feedback", lambda v: None if v == "none" else tuple(_vector(n_ext, "external input")(v))),
+        subcells=ab.get("subcells", positive_int, default=1),
+        feedback=ab.get("feedback", lambda v: None if v == "none" else tuple(vector(n_ext, "external input")(v))),
         relation=relation,
     )
     ab.finish()
     return design
 
 
-def _parameters(table: _Table) -> tuple[dict, ParameterBox | None]:
+def _parameters(table: Table) -> tuple[dict, ParameterBox | None]:
     params = {}
     for key in list(table.data):
-        entry = table.get(key, _table_of("a table { range = [lo, hi], nominal = x }"))
+        entry = table.get(key, table_of("a table { range = [lo, hi], nominal = x }"))
         extra = sorted(set(entry) - {"range", "nominal"})
         if extra:
             table.fail(key, f"unknown key {extra[0]!r} (a parameter has 'range' and 'nominal')")
@@ -719,8 +480,8 @@ def _parameters(table: _Table) -> tuple[dict, ParameterBox | None]:
         if "range" not in entry:
             table.fail(key, "a parameter needs a range: { range = [lo, hi], nominal = x }")
         try:
-            lo, hi = _vector(2, "end")(entry["range"])
-            params[key] = (lo, hi, _number(entry["nominal"]))
+            lo, hi = vector(2, "end")(entry["range"])
+            params[key] = (lo, hi, number(entry["nominal"]))
         except ValueError as exc:
             table.fail(key, str(exc))
     table.finish()
@@ -735,15 +496,15 @@ def _parameters(table: _Table) -> tuple[dict, ParameterBox | None]:
     return params, box
 
 
-def _learn(table: _Table, dynamics: SymbolicDynamics, states, inputs, path: str):
+def _learn(table: Table, dynamics: SymbolicDynamics, states, inputs, path: str):
     from .data import learn_theta, read_transitions
 
-    csv_name = table.get("csv", _string, required=True)
-    confidence = table.get("confidence", _number, default=0.95)
+    csv_name = table.get("csv", string, required=True)
+    confidence = table.get("confidence", number, default=0.95)
     if not 0 < confidence < 1:
         table.fail("confidence", f"must lie in (0, 1), got {confidence}")
-    components = table.get("components", _positive_int, default=4)
-    seed = table.get("seed", _non_negative_int, default=0)
+    components = table.get("components", positive_int, default=4)
+    seed = table.get("seed", non_negative_int, default=0)
     table.finish()
     csv_path = Path(csv_name) if Path(csv_name).is_absolute() else Path(path).parent / csv_name
     try:
@@ -755,11 +516,11 @@ def _learn(table: _Table, dynamics: SymbolicDynamics, states, inputs, path: str)
     return box, noise, {"csv": str(csv_name), **info}
 
 
-def _dynamics(table: _Table, states, inputs, params, all_listed: bool = False) -> SymbolicDynamics:
+def _dynamics(table: Table, states, inputs, params, all_listed: bool = False) -> SymbolicDynamics:
     missing = [s for s in states if s not in table.data]
     if missing:
         table.fail(None, f"missing an expression for state {missing[0]!r}")
-    exprs = [table.get(s, _string) for s in states]
+    exprs = [table.get(s, string) for s in states]
     table.known = states
     table.finish()
     # only the parameters the expressions use belong to f (the others are the noise's)
@@ -775,13 +536,13 @@ def _dynamics(table: _Table, states, inputs, params, all_listed: bool = False) -
         table.fail(bad, str(exc))
 
 
-def _noise(tables: list[_Table], n: int, params: dict):
+def _noise(tables: list[Table], n: int, params: dict):
     weights, means, covs = [], [], []
-    entry = _number_or(*params)  # a number, or the name of a declared parameter
+    entry = number_or(*params)  # a number, or the name of a declared parameter
     for t in tables:
         weights.append(t.get("weight", entry, required=True))
         mean = t.get("mean", lambda v: [entry(x) for x in v] if isinstance(v, list) else
-                     _expect("a list of numbers or parameter names")(v), required=True)
+                     expect("a list of numbers or parameter names")(v), required=True)
         if len(mean) != n:
             t.fail("mean", f"must have {n} entries (one per state), got {len(mean)}")
         means.append(mean)
@@ -790,13 +551,13 @@ def _noise(tables: list[_Table], n: int, params: dict):
             t.fail("std" if has_std else None, "give exactly one of 'covariance' and 'std' (published benchmarks "
                    "disagree on which one they mean; say it here)")
         if has_cov:
-            cov = t.get("covariance", _matrix(n, n, "covariance"))
+            cov = t.get("covariance", matrix(n, n, "covariance"))
             if not np.allclose(cov, cov.T):
                 t.fail("covariance", "must be symmetric")
             if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
                 t.fail("covariance", "must be positive definite")
         else:
-            std = t.get("std", _vector(n, "state"))
+            std = t.get("std", vector(n, "state"))
             if min(std) <= 0:
                 t.fail("std", f"every std must be positive, got {std}")
             cov = np.diag(np.square(std))
@@ -826,17 +587,17 @@ def _region_key(message: str, regions: dict) -> str | None:
     return next((k for k in regions if repr(k) in message or f"region {k}" in message), None)
 
 
-def _sets(table: _Table, theta: ParameterBox | None) -> dict:
+def _sets(table: Table, theta: ParameterBox | None) -> dict:
     if theta is None:
         table.finish()
         return {}
     sets = {"Theta": theta}
     for key in list(table.data):
-        entry = dict(table.get(key, _table_of("a table {parameter = [lo, hi], nominal = {...}}")))
+        entry = dict(table.get(key, table_of("a table {parameter = [lo, hi], nominal = {...}}")))
         try:
-            nominal = {k: _number(v) for k, v in _table_of("a table {parameter = value}")(
+            nominal = {k: number(v) for k, v in table_of("a table {parameter = value}")(
                 entry.pop("nominal", {})).items()}
-            ranges = {k: tuple(_vector(2, "end")(r)) for k, r in entry.items()}
+            ranges = {k: tuple(vector(2, "end")(r)) for k, r in entry.items()}
         except ValueError as exc:
             table.fail(key, str(exc))
         unknown = sorted((set(ranges) | set(nominal)) - set(theta.names))
