@@ -48,21 +48,21 @@ def main() -> None:
             t = time.perf_counter()
             r = local_synthesis(net, name, design, horizon=horizon, source_epsilon=eps)
             if design.relation == "growing":  # successors see its largest precision over the horizon
-                eps[name] = tuple(r.info["output_precision"])
+                eps[name] = tuple(r.output_precision)
             dt = time.perf_counter() - t
             total += dt
-            cells.append(r.info["n_cells"])
-            print(f"  {name:10s} {r.info['n_cells']:8d} cells x {r.info['n_inputs']:3d} inputs  {dt:6.1f} s "
-                  f"(coupling {r.info['coupling_s']:.1f} + abstraction {r.info['abstraction_s']:.1f} + synthesis "
-                  f"{r.info['synthesis_s']:.1f})  delta max {r.info['delta_max']:.3g} ({r.info['coupling']})  "
-                  f"hold={r.info['hold']}  peak RSS so far {peak_rss_mb():.0f} MiB")
+            cells.append(r.n_cells)
+            print(f"  {name:10s} {r.n_cells:8d} cells x {r.n_inputs:3d} inputs  {dt:6.1f} s "
+                  f"(coupling {r.seconds['coupling']:.1f} + abstraction {r.seconds['abstraction']:.1f} + "
+                  f"synthesis {r.seconds['synthesis']:.1f})  delta max {r.relation.delta_max:.3g} "
+                  f"({r.report.construction})  hold={r.hold}  peak RSS so far {peak_rss_mb():.0f} MiB")
             if n == 2:
                 x0s = [p[name] for p in case.x0]
                 print(f"             local bounds at the case's initial states: "
                       f"{[round(float(r.result.lower_bound(np.array(x))), 4) for x in x0s]}")
             if design.relation == "growing":
-                print(f"             h_0 {np.round(r.info['halfwidths'][0], 4).tolist()} -> "
-                      f"h_{horizon} {np.round(r.info['halfwidths'][-1], 4).tolist()}")
+                print(f"             h_0 {np.round(r.relation.halfwidths[0], 4).tolist()} -> "
+                      f"h_{horizon} {np.round(r.relation.halfwidths[-1], 4).tolist()}")
         mono = float(np.prod(np.array(cells, dtype=float)))
         print(f"  total {total:.1f} s; a monolithic abstraction would have {mono:.3g} states")
 

@@ -118,6 +118,6 @@ def test_a_per_axis_epsilon_for_a_transitive_network_subsystem():
     for eps in (0.1, (0.1,)):
         design = LocalDesign(grid=(200,), input_levels=(9,), epsilon=eps, feedback=(0.05,), coupling="transitive")
         result = local_synthesis(net, "a", design, horizon=5)
-        assert result.info["coupling"] == "transitive"
+        assert result.report.construction == "transitive"
         bounds[np.ndim(eps)] = result.relation.delta_max
     assert bounds[0] == pytest.approx(bounds[1], rel=1e-6)

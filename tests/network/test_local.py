@@ -61,7 +61,7 @@ def test_monte_carlo_of_the_network_is_never_below_the_global_bound(build):
 def test_hold_and_adversary_only_lower_the_bound():
     net = cascade()
     with_hold = local_synthesis(net, "leader", BASE_LOCAL, horizon=10)
-    assert with_hold.info["hold"]
+    assert with_hold.hold
     alone = Network([Subsystem("leader", net.subsystems["leader"].model, "F goal")], [], {})
     free = local_synthesis(alone, "leader", BASE_LOCAL, horizon=10)
     xs = np.linspace(-0.9, 0.9, 19)[:, None]
@@ -71,7 +71,7 @@ def test_hold_and_adversary_only_lower_the_bound():
     wide = local_synthesis(net, "follower", BASE_LOCAL, horizon=10, source_epsilon={"leader": 0.15})
     narrow = local_synthesis(net, "follower", BASE_LOCAL, horizon=10, source_epsilon={"leader": 0.0})
     assert np.all(wide.lower_bound(xs) <= narrow.lower_bound(xs) + 1e-3)
-    assert wide.info["residual"][0] > narrow.info["residual"][0]
+    assert wide.report.residual[0] > narrow.report.residual[0]
 
 
 def test_widened_bound_must_fit_the_input_space():
@@ -120,7 +120,7 @@ def test_uncertain_cascade_is_checked_at_corners_and_interior_points():
     for th in thetas:
         mc = monte_carlo_network(net, nr.controllers, x0, runs=600, horizon=10, theta=th, rng=rng)
         assert bound <= mc.ci95[1], th
-    assert all(r.info["delta1_range"][1] > 0 for r in nr.locals.values())
+    assert all(r.report.delta1[1] > 0 for r in nr.locals.values())
 
 
 @pytest.mark.slow

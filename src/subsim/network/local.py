@@ -23,7 +23,9 @@ from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
+from ..coupling.growing import GrowingRelation
 from ..coupling.relate import CouplingSetup, relate
+from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..parallel import as_client, run_tasks
@@ -91,7 +93,7 @@ def _axis_precision(epsilon, output: int) -> float:
 
 @dataclass
 class LocalResult:
-    """Synthesis of one subsystem: its result, refined controller, relation and δ ranges.
+    """Synthesis of one subsystem: its result, refined controller, relation and the account of its coupling.
 
     Parameters
     ----------
@@ -101,17 +103,46 @@ class LocalResult:
         Its robust synthesis.
     controller : RefinedController
         Its refined controller.
-    relation : Relation
+    relation : Relation or GrowingRelation
         The relation the bound holds for.
-    info : dict
-        Provenance: the coupling's δ ranges and diagnostics.
+    report : CouplingReport
+        Which construction built the relation, why, and its δ ranges.
+    hold : bool
+        Whether the controller holds its output once the local spec is met (a subsystem
+        with successors).
+    n_cells, n_inputs, n_dfa_states : int
+        Size of the abstraction and of the automaton.
+    seconds : dict of str to float
+        Wall time of the coupling, the abstraction and the synthesis.
     """
 
     name: str
     result: SynthesisResult
     controller: RefinedController
-    relation: Relation
-    info: dict = field(default_factory=dict)
+    relation: Relation | GrowingRelation
+    report: CouplingReport
+    hold: bool = False
+    n_cells: int = 0
+    n_inputs: int = 0
+    n_dfa_states: int = 0
+    seconds: dict = field(default_factory=dict)
+
+    @property
+    def output_precision(self) -> list[float] | None:
+        """The precision per output axis that widens the successors' internal inputs (None: the scalar ε).
+
+        A growing relation's largest box over the horizon; a joint relation's per-axis ε.
+        """
+        if isinstance(self.relation, GrowingRelation):
+            return self.relation.halfwidths.max(axis=0).tolist()
+        if self.report.construction == "joint" and self.relation.output_precision is not None:
+            return self.relation.output_precision.tolist()
+        return None
+
+    @property
+    def delta2(self) -> float:
+        """The largest δ the gridding part pays (a growing relation's δ per step)."""
+        return self.relation.delta_max if isinstance(self.relation, GrowingRelation) else self.report.delta2[1]
 
     def lower_bound(self, x0):
         """Local bound ``p_i(x0)``, robust to every internal input inside its bounds.
@@ -291,36 +322,21 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
                  n_dfa_states=dfa.n_states, pair_delta=pair_delta)
     t0 = time.perf_counter()
-    if design.relation == "growing":
-        relation, _ = relate(setup, None, "growing")
-        info = {"coupling": "growing", "epsilon": relation.epsilon,
-                "output_precision": relation.halfwidths.max(axis=0).tolist(),
-                "halfwidths": relation.halfwidths.tolist(), "delta2": relation.delta_max}
-        residual = relation.info["residual"]
-    else:
-        # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
-        construction = design.coupling if isinstance(model, UncertainSystem) else "gridding"
-        relation, report = relate(setup, design.epsilon, construction)
-        info = {"coupling": report.construction, "epsilon": relation.epsilon, "delta2": report.delta2[1]}
-        if construction == "joint":
-            info.update({"output_precision": None if relation.output_precision is None else
-                         relation.output_precision.tolist(), "delta_joint_range": list(report.delta_joint),
-                         "choices": report.choices, "carry": report.details["carry"]})
-        if report.delta1 is not None:
-            info["delta1_range"] = list(report.delta1)
-        residual = report.residual.tolist()
-    info["coupling_s"] = time.perf_counter() - t0
+    # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
+    construction = "growing" if design.relation == "growing" else (
+        design.coupling if isinstance(model, UncertainSystem) else "gridding")
+    relation, report = relate(setup, design.epsilon, construction)
+    seconds = {"coupling": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,
                   horizon=horizon, pair_delta=pair_delta)
-    info["abstraction_s"] = time.perf_counter() - t0
+    seconds["abstraction"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))
     result = synthesize(ab, dfa, relation, horizon=horizon, hold=hold, progress=progress, model=model)
-    info["synthesis_s"] = time.perf_counter() - t0
-    info.update({"delta_max": relation.delta_max, "hold": hold, "n_cells": ab.n_cells,
-                 "n_inputs": ab.n_inputs, "n_dfa_states": dfa.n_states, "residual": residual})
-    return LocalResult(name, result, RefinedController.from_result(result), relation, info)
+    seconds["synthesis"] = time.perf_counter() - t0
+    return LocalResult(name, result, RefinedController.from_result(result), relation, report, hold=hold,
+                       n_cells=ab.n_cells, n_inputs=ab.n_inputs, n_dfa_states=dfa.n_states, seconds=seconds)
 
 
 def _local_task(network, name, design, horizon, source_epsilon, progress):
@@ -415,7 +431,7 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
         for n, result in zip(ready, done):
             results[n] = result
             if designs[n].relation == "growing":  # successors see the largest precision over the horizon
-                eps[n] = tuple(result.info["output_precision"])
+                eps[n] = tuple(result.output_precision)
         remaining = [n for n in remaining if n not in results]
     results = {n: results[n] for n in network.order()}
     return NetworkResult(network, results, horizon)

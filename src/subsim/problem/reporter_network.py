@@ -83,7 +83,7 @@ def summary_of_network(solution: Solution) -> dict:
         }
         for p in plan.points:
             rows.append({"set": run.set, "coupling": run.coupling,
-                         "relations": {n: loc.info["coupling"] for n, loc in nr.locals.items()},
+                         "relations": {n: loc.report.construction for n, loc in nr.locals.items()},
                          "x0": [float(v) for n in run.network.subsystems for v in p[n]],
                          "x0_by_subsystem": {n: v.tolist() for n, v in p.items()},
                          "lower_bound": nr.lower_bound(p), "local_bounds": nr.local_bounds(p),
@@ -109,14 +109,13 @@ def summary_of_network(solution: Solution) -> dict:
 
 
 def _local_row(loc, design) -> dict:
-    info = loc.info
-    return {"covers": loc.result.covers, "coupling": info["coupling"], "epsilon": loc.relation.epsilon,
-            "output_precision": info.get("output_precision"), "delta_max": loc.relation.delta_max,
-            "delta2": info["delta2"], "delta1_range": info.get("delta1_range"),
-            "delta_joint_range": info.get("delta_joint_range"), "choices": info.get("choices"),
-            "grid": list(design.grid), "n_cells": info["n_cells"], "n_inputs": info["n_inputs"], "hold": info["hold"],
-            "timings_s": {"coupling": info["coupling_s"], "abstraction": info["abstraction_s"],
-                          "synthesis": info["synthesis_s"]}}
+    report = loc.report
+    return {"covers": loc.result.covers, "coupling": report.construction, "epsilon": loc.relation.epsilon,
+            "output_precision": loc.output_precision, "delta_max": loc.relation.delta_max,
+            "delta2": loc.delta2, "delta1_range": None if report.delta1 is None else list(report.delta1),
+            "delta_joint_range": None if report.delta_joint is None else list(report.delta_joint),
+            "choices": report.choices, "grid": list(design.grid), "n_cells": loc.n_cells, "n_inputs": loc.n_inputs,
+            "hold": loc.hold, "timings_s": dict(loc.seconds)}
 
 
 def report_network(solution: Solution, out: str | Path) -> dict:

@@ -77,11 +77,9 @@ def solve_network(plan: NetworkPlan) -> Solution:
             nr = synthesize_network(net, designs, horizon=problem.horizon, progress=plan.progress,
                                     client=plan.client)
             for n, loc in nr.locals.items():
-                info = loc.info
-                plan.log(f"{key}/{n}: {info['n_cells']} cells x {info['n_inputs']} inputs, {info['coupling']} "
-                         f"coupling, epsilon {info.get('output_precision') or loc.relation.epsilon}, delta max "
-                         f"{loc.relation.delta_max:.4g} (delta2 {info['delta2']:.4g}, delta1 "
-                         f"{info.get('delta1_range')}), "
-                         f"{info['coupling_s'] + info['abstraction_s'] + info['synthesis_s']:.1f} s")
+                plan.log(f"{key}/{n}: {loc.n_cells} cells x {loc.n_inputs} inputs, {loc.report.construction} "
+                         f"coupling, epsilon {loc.output_precision or loc.relation.epsilon}, delta max "
+                         f"{loc.relation.delta_max:.4g} (delta2 {loc.delta2:.4g}, delta1 {loc.report.delta1}), "
+                         f"{sum(loc.seconds.values()):.1f} s")
             runs[key] = NetworkRun(set_name, cname, net, nr, time.perf_counter() - t)
     return Solution(plan, runs, {"total": time.perf_counter() - start})
