@@ -55,7 +55,7 @@ PUBLISHED = {
 
 def one(path: Path, scale: float, mc_runs: int | None) -> dict:
     import subsim
-    from subsim.problem.reporter import peak_rss_mb
+    from subsim.problem.summary import peak_rss_mb
 
     problem = subsim.load_problem(path)
     grid = tuple(max(4, int(round(c * scale))) for c in problem.grid)

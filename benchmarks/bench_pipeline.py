@@ -28,7 +28,7 @@ from subsim.cases import CASES
 from subsim.coupling import relation_for
 from subsim.synthesis.design import abstract_inputs, choose_design
 from subsim.models.uncertain import UncertainSystem
-from subsim.problem.reporter import peak_rss_mb
+from subsim.problem.summary import peak_rss_mb
 from subsim.spec import to_dfa
 from subsim.synthesis import synthesize
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from subsim.cases.platoon import platoon_problem
 from subsim.network.local import local_synthesis
-from subsim.problem.reporter import peak_rss_mb
+from subsim.problem.summary import peak_rss_mb
 
 
 def main() -> None:

@@ -2,7 +2,8 @@
 
 ``problem`` holds the :class:`Problem` and :class:`NetworkProblem` types and ``file`` reads
 them from problem files; ``plan`` merges a caller's options in and checks them; ``solve``
-(and ``solve_network``) computes the bounds and controllers and writes nothing; ``reporter``
+(and ``solve_network``) computes the bounds and controllers and writes nothing, and returns a
+``solution``; ``reporter``
 (and ``reporter_network``) runs the Monte Carlo checks and writes ``summary.json``, the
 arrays and the figures (``plotting``, ``plotting_network``); ``pipeline.run`` is the three in
 a row, as ``subsim run`` does it; ``check`` estimates a problem's cost.
@@ -13,7 +14,8 @@ from .plan import NetworkPlan, Plan, make_plan
 from .problem import NetworkProblem, Problem
 from .reporter import report
 from .pipeline import run
-from .solve import Solution, solve
+from .solution import Solution
+from .solve import solve
 
 __all__ = ["Problem", "NetworkProblem", "load_problem", "parse_problem", "Plan", "NetworkPlan", "make_plan",
            "Solution", "solve", "report", "run"]

@@ -9,8 +9,6 @@ everything written before it). Every file is written atomically.
 
 from __future__ import annotations
 
-import resource
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,37 +16,14 @@ import numpy as np
 from ..abstraction.grid import Grid
 from ..controller.simulate import monte_carlo, simulate
 from ..errors import ModelError
-from ..io import write_json
 from ..parallel import run_tasks
 from .plan import NetworkPlan, Plan
 from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
-from .solve import Solution
+from .reporter_network import report_network, summary_of_network
+from .solution import Solution
+from .summary import holds_for, peak_rss_mb, validated_summary
 
-__all__ = ["report", "summary_of", "peak_rss_mb", "holds_for"]
-
-
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process so far, in MiB."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def holds_for(covers: dict | None) -> dict | None:
-    """What a bound is certified for, from its result (not from the loop that produced it).
-
-    Parameters
-    ----------
-    covers : dict or None
-        A synthesis result's ``covers``.
-
-    Returns
-    -------
-    dict or None
-        The parameter box and the noise the bound holds for.
-    """
-    if covers is None:
-        return None
-    params = covers.get("parameters")
-    return {"parameters": None if params is None else params["bounds"], "noise": covers["noise"]}
+__all__ = ["report", "summary_of"]
 
 
 def report(solution: Solution, out: str | Path) -> dict:
@@ -80,8 +55,6 @@ def report(solution: Solution, out: str | Path) -> dict:
         raise ModelError(f"solution must be a Solution (from subsim.solve), got {type(solution).__name__}",
                          argument="solution")
     if isinstance(solution.plan, NetworkPlan):
-        from .reporter_network import report_network
-
         return report_network(solution, out)
     out, plan = Path(out), solution.plan
     summary = summary_of(solution)
@@ -98,40 +71,6 @@ def report(solution: Solution, out: str | Path) -> dict:
     return validated_summary(out, summary, solution, validate)
 
 
-def validated_summary(out: Path, summary: dict, solution: Solution, validate) -> dict:
-    """Write ``summary`` with the validation "running", run ``validate()``, and write how it ended.
-
-    Parameters
-    ----------
-    out : Path
-    summary : dict
-        The summary before validation; ``validate`` fills in its Monte Carlo rows.
-    solution : Solution
-    validate : callable
-        Runs the Monte Carlo checks and draws the figures.
-
-    Returns
-    -------
-    dict
-        The summary, with the validation "done" (or "skipped"), its time and the peak memory.
-    """
-    # the synthesis results are on disk before validation starts: a failure there keeps them
-    write_json(out / "summary.json", summary)
-    t = time.perf_counter()
-    try:
-        validate()
-    except Exception as exc:
-        summary["validation"] = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
-        write_json(out / "summary.json", summary)
-        raise
-    summary["timings_s"]["validation"] = time.perf_counter() - t
-    summary["timings_s"]["total"] = solution.timings["total"] + summary["timings_s"]["validation"]
-    summary["peak_rss_mb"] = peak_rss_mb()
-    summary["validation"] = {"status": "done" if solution.plan.mc_runs > 0 else "skipped"}
-    write_json(out / "summary.json", summary)
-    return summary
-
-
 def summary_of(solution: Solution) -> dict:
     """The summary of a solution before its validation: bounds, relations, timings.
 
@@ -146,8 +85,6 @@ def summary_of(solution: Solution) -> dict:
         Monte Carlo runs); for a network, :func:`~subsim.problem.reporter_network.summary_of_network`.
     """
     if isinstance(solution.plan, NetworkPlan):
-        from .reporter_network import summary_of_network
-
         return summary_of_network(solution)
     plan, problem = solution.plan, solution.plan.problem
     point_rows, set_rows = [], {}

@@ -9,8 +9,8 @@ import numpy as np
 from ..models.uncertain import UncertainSystem
 from ..network.closed_loop import monte_carlo_network
 from ..network.network import Network
-from .reporter import holds_for, peak_rss_mb, validated_summary
-from .solve import Solution
+from .solution import Solution
+from .summary import holds_for, peak_rss_mb, validated_summary
 
 __all__ = ["report_network", "summary_of_network", "validation_thetas"]
 

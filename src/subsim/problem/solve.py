@@ -22,142 +22,13 @@ from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
 from ..errors import ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, choose_growing
-from ..synthesis.value_iteration import SynthesisResult, synthesize
+from ..synthesis.value_iteration import synthesize
 from .plan import NetworkPlan, Plan, make_plan
 from .problem import NetworkProblem, Problem
+from .solution import SetSolution, Solution
+from .solve_network import solve_network
 
-__all__ = ["Solution", "SetSolution", "solve"]
-
-
-@dataclass(eq=False)
-class SetSolution:
-    """One uncertainty set solved with one relation construction.
-
-    Attributes
-    ----------
-    set : str
-        The uncertainty set (``"known"`` for a system without Θ).
-    coupling : str
-        The construction asked for (the report says which one ran).
-    result : SynthesisResult
-    controller : RefinedController
-    relation : Relation or GrowingRelation
-        The relation the bound holds for.
-    report : CouplingReport
-    feedback : tuple of float or None
-        The input share reserved for the interface feedback.
-    bounds : ndarray of shape (P,)
-        The lower bound at each of the plan's initial states.
-    value_map : ndarray or None
-        The bound per grid cell (2-D state spaces, for the figures).
-    search : DesignSearch or None
-        The design search that chose ε and the feedback, when one ran.
-    """
-
-    set: str
-    coupling: str
-    result: SynthesisResult
-    controller: RefinedController
-    relation: object
-    report: CouplingReport
-    feedback: tuple | None
-    bounds: np.ndarray
-    value_map: np.ndarray | None = None
-    search: DesignSearch | None = None
-
-
-@dataclass(eq=False)
-class Solution:
-    """What :func:`solve` returns: the bounds, the controllers and the relations, by set and construction.
-
-    Attributes
-    ----------
-    plan : Plan or NetworkPlan
-        The checked options the problem was solved with.
-    runs : dict
-        By ``"SET"`` (the plan's construction) and ``"SET/COUPLING"`` (a comparison): a
-        :class:`SetSolution`, or for a network a
-        :class:`~subsim.problem.solve_network.NetworkRun`.
-    timings : dict of str to float
-        Seconds per step (design search, coupling, abstraction, synthesis, total).
-    """
-
-    plan: Plan | NetworkPlan
-    runs: dict
-    timings: dict
-
-    @property
-    def problem(self) -> Problem | NetworkProblem:
-        return self.plan.problem
-
-    @property
-    def sets(self) -> list[str]:
-        """The uncertainty sets, in the order they were solved."""
-        return [k for k in self.runs if "/" not in k]
-
-    @property
-    def results(self) -> dict:
-        """By set: the :class:`SynthesisResult` (a network: its ``NetworkResult``)."""
-        return {k: self.runs[k].result for k in self.sets}
-
-    @property
-    def controllers(self) -> dict:
-        """By set: the refined controller (a network: a dict by subsystem)."""
-        return {k: self.runs[k].controller for k in self.sets}
-
-    @property
-    def relations(self) -> dict:
-        """By set: the relation the bound holds for (a network: a dict by subsystem)."""
-        return {k: self.runs[k].relation for k in self.sets}
-
-    def _set(self, name: str | None) -> str:
-        if name is None:
-            return self.sets[0]
-        if name not in self.sets:
-            raise ModelError(f"unknown set {name!r}; this solution has {self.sets}", argument="set")
-        return name
-
-    def lower_bound(self, x0, set: str | None = None) -> float | np.ndarray:
-        """Guaranteed lower bound on P(spec within the horizon) from ``x0``.
-
-        Parameters
-        ----------
-        x0 : array_like
-            A state or states; for a network a dict with each subsystem's state, and the
-            bound is the global one.
-        set : str, optional
-            The uncertainty set (default the first).
-
-        Returns
-        -------
-        float or ndarray
-        """
-        return self.runs[self._set(set)].result.lower_bound(x0)
-
-    def controller(self, set: str | None = None):
-        """The refined controller of ``set`` (default the first).
-
-        Parameters
-        ----------
-        set : str, optional
-        """
-        return self.runs[self._set(set)].controller
-
-    def relation(self, set: str | None = None):
-        """The relation of ``set`` (default the first) that the bound holds for.
-
-        Parameters
-        ----------
-        set : str, optional
-        """
-        return self.runs[self._set(set)].relation
-
-    def __repr__(self) -> str:
-        if isinstance(self.plan, NetworkPlan):
-            bounds = [round(self.lower_bound(p), 4) for p in self.plan.points]
-        else:
-            bounds = [round(float(b), 4) for b in self.runs[self.sets[0]].bounds]
-        return f"Solution({self.problem.name!r}, sets={self.sets}, bounds at the initial states {bounds})"
+__all__ = ["solve"]
 
 
 def solve(problem: Problem | NetworkProblem | Plan | NetworkPlan, **options) -> Solution:
@@ -201,8 +72,6 @@ def solve(problem: Problem | NetworkProblem | Plan | NetworkPlan, **options) -> 
     else:
         plan = make_plan(problem, **options)
     if isinstance(plan, NetworkPlan):
-        from .solve_network import solve_network
-
         return solve_network(plan)
     start = time.perf_counter()
     timings = {"design_search": 0.0, "coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}

@@ -4,47 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 
-from ..network.local import NetworkResult, synthesize_network
-from ..network.network import Network
+from ..network.local import synthesize_network
 from .plan import NetworkPlan
-from .solve import Solution
+from .solution import NetworkRun, Solution
 
-__all__ = ["NetworkRun", "solve_network"]
-
-
-@dataclass(eq=False)
-class NetworkRun:
-    """One uncertainty set of a network solved with one coupling in every subsystem.
-
-    Attributes
-    ----------
-    set : str
-    coupling : str
-    network : Network
-        The network restricted to the set.
-    result : NetworkResult
-        The local results and the global bound.
-    seconds : float
-        Wall time of the local syntheses.
-    """
-
-    set: str
-    coupling: str
-    network: Network
-    result: NetworkResult
-    seconds: float
-
-    @property
-    def controller(self) -> dict:
-        """The local controllers, by subsystem."""
-        return self.result.controllers
-
-    @property
-    def relation(self) -> dict:
-        """The local relations, by subsystem."""
-        return {n: loc.relation for n, loc in self.result.locals.items()}
+__all__ = ["solve_network"]
 
 
 def solve_network(plan: NetworkPlan) -> Solution:
