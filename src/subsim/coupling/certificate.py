@@ -316,7 +316,13 @@ class Certification:
             noise, output map, spaces), or the interface feedback.
         """
         self.check_seal(relation)
-        K = relation.K
+        self._check_grid(abstraction)
+        self._check_inputs(abstraction.inputs)
+        self._check_nominal_model(abstraction.system)
+        self._check_gain(relation.K)
+
+    def _check_grid(self, abstraction) -> None:
+        """Refuse another cell count, grid box or sub-cell count."""
         grid = abstraction.grid
         if tuple(grid.counts) != self.counts:
             raise ModelError(f"the relation was certified for a grid of {list(self.counts)} cells, the "
@@ -329,18 +335,23 @@ class Certification:
         if abstraction.subcells != self.subcells:
             raise ModelError(f"the relation was certified for {self.subcells} sub-cells, the abstraction "
                              f"uses {abstraction.subcells}", argument="relation")
-        pts = abstraction.inputs.points
+
+    def _check_inputs(self, inputs) -> None:
+        """Refuse other abstract input values, controller components or adversarial levels."""
+        pts = inputs.points
         if pts.shape != self.inputs.shape or not np.allclose(pts, self.inputs, rtol=_RTOL, atol=_ATOL):
             raise ModelError(f"the relation was certified for other abstract inputs ({self.inputs.shape[0]} "
                              f"of dimension {self.inputs.shape[1]}); the abstraction has {pts.shape[0]} of "
                              f"dimension {pts.shape[1]}", argument="relation")
-        inputs = abstraction.inputs
         if tuple(inputs.external) != tuple(self.external) or int(inputs.adversarial) != self.adversarial:
             raise ModelError(
                 f"the relation was certified with the controller setting input components {list(self.external)} "
                 f"against {self.adversarial} adversarial level(s) per choice; the abstraction's input set has "
                 f"{list(inputs.external)} and {inputs.adversarial}", argument="relation")
-        identity = model_identity(abstraction.system)
+
+    def _check_nominal_model(self, system) -> None:
+        """Refuse a nominal model that is not exactly the certified one (or cannot be compared exactly)."""
+        identity = model_identity(system)
         if identity is None:
             raise ModelError("the abstraction's system has dynamics given as a Python callable, which cannot "
                              "be matched exactly to the nominal model the relation was certified for; give "
@@ -350,6 +361,9 @@ class Certification:
             raise ModelError(f"the relation was certified for another nominal model: its {' and '.join(differ)} "
                              "differ from the abstraction's system (compared exactly: expressions, parameter "
                              "values and every float)", argument="relation")
+
+    def _check_gain(self, K) -> None:
+        """Refuse a gain K other than the certified one; without a recorded gain, K against the feedback."""
         if self.gain is not None:
             given = np.zeros(self.gain.shape) if K is None else np.asarray(K, dtype=float)
             if given.shape != self.gain.shape or not np.allclose(given, self.gain, rtol=_RTOL, atol=_ATOL):

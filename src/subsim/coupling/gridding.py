@@ -299,6 +299,57 @@ def _stacked(value, name: str, base_ndim: int, shape_hint: str):
 
 
 def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None) -> _Problem:
+    """The arguments of the gridding coupling, checked and brought to one shape per piece.
+
+    Parameters
+    ----------
+    A : array_like of shape (n, n) or (p, n, n)
+    B : array_like of shape (n, m) or (p, n, m)
+    residual : array_like of shape (n,) or (p, n)
+        Non-negative half-widths of each piece's residual box.
+    noise_cholesky : array_like of shape (n, n) or (k, n, n)
+        Lower-triangular Cholesky factors of the noise components' covariances.
+    C : array_like of shape (q, n) or None
+        Output map (None: y = x).
+    feedback : array_like of shape (m,) or None
+        Bounds on ``|K e|`` per input.
+    center : array_like, optional
+        Centre of each piece's residual box (default 0), broadcast to (p, n).
+    weights : array_like of shape (q,), optional
+        Per-output precisions relative to ε (default 1).
+
+    Returns
+    -------
+    _Problem
+
+    Raises
+    ------
+    ModelError
+        Naming the first argument with a wrong shape or value.
+    """
+    A, B, res, n, p = _checked_pieces(A, B, residual)
+    L = _checked_cholesky(noise_cholesky, n)
+    C = _checked_output_map(C, n)
+    m = B.shape[2]
+    kmax = None
+    if feedback is not None and m > 0:
+        kmax = as_float_array(feedback, "feedback", shape=(m,))
+        if np.any(kmax < 0):
+            raise ModelError("feedback bounds must be non-negative", argument="feedback")
+    if center is None:
+        center = np.zeros((p, n))
+    else:
+        center = np.array(np.broadcast_to(as_float_array(center, "center"), (p, n)))
+    q = C.shape[0]
+    w = np.ones(q) if weights is None else as_float_array(weights, "epsilon", shape=(q,))
+    if np.any(w <= 0):
+        raise ModelError("every output precision must be positive", argument="epsilon")
+    return _Problem(A=np.array(A), B=np.array(B), residual=np.array(res), chol=L,
+                    C=np.array(C), kmax=kmax, center=center, weights=np.array(w))
+
+
+def _checked_pieces(A, B, residual):
+    """``(A, B, residual, n, p)``: the pieces' matrices and residuals, each broadcast to p pieces."""
     A, pA = _stacked(A, "A", 2, "(n, n) or (p, n, n)")
     n = A.shape[-1]
     if A.shape[-2] != n or n == 0:
@@ -321,7 +372,11 @@ def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, 
     if p == 0:
         raise ModelError("at least one piece is needed", argument="A")
     A, B, res = (np.broadcast_to(x, (p,) + x.shape[1:]) for x in (A, B, res))
+    return A, B, res, n, p
 
+
+def _checked_cholesky(noise_cholesky, n: int) -> np.ndarray:
+    """The distinct lower-triangular noise factors, (k, n, n); a covariance passed by mistake is refused."""
     L, _ = _stacked(noise_cholesky, "noise_cholesky", 2, "(n, n) or (k, n, n)")
     if L.shape[1:] != (n, n) or L.shape[0] == 0:
         raise ModelError(f"Incompatible dimensions of noise_cholesky; expected ({n}, {n}) or "
@@ -334,31 +389,18 @@ def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, 
     if np.any(np.diagonal(L, axis1=1, axis2=2) <= 0):
         raise ModelError("noise_cholesky factors must have a positive diagonal",
                          argument="noise_cholesky")
-    L = np.unique(np.tril(L), axis=0)
+    return np.unique(np.tril(L), axis=0)
 
+
+def _checked_output_map(C, n: int) -> np.ndarray:
+    """The output map, (q, n) with q ≥ 1; the identity for None."""
     if C is None:
-        C = np.eye(n)
-    else:
-        C = as_float_array(C, "C", ndim=2)
-        C = as_float_array(C, "C", shape=(None, n))
-        if C.shape[0] == 0:
-            raise ModelError("C must have at least one row", argument="C")
-    m = B.shape[2]
-    kmax = None
-    if feedback is not None and m > 0:
-        kmax = as_float_array(feedback, "feedback", shape=(m,))
-        if np.any(kmax < 0):
-            raise ModelError("feedback bounds must be non-negative", argument="feedback")
-    if center is None:
-        center = np.zeros((p, n))
-    else:
-        center = np.array(np.broadcast_to(as_float_array(center, "center"), (p, n)))
-    q = C.shape[0]
-    w = np.ones(q) if weights is None else as_float_array(weights, "epsilon", shape=(q,))
-    if np.any(w <= 0):
-        raise ModelError("every output precision must be positive", argument="epsilon")
-    return _Problem(A=np.array(A), B=np.array(B), residual=np.array(res), chol=L,
-                    C=np.array(C), kmax=kmax, center=center, weights=np.array(w))
+        return np.eye(n)
+    C = as_float_array(C, "C", ndim=2)
+    C = as_float_array(C, "C", shape=(None, n))
+    if C.shape[0] == 0:
+        raise ModelError("C must have at least one row", argument="C")
+    return C
 
 
 # --------------------------------------------------------------------------- the program

@@ -225,21 +225,56 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     uncertain = isinstance(model, UncertainSystem)
     nominal = model.nominal
     n = nominal.n_states
+    _check_output_is_state(nominal, n)
+    form = _nominal_affine_form(model, uncertain, nominal)
+    pts, m, ext, internal, h_int, kmax, adversarial = split_inputs(inputs, external, input_halfwidths, feedback)
+    A, B, input_spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
+    b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
+    h0 = _initial_box(initial, grid, n)
+    widths = np.asarray(nominal.state_space.widths if region_widths is None else region_widths, dtype=float)
+    dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
+                                              input_spread)
+    weight_min = model.noise.weight_minimum(model.parameters) if uncertain else nominal.noise.weights
+    delta_step = float(robust_coupling_delta(np.zeros(len(weight_min)), weight_min, nominal.noise.weights))
+    K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
+    if not np.all(np.isfinite(h)):
+        raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
+                         "are too unstable for it): use a shorter horizon or feedback", argument="horizon")
+    info = {"coupling": "growing", "why": "docs/method.md §5.5: the residual is carried in boxes that grow over "
+            "the horizon instead of being paid by the noise coupling", "residual": b.tolist(),
+            "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
+            "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
+    K_rel = K if np.any(K) else None
+    return cert.with_gain(K_rel, n).seal(GrowingRelation(h, np.full(H, delta_step), K_rel, None, info))
+
+
+def _check_output_is_state(nominal, n: int) -> None:
+    """Refuse an output map other than y = x: the boxes bound the state error, and the labels read it."""
     C = nominal.output_matrix
     if C is not None and not np.array_equal(np.asarray(C, dtype=float), np.eye(n)):
         raise ModelError("growing relations assume y = x", argument="model")
+
+
+def _nominal_affine_form(model, uncertain: bool, nominal):
+    """``(A, B, c)`` of the dynamics at θ̂, or None where they are not affine in (x, u)."""
     if uncertain:
-        form = model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal)) \
+        return model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal)) \
             if hasattr(model.dynamics, "affine_form") else None
-    else:
-        # a constant term c of f = A x + B u + c is the same for x and x̂: it leaves the error
-        form = nominal.affine_form()
-    pts, m, ext, internal, h_int, kmax, adversarial = split_inputs(inputs, external, input_halfwidths, feedback)
+    # a constant term c of f = A x + B u + c is the same for x and x̂: it leaves the error
+    return nominal.affine_form()
+
+
+def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int):
+    """``(A, B, input spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` over U.
+
+    The spread is zero except for known dynamics ``f = A(u) x + g(u)`` without feedback or
+    internal inputs: with u = û, e⁺ = A(û) e exactly, and A(û) lies in the interval
+    enclosure of ∂f/∂x over X × U; its midpoint is the linear part, the half-width enters
+    the recursion like a parametric deviation.
+    """
     input_spread = np.zeros((n, n))
     if form is None and not uncertain and nominal.symbolic is not None and not np.any(kmax) and not len(internal):
-        # f = A(u) x + g(u): with u = û (no feedback) e⁺ = A(û) e exactly, and A(û) lies in the
-        # interval enclosure of ∂f/∂x over X × U; its midpoint is the linear part, the
-        # half-width enters the recursion like a parametric deviation
         sym, theta = nominal.symbolic
         if sym.free_of_state_in_jacobian(theta):
             X, U = nominal.state_space, nominal.input_space
@@ -251,37 +286,51 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters, or, "
                          "without feedback, dynamics f = A(u) x + g(u) whose state Jacobian is free of x",
                          argument="model")
-    A, B = np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float)
-    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
-    b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
+    return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), input_spread
+
+
+def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
+    """``h_0``: the given one, or half a cell widened a little (every state is then related to its own cell)."""
     h0 = 0.5 * grid.widths * (1 + 1e-9) if initial is None else np.array(as_float_array(initial, "initial",
                                                                                           shape=(n,)))
     if np.any(h0 <= 0):
         raise ModelError(f"initial must be positive on every axis, got {h0.tolist()}", argument="initial")
-    widths = np.asarray(nominal.state_space.widths if region_widths is None else region_widths, dtype=float)
+    return h0
 
-    # the parametric deviation: a constant part over Θ and the inputs, and parts linear in |e| and |Ke|
+
+def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
+                          h_int, A, B, input_spread):
+    """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
+    parts linear in |e| and in |Ke| (the input spread alone for a known model)."""
     dev_const, dJ, dB = np.zeros(n), input_spread, np.zeros((n, len(ext)))
-    if uncertain:
-        hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
-        spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
-        lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
-        dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
-        dyn, box = model.dynamics, model.parameters
-        A0, B0 = A, B
-        for theta in box.vertices([p for p in dyn.parameter_names if p in box.uncertain]) or [box.nominal]:
-            f = dyn.affine_form(model.dynamics_theta(theta))
-            if f is None:
-                raise ModelError("growing relations need dynamics affine in (x, u) at every vertex of Θ",
-                                 argument="model")
-            dJ = np.maximum(dJ, np.abs(f[0] - A0))
-            dB = np.maximum(dB, np.abs(f[1] - B0)[:, ext])
-    weight_min = model.noise.weight_minimum(model.parameters) if uncertain else nominal.noise.weights
-    delta_step = float(robust_coupling_delta(np.zeros(len(weight_min)), weight_min, nominal.noise.weights))
-    Bext = B[:, ext]
+    if not uncertain:
+        return dev_const, dJ, dB
+    hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
+    spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
+    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
+    dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
+    dyn, box = model.dynamics, model.parameters
+    A0, B0 = A, B
+    for theta in box.vertices([p for p in dyn.parameter_names if p in box.uncertain]) or [box.nominal]:
+        f = dyn.affine_form(model.dynamics_theta(theta))
+        if f is None:
+            raise ModelError("growing relations need dynamics affine in (x, u) at every vertex of Θ",
+                             argument="model")
+        dJ = np.maximum(dJ, np.abs(f[0] - A0))
+        dB = np.maximum(dB, np.abs(f[1] - B0)[:, ext])
+    return dev_const, dJ, dB
+
+
+def _choose_gain(A, Bext, b, dev_const, dJ, dB, h0, H: int, kmax, widths, m_ext: int, n: int):
+    """``(K, h, sup)``: the interface gain that keeps the boxes small within the feedback bounds.
+
+    The growth ``Σ_t Σ_i h_{t,i} / w_i`` is minimised (Nelder–Mead from K = 0, with a
+    penalty on breaking a bound); a K that still breaks a bound somewhere is scaled down
+    until it holds. ``sup`` is the largest ``|K e|`` on each ``R_t``, shape (H + 1, m_ext).
+    """
 
     def evaluate(kvec):
-        K = kvec.reshape(len(ext), n)
+        K = kvec.reshape(m_ext, n)
         h = _recursion(A + Bext @ K, b, dev_const, dJ, dB, np.abs(K), h0, H)
         sup = h @ np.abs(K).T  # (H + 1, m_ext): the largest |K e| on each R_t
         return K, h, sup
@@ -291,9 +340,9 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         over = 0.0 if kmax is None else float(np.sum(np.maximum(sup / np.maximum(kmax, 1e-300) - 1, 0)))
         return float(np.sum(h[1:] / widths)) + 1e3 * over
 
-    k0 = np.zeros(len(ext) * n)
+    k0 = np.zeros(m_ext * n)
     best = k0
-    if kmax is not None and np.any(kmax > 0) and len(ext):
+    if kmax is not None and np.any(kmax > 0) and m_ext:
         res = minimize(cost, k0, method="Nelder-Mead",
                        options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000, "maxfev": 8000})
         if cost(res.x) < cost(k0):
@@ -306,13 +355,5 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
             if np.all(sup <= kmax * (1 + 1e-12)):
                 break
     if kmax is None:
-        K = np.zeros((len(ext), n))
-    if not np.all(np.isfinite(h)):
-        raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
-                         "are too unstable for it): use a shorter horizon or feedback", argument="horizon")
-    info = {"coupling": "growing", "why": "DESIGN §5.5: the residual is carried in boxes that grow over the "
-            "horizon instead of being paid by the noise coupling", "residual": b.tolist(),
-            "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
-            "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
-    K_rel = K if np.any(K) else None
-    return cert.with_gain(K_rel, n).seal(GrowingRelation(h, np.full(H, delta_step), K_rel, None, info))
+        K = np.zeros((m_ext, n))
+    return K, h, sup

@@ -427,22 +427,48 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
     start = time.perf_counter()
     st = _setup(model, grid, inputs, subcells, epsilon, regions, feedback, external, input_halfwidths, carry)
     n = model.n_states
-    radius, precision, error_box, pts, m, ext, h, kmax, cert, c_design = (
-        st[k] for k in ("radius", "precision", "error_box", "pts", "m", "ext", "h", "kmax", "cert", "c_design"))
-    A, B, base, piece, p, U, dlo, dhi, rlo, rhi, center, half, chol, eps_min = (
-        st[k] for k in ("A", "B", "base", "piece", "p", "U", "dlo", "dhi", "rlo", "rhi", "center", "half",
-                        "chol", "eps_min"))
-    if not radius > eps_min:
-        raise InfeasibleCouplingError(
-            f"no joint coupling exists for epsilon = {np.round(error_box, 6).tolist()}: the residual box "
-            f"with the carried parametric deviation (carry = {c_design.tolist()}) needs a radius above "
-            f"{eps_min:.6g}; carry less of the deviation or {ADVICE}",
-            epsilon=radius, feasible_range=(eps_min, float("inf")))
-    design = gridding_coupling(A, B[:, :, ext], half, chol, epsilon, feedback=kmax, center=center,
-                               solver=solver)
-
+    _check_feasible(st)
+    design = gridding_coupling(st["A"], st["B"][:, :, st["ext"]], st["half"], st["chol"], epsilon,
+                               feedback=st["kmax"], center=st["center"], solver=solver)
     # per (region, input): carry c_design, or pay everything (which is also the transitive δ2)
-    options = [c_design, np.zeros(n)]
+    options = [st["c_design"], np.zeros(n)]
+    r_F = _certified_shifts(st, design, options, n, tighten, solver)
+    best, joint = _joint_deltas(model, st, options, r_F, n)
+    delta1, delta2, transitive, joint_cells = _transitive_candidate(model, grid, st, design, r_F, joint, n)
+    delta = np.minimum(joint_cells, transitive)
+    choices = _choices(best, len(options), np.broadcast_to(transitive < joint_cells, delta.shape))
+    info = _joint_info(st, delta, joint, transitive, delta1, delta2, choices, start)
+    K_rel = design.K if np.any(design.K) else None
+    relation = st["cert"].with_gain(K_rel, n).seal(
+        Relation(st["radius"], design.D, delta, K=K_rel, output_precision=st["precision"], info=info))
+    details = {k: info[k] for k in ("carry", "epsilon_axes", "deviation", "internal_residual", "seconds") if k in info}
+    return relation, CouplingReport("joint", info["why"], delta=delta, delta1=delta1, delta2=delta2, delta_joint=joint,
+                                    delta_transitive=transitive, choices=choices, residual=design.info.get("residual"),
+                                    gridding=design, details=details)
+
+
+def _whitened_norms(Linv: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``L_k⁻¹ z`` for z of shape (p, U, K, v, n), component k's factor on axis 2."""
+    return np.einsum("kab,pukvb->pukva", Linv, z)
+
+
+def _check_feasible(st: dict) -> None:
+    """Refuse a radius the design box (the residual with the carried deviation) does not fit in."""
+    if not st["radius"] > st["eps_min"]:
+        raise InfeasibleCouplingError(
+            f"no joint coupling exists for epsilon = {np.round(st['error_box'], 6).tolist()}: the residual box "
+            f"with the carried parametric deviation (carry = {st['c_design'].tolist()}) needs a radius above "
+            f"{st['eps_min']:.6g}; carry less of the deviation or {ADVICE}",
+            epsilon=st["radius"], feasible_range=(st["eps_min"], float("inf")))
+
+
+def _certified_shifts(st: dict, design, options: list, n: int, tighten: bool, solver: str) -> np.ndarray:
+    """``r_F`` of shape (options, p, U): the certified shift of each (region, input) per carried share.
+
+    One call certifies every (option, region, input) piece at the design's D and K, each
+    with the residual box that carries that option's share of the deviation.
+    """
+    A, B, base, rlo, rhi, ext, p, U = (st[k] for k in ("A", "B", "base", "rlo", "rhi", "ext", "p", "U"))
     n_opt = len(options)
     blocks = []
     for c in options:
@@ -451,10 +477,14 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
                        (c * (rlo + rhi) / 2).reshape(-1, n)))
     r_F, _ = certify_pieces(design, np.concatenate([b[0] for b in blocks]), np.concatenate([b[1] for b in blocks]),
                             np.concatenate([b[2] for b in blocks]), np.concatenate([b[3] for b in blocks]),
-                            chol, fallback=np.concatenate([np.repeat(design.F, U, axis=0)] * n_opt),
+                            st["chol"], fallback=np.concatenate([np.repeat(design.F, U, axis=0)] * n_opt),
                             tighten=tighten, solver=solver)
-    r_F = r_F.reshape(n_opt, p, U)
+    return r_F.reshape(n_opt, p, U)
 
+
+def _joint_deltas(model: UncertainSystem, st: dict, options: list, r_F: np.ndarray, n: int):
+    """``(best, joint)``: per (region, input), the option with the smallest δ and that δ, shapes (p, U)."""
+    dlo, dhi = st["dlo"], st["dhi"]
     noise = model.nominal.noise
     Linv = np.array([solve_triangular(L, np.eye(n), lower=True) for L in noise.cholesky])  # (K, n, n)
     weight_min = model.noise.weight_minimum(model.parameters)
@@ -465,27 +495,43 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         # an uncertified piece has r = inf, whose overlap is 0: δ = 1
         deltas.append(robust_coupling_delta(r_F[o][:, :, None] + pay_r, weight_min, noise.weights))
     deltas = np.array(deltas)  # (options, p, U)
-    best = np.argmin(deltas, axis=0)
-    joint = np.min(deltas, axis=0)
+    return np.argmin(deltas, axis=0), np.min(deltas, axis=0)
 
-    # the transitive construction at the same (D, ε, K): δ1 of DESIGN §5.1 plus δ2 of the base box
-    K_full = np.zeros((m, n))
-    K_full[ext] = design.K
-    delta1 = parametric_delta(model, grid.centers(), pts, radius, design.D, K=K_full, input_halfwidths=h)
+
+def _transitive_candidate(model: UncertainSystem, grid: Grid, st: dict, design, r_F: np.ndarray,
+                          joint: np.ndarray, n: int):
+    """``(delta1, delta2, transitive, joint_cells)``: the transitive construction at the same (D, ε, K).
+
+    δ1 of docs/method.md §5.1 plus δ2 of the base box (the last option, which pays the
+    whole deviation); the joint δ is spread to the cells where δ1 depends on the state.
+    """
+    K_full = np.zeros((st["m"], n))
+    K_full[st["ext"]] = design.K
+    delta1 = parametric_delta(model, grid.centers(), st["pts"], st["radius"], design.D, K=K_full,
+                              input_halfwidths=st["h"])
     delta2 = np.where(np.isfinite(r_F[-1]), 1.0 - 2.0 * ndtr(-r_F[-1] / 2.0), 1.0)  # (p, U)
-    if p == 1 and delta1.shape[0] == 1:
+    if st["p"] == 1 and delta1.shape[0] == 1:
         joint_cells, delta2_cells = joint, delta2
     else:
-        joint_cells, delta2_cells = joint[piece], delta2[piece]
+        joint_cells, delta2_cells = joint[st["piece"]], delta2[st["piece"]]
     transitive = np.minimum(delta1 + delta2_cells, 1.0)
-    delta = np.minimum(joint_cells, transitive)
-    won = np.broadcast_to(transitive < joint_cells, delta.shape)
+    return delta1, delta2, transitive, joint_cells
+
+
+def _choices(best: np.ndarray, n_opt: int, won: np.ndarray) -> dict:
+    """How many (region, input) pairs each option won, and how many (cell, input) pairs transitivity won."""
     names = ["carry", "pay"]
     choices = {names[o]: int(np.sum(best == o)) for o in range(n_opt)}
     choices["transitive_cells_inputs"] = int(np.sum(won))
-    info = {
+    return choices
+
+
+def _joint_info(st: dict, delta, joint, transitive, delta1, delta2, choices: dict, start: float) -> dict:
+    """The relation's ``info``: the construction, the δ ranges, the carry, the deviation and the timing."""
+    rlo, rhi, m, ext = st["rlo"], st["rhi"], st["m"], st["ext"]
+    return {
         "coupling": "joint",
-        "why": "DESIGN §5.4: the parametric deviation enters the gridding coupling; per (region, input) "
+        "why": "docs/method.md §5.4: the parametric deviation enters the gridding coupling; per (region, input) "
                "the smallest δ of carrying it, paying it, and the transitive δ1 + δ2 at the same (D, K)",
         "delta_range": [float(delta.min()), float(delta.max())],
         "delta_joint_range": [float(joint.min()), float(joint.max())],
@@ -493,21 +539,9 @@ def joint_relation(model: UncertainSystem, grid: Grid, inputs, subcells: int, ep
         "delta1_range": [float(delta1.min()), float(delta1.max())],
         "delta2_range": [float(delta2.min()), float(delta2.max())],
         "choices": choices,
-        "carry": c_design.tolist(),
-        "epsilon_axes": error_box.tolist(),
+        "carry": st["c_design"].tolist(),
+        "epsilon_axes": st["error_box"].tolist(),
         "deviation": {"lower": rlo.min(axis=(0, 1)).tolist(), "upper": rhi.max(axis=(0, 1)).tolist()},
         **({"internal_residual": st["internal_term"].tolist()} if any(i not in ext for i in range(m)) else {}),
         "seconds": time.perf_counter() - start,
     }
-    K_rel = design.K if np.any(design.K) else None
-    relation = cert.with_gain(K_rel, n).seal(
-        Relation(radius, design.D, delta, K=K_rel, output_precision=precision, info=info))
-    details = {k: info[k] for k in ("carry", "epsilon_axes", "deviation", "internal_residual", "seconds") if k in info}
-    return relation, CouplingReport("joint", info["why"], delta=delta, delta1=delta1, delta2=delta2, delta_joint=joint,
-                                    delta_transitive=transitive, choices=choices, residual=design.info.get("residual"),
-                                    gridding=design, details=details)
-
-
-def _whitened_norms(Linv: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``L_k⁻¹ z`` for z of shape (p, U, K, v, n), component k's factor on axis 2."""
-    return np.einsum("kab,pukvb->pukva", Linv, z)

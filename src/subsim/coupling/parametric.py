@@ -75,66 +75,102 @@ def parametric_delta(system: UncertainSystem, centers, inputs, epsilon: float, D
     inputs = np.atleast_2d(np.asarray(inputs, dtype=float))
     h = None if input_halfwidths is None else np.asarray(input_halfwidths, dtype=float)
     if system.delta1_bound is not None:
-        if (K is not None and np.any(np.asarray(K) != 0)) or (h is not None and np.any(h > 0)):
-            raise ModelError(
-                "delta1_bound(centers, inputs, epsilon, D) cannot account for the interface feedback K e "
-                "or for internal inputs that differ from their levels; use K = 0 and no internal inputs, "
-                "or symbolic dynamics",
-                argument="delta1_bound",
-            )
-        delta = np.asarray(system.delta1_bound(centers, inputs, epsilon, D), dtype=float)
-        try:
-            np.broadcast_to(delta, (centers.shape[0], inputs.shape[0]))
-        except ValueError:
-            raise ModelError(f"delta1_bound returned shape {delta.shape}, expected (N, U)",
-                             argument="delta1_bound") from None
-        if np.any(~np.isfinite(delta)) or np.any(delta < 0) or np.any(delta > 1):
-            raise ModelError("delta1_bound must return values in [0, 1]", argument="delta1_bound")
-        return delta
+        return _user_bound(system, centers, inputs, epsilon, D, K, h)
     feedback = K is not None and np.any(np.asarray(K) != 0)
     deviation = h is not None and np.any(h > 0)
     vm = vertex_model(system, need_gain=bool(feedback or deviation))
-    dyn, box, state_free, vertex_list = vm.dynamics, vm.box, vm.state_free, vm.vertices
+    # without uncertain parameters in the dynamics neither K e nor the inputs' deviation moves γ
     feedback = feedback and bool(vm.dynamics_parameters)
     deviation = deviation and bool(vm.dynamics_parameters)
-    xs = centers[:1] if state_free else centers
+    xs = centers[:1] if vm.state_free else centers
     N, U = xs.shape[0], inputs.shape[0]
     x = np.repeat(xs, U, axis=0)
     u = np.tile(inputs, (N, 1))
-    nominal_theta = box.nominal
-    nominal_noise = system.noise.at(nominal_theta)
+    nominal_noise = system.noise.at(vm.box.nominal)
+    r_max, spread = _vertex_sup(system, vm, x, u, nominal_noise, epsilon, D, K, h, feedback, deviation)
+    weight_min = system.noise.weight_minimum(vm.box)
+    delta = robust_coupling_delta(r_max + spread, weight_min, nominal_noise.weights)
+    return delta.reshape(N, U)
+
+
+def _user_bound(system: UncertainSystem, centers: np.ndarray, inputs: np.ndarray, epsilon: float, D, K,
+                h) -> np.ndarray:
+    """The model's own ``delta1_bound``, checked: it sees neither K e nor the inputs' deviation from û."""
+    if (K is not None and np.any(np.asarray(K) != 0)) or (h is not None and np.any(h > 0)):
+        raise ModelError(
+            "delta1_bound(centers, inputs, epsilon, D) cannot account for the interface feedback K e "
+            "or for internal inputs that differ from their levels; use K = 0 and no internal inputs, "
+            "or symbolic dynamics",
+            argument="delta1_bound",
+        )
+    delta = np.asarray(system.delta1_bound(centers, inputs, epsilon, D), dtype=float)
+    try:
+        np.broadcast_to(delta, (centers.shape[0], inputs.shape[0]))
+    except ValueError:
+        raise ModelError(f"delta1_bound returned shape {delta.shape}, expected (N, U)",
+                         argument="delta1_bound") from None
+    if np.any(~np.isfinite(delta)) or np.any(delta < 0) or np.any(delta > 1):
+        raise ModelError("delta1_bound must return values in [0, 1]", argument="delta1_bound")
+    return delta
+
+
+def _vertex_sup(system: UncertainSystem, vm: VertexModel, x: np.ndarray, u: np.ndarray, nominal_noise,
+                epsilon: float, D, K, h, feedback: bool, deviation: bool):
+    """``(r_max, spread)`` of shape (N·U, K): the largest shift ``r_k(x̂, û)`` and its growth over the relation set.
+
+    Both are maxima over the vertices of Θ (where :func:`vertex_model` has shown the sup
+    is attained); the spread is zero when γ does not depend on the state and the input
+    does not vary over the relation.
+    """
+    dyn, state_free = vm.dynamics, vm.state_free
+    nominal_theta = vm.box.nominal
     f_nominal = dyn(x, u, system.dynamics_theta(nominal_theta))
     n_comp = nominal_noise.n_components
-    r_max = np.zeros((N * U, n_comp))
-    spread = np.zeros((N * U, n_comp))
+    r_max = np.zeros((x.shape[0], n_comp))
+    spread = np.zeros((x.shape[0], n_comp))
     spread_needed = feedback or not state_free
     if spread_needed or deviation:
-        Dm12 = _inverse_sqrt(np.asarray(D, dtype=float))
-        linv = np.linalg.inv(nominal_noise.cholesky)
-        nominal_dyn = system.dynamics_theta(nominal_theta)
-        J_nominal = 0.0 if state_free else dyn.jacobian(x, u, nominal_dyn)
-        B_nominal = dyn.input_gain(nominal_dyn) if (feedback or deviation) else None
-    for theta in vertex_list:
+        nominal_parts = _nominal_parts(system, dyn, x, u, nominal_theta, nominal_noise, D, state_free,
+                                       feedback or deviation)
+    for theta in vm.vertices:
         shift = system.noise.means_at(theta) - nominal_noise.means  # (K, n)
         gamma = dyn(x, u, system.dynamics_theta(theta)) - f_nominal  # (NU, n)
         r = mahalanobis_shift(nominal_noise, shift[None, :, :] + gamma[:, None, :])
         r_max = np.maximum(r_max, r)
         if spread_needed or deviation:
-            th = system.dynamics_theta(theta)
-            G = np.zeros((N * U, system.n_states, system.n_states))
-            if not state_free:
-                G = G + (dyn.jacobian(x, u, th) - J_nominal)
-            if feedback:
-                G = G + ((dyn.input_gain(th) - B_nominal) @ np.asarray(K, dtype=float))[None]
-            M = np.einsum("kab,pbc,cd->pkad", linv, G, Dm12)
-            extra = epsilon * np.linalg.norm(M, ord=2, axis=(-2, -1))
-            if deviation:
-                dB = linv @ (dyn.input_gain(th) - B_nominal)  # (K, n, m)
-                extra = extra + (np.linalg.norm(dB, axis=1) @ h)[None, :]
+            extra = _spread_at(system, dyn, x, u, system.dynamics_theta(theta), nominal_parts, epsilon, K, h,
+                               state_free, feedback, deviation)
             spread = np.maximum(spread, extra)
-    weight_min = system.noise.weight_minimum(box)
-    delta = robust_coupling_delta(r_max + spread, weight_min, nominal_noise.weights)
-    return delta.reshape(N, U)
+    return r_max, spread
+
+
+def _nominal_parts(system: UncertainSystem, dyn, x: np.ndarray, u: np.ndarray, nominal_theta, nominal_noise, D,
+                   state_free: bool, need_gain: bool):
+    """``(D^{-1/2}, L⁻¹, J(θ̂), B(θ̂))``: what the spread at every vertex is measured against."""
+    Dm12 = _inverse_sqrt(np.asarray(D, dtype=float))
+    linv = np.linalg.inv(nominal_noise.cholesky)
+    nominal_dyn = system.dynamics_theta(nominal_theta)
+    J_nominal = 0.0 if state_free else dyn.jacobian(x, u, nominal_dyn)
+    B_nominal = dyn.input_gain(nominal_dyn) if need_gain else None
+    return Dm12, linv, J_nominal, B_nominal
+
+
+def _spread_at(system: UncertainSystem, dyn, x: np.ndarray, u: np.ndarray, th, nominal_parts, epsilon: float, K, h,
+               state_free: bool, feedback: bool, deviation: bool) -> np.ndarray:
+    """The spread at one vertex: ``ε ‖L_k⁻¹ G_θ D^{-1/2}‖₂``, plus for inexact inputs
+    ``Σ_j h_j ‖L_k⁻¹ (B(θ) − B(θ̂))_{:, j}‖``."""
+    Dm12, linv, J_nominal, B_nominal = nominal_parts
+    G = np.zeros((x.shape[0], system.n_states, system.n_states))
+    if not state_free:
+        G = G + (dyn.jacobian(x, u, th) - J_nominal)
+    if feedback:
+        G = G + ((dyn.input_gain(th) - B_nominal) @ np.asarray(K, dtype=float))[None]
+    M = np.einsum("kab,pbc,cd->pkad", linv, G, Dm12)
+    extra = epsilon * np.linalg.norm(M, ord=2, axis=(-2, -1))
+    if deviation:
+        dB = linv @ (dyn.input_gain(th) - B_nominal)  # (K, n, m)
+        extra = extra + (np.linalg.norm(dB, axis=1) @ h)[None, :]
+    return extra
 
 
 def _inverse_sqrt(D: np.ndarray) -> np.ndarray:

@@ -307,7 +307,7 @@ class Transitive(Gridding):
         delta1 = parametric_delta(setup.model, setup.grid.centers(), setup.inputs.points, c.epsilon, c.D,
                                   K=K_full, input_halfwidths=setup.input_halfwidths)
         return self._relation(setup, c, np.minimum(delta1 + delta2, 1.0), delta2, residual, self.name,
-                              why or "requested: the paper's construction (DESIGN §5.3)", delta1=delta1)
+                              why or "requested: the paper's construction (docs/method.md §5.3)", delta1=delta1)
 
 
 class Joint:
@@ -319,7 +319,7 @@ class Joint:
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
         return joint_epsilon_min(setup.model, setup.grid, setup.inputs, setup.subcells, regions=setup.regions,
                                  feedback=setup.feedback, input_halfwidths=setup.input_halfwidths), \
-            "joint coupling (DESIGN §5.4)"
+            "joint coupling (docs/method.md §5.4)"
 
     def relate(self, setup: CouplingSetup, epsilon, carry="auto", tighten: bool = True,
                **options) -> tuple[Relation, CouplingReport]:
@@ -343,7 +343,7 @@ class Growing:
     covers_uncertainty = True
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
-        return float("nan"), "boxes growing over the horizon (DESIGN §5.5); epsilon is not used"
+        return float("nan"), "boxes growing over the horizon (docs/method.md §5.5); epsilon is not used"
 
     def relate(self, setup: CouplingSetup, epsilon=None, **options):
         if setup.horizon is None:
