@@ -352,7 +352,10 @@ def growing_report(relation, candidates: list | None = None) -> CouplingReport:
 
 
 class Growing:
-    """Box relations that grow over a horizon (docs/method.md §5.5), :func:`~subsim.coupling.growing.growing_relation`."""
+    """Box relations that grow over a horizon (docs/method.md §5.5).
+
+    Built by :func:`~subsim.coupling.growing.growing_relation`.
+    """
 
     name = "growing"
     covers_uncertainty = True
