@@ -202,7 +202,7 @@ def test_stationary_uncertain_subsystem_floor():
     changed = dataclasses.replace(case, designs=designs)
     report = check_network(changed)
     setup, (found, how) = network_floors(changed)["leader"]
-    assert how == "joint coupling (DESIGN §5.4)" and np.isfinite(found)
+    assert how == "joint coupling (docs/method.md §5.4)" and np.isfinite(found)
     assert line(report, "feasible epsilon").startswith(f"feasible epsilon: > {found:.4g} (joint coupling")
     # the follower keeps its growing relation
     assert report.count("epsilon is not used") == 1

@@ -193,8 +193,6 @@ def test_choose_growing_region_widths():
     assert rows[0]["growth"] == pytest.approx(float(np.sum(relation.halfwidths[1:])), rel=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: choose_design starts the ε candidates of a LinearSystem at the plain "
-                   "residual norm, ignoring the output map C that epsilon_floor accounts for")
 def test_choose_design_with_an_output_map():
     # C scales the residual vertex by ~1.9 > 1.4, the largest default factor: every default candidate
     # falls below the floor epsilon_floor reports, and the search finds nothing feasible

@@ -10,7 +10,7 @@ from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..coupling.relate import COUPLINGS, floor
-from ..errors import ModelError
+from ..errors import InfeasibleCouplingError, ModelError
 from ..network.local import local_setup
 from ..spec.dfa import to_dfa
 from ..synthesis.design import abstract_inputs, epsilon_floor
@@ -27,8 +27,16 @@ SECONDS_PER_PAIR = 5e-8
 def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[float, str]:
     """The smallest feasible ε of the relation the run will build, and how it was found."""
     share = _share(case.feedback, model.nominal.n_inputs)
-    return epsilon_floor(model, grid, abstract_inputs(model.nominal, case.input_levels, share), case.subcells,
-                         case.coupling_regions, share, coupling=coupling)
+    inputs = abstract_inputs(model.nominal, case.input_levels, share)
+    try:
+        return epsilon_floor(model, grid, inputs, case.subcells, case.coupling_regions, share, coupling=coupling)
+    except ModelError as exc:
+        if coupling != "joint" or isinstance(exc, InfeasibleCouplingError):
+            raise
+        # as relation_for does: where the joint coupling does not apply, the run uses the transitive one
+        found, how = epsilon_floor(model, grid, inputs, case.subcells, case.coupling_regions, share,
+                                   coupling="transitive")
+        return found, f"{how}; the joint coupling does not apply ({exc}), the run uses the transitive one"
 
 
 def _share(feedback, n_inputs: int):
@@ -106,13 +114,13 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
 def check_network(case: NetworkProblem) -> str:
     """:func:`check_problem` for a network: the wiring, and per subsystem its model, grid, memory and time.
 
-    The feasible ε of a subsystem with a stationary relation comes from the closed form
-    of its gridding coupling, with the residual of :func:`~subsim.network.local.local_synthesis`:
-    the grid's plus ``|B_int|`` times the half-spacing of the internal levels, placed in
-    the bounds widened by the predecessors' ε. A predecessor with a growing relation has
-    its precision only once synthesised, so its successors' floor is not printed. For an
-    uncertain subsystem it is the nominal model's floor, below which the joint and the
-    transitive couplings are infeasible too.
+    The feasible ε of a subsystem with a stationary relation is the floor of the
+    construction its design names (the gridding coupling for a known subsystem), over the
+    setup :func:`~subsim.network.local.local_synthesis` relates over
+    (:func:`~subsim.network.local.local_setup`): the residual is the grid's plus ``|B_int|``
+    times the half-spacing of the internal levels, placed in the bounds widened by the
+    predecessors' ε. A predecessor with a growing relation has its precision only once
+    synthesised, so its successors' floor is not printed.
 
     Parameters
     ----------

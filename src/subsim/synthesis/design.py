@@ -23,7 +23,7 @@ from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
 from ..errors import InfeasibleCouplingError, ModelError
 from ..geometry import Box
-from ..models.system import LinearSystem, System
+from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from ..parallel import run_tasks
 from ..spec.dfa import DFA
@@ -174,7 +174,7 @@ def _setup(model, grid: Grid, inputs, subcells: int, regions, share) -> Coupling
 
 
 def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling) -> float:
-    """Where the search's ε candidates start: :func:`epsilon_floor`, or the residual's norm."""
+    """Where the search's ε candidates start: the floor of the construction, or the residual's norm."""
     base = float(np.linalg.norm(residual_halfwidths(grid.widths, subcells)))
     setup = _setup(model, grid, inputs, subcells, regions, share)
     if coupling == "joint" and setup.uncertain:
@@ -188,10 +188,9 @@ def _epsilon_floor(model, grid: Grid, inputs, subcells, regions, share, coupling
         # a registered construction of its own: its floor, where it knows one
         found = floor(setup, coupling)[0]
         return found if np.isfinite(found) else base
-    if not isinstance(setup.nominal, LinearSystem) and getattr(setup.nominal, "symbolic", None) is not None:
-        # the linearisation remainder raises the floor above the residual's norm
-        return floor(_setup(setup.nominal, grid, inputs, subcells, regions, share), "gridding")[0]
-    return base
+    # the nominal model's gridding floor: the largest output norm of the residual box (C included) for
+    # a linear model, above it by the linearisation remainder for other symbolic dynamics
+    return floor(_setup(setup.nominal, grid, inputs, subcells, regions, share), "gridding")[0]
 
 
 def _surrogate(model, dfa: DFA, grid: Grid, subcells: int, regions, coupling: str, short: int, points,
