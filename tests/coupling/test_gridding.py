@@ -259,7 +259,7 @@ def test_bad_input(changes, exc, match, argument):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_sup_level_is_tight_upper_bound(seed):
-    from subsim.coupling.gridding import _sup_level
+    from subsim.coupling.gridding_program import sup_level
 
     rng = np.random.default_rng(seed)
     P, c = rng.normal(size=(3, 3)) * 0.5, rng.normal(size=3) * 0.3
@@ -268,5 +268,5 @@ def test_sup_level_is_tight_upper_bound(seed):
     u = rng.normal(size=(200_000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     sampled = np.max(np.sum((u @ P.T + c) ** 2, axis=1))
-    bound = _sup_level(P, c, mu0=0.0)
+    bound = sup_level(P, c, mu0=0.0)
     assert sampled <= bound <= sampled * (1 + 1e-3)

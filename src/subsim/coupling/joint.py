@@ -36,7 +36,9 @@ from ..errors import InfeasibleCouplingError, ModelError
 from ..models.uncertain import UncertainSystem
 from .nonlinear import region_pieces, region_setup
 from .certificate import Certification
-from .gridding import ADVICE, split_precision, validated_problem, certify_pieces, gridding_coupling
+from .gridding import ADVICE, gridding_coupling, split_precision
+from .gridding_pieces import certify_pieces
+from .gridding_program import validated_problem
 from .mixture import robust_coupling_delta
 from .parametric import parametric_delta, vertex_model
 from .relation import Relation
