@@ -24,6 +24,10 @@ class RelatedCells:
     halfwidths : ndarray of shape (n,), optional
         A box relation ``|x_i − x̂_i| ≤ h_i`` instead of the ellipsoid (docs/method.md §5.5);
         ``D`` and ``epsilon`` are then ignored.
+    transform : ndarray of shape (n, n), optional
+        With ``zwidths``: the relation is the parallelotope ``|T (x − x̂)| ≤ z`` inside the
+        box ``halfwidths`` (docs/method.md §5.7).
+    zwidths : ndarray of shape (n,), optional
 
     Notes
     -----
@@ -32,11 +36,13 @@ class RelatedCells:
     the exact test is then applied to each candidate.
     """
 
-    def __init__(self, grid: Grid, D: np.ndarray, epsilon: float, *, halfwidths=None):
+    def __init__(self, grid: Grid, D: np.ndarray, epsilon: float, *, halfwidths=None, transform=None, zwidths=None):
         self.grid = grid
         self.D = np.asarray(D, dtype=float)
         self.epsilon = float(epsilon)
         self.halfwidths = None if halfwidths is None else np.asarray(halfwidths, dtype=float)
+        self.transform = None if transform is None else np.asarray(transform, dtype=float)
+        self.zwidths = None if zwidths is None else np.asarray(zwidths, dtype=float)
         if self.halfwidths is None:
             extent = self.epsilon * np.sqrt(np.diag(np.linalg.inv(self.D)))
         else:
@@ -60,7 +66,7 @@ class RelatedCells:
         if self.halfwidths is None:
             inside = np.einsum("kij,jl,kil->ki", e, self.D, e) <= self.epsilon**2
         else:
-            inside = np.all(np.abs(e) <= self.halfwidths, axis=-1)
+            inside = np.all(np.abs(e) <= self.halfwidths, axis=-1) & self._in_parallelotope(e)
         ok = (flat >= 0) & inside
         return np.where(ok, flat, -1)
 
@@ -114,6 +120,12 @@ class RelatedCells:
             last = np.where(centre(last) - pts > h, last - 1, last)
         return np.maximum(first, 0), np.minimum(last, counts - 1)
 
+    def _in_parallelotope(self, e: np.ndarray) -> np.ndarray:
+        """``|T e| ≤ z`` along the last axis (all True without a transform)."""
+        if self.transform is None:
+            return np.ones(e.shape[:-1], dtype=bool)
+        return np.all(np.abs(e @ self.transform.T) <= self.zwidths, axis=-1)
+
     def _best_in_boxes(self, pts: np.ndarray, values: np.ndarray, rows) -> tuple[np.ndarray, np.ndarray]:
         """Box relations: the related cells of a point form an index box, searched as one slice."""
         first, last = self._index_ranges(pts)
@@ -126,6 +138,15 @@ class RelatedCells:
             if np.any(first[i] > last[i]):
                 continue
             block = table[(rows[i],) + tuple(slice(a, b + 1) for a, b in zip(first[i], last[i]))]
+            if self.transform is not None:
+                # the box holds the parallelotope: only its cells are related
+                axes = [self.grid.box.lower[d] + (np.arange(a, b + 1) + 0.5) * self.grid.widths[d]
+                        for d, (a, b) in enumerate(zip(first[i], last[i]))]
+                centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+                inside = self._in_parallelotope(pts[i] - centres)
+                if not np.any(inside):
+                    continue
+                block = np.where(inside, block, -np.inf)
             j = np.unravel_index(int(np.argmax(block)), block.shape)
             cells[i] = np.ravel_multi_index(tuple(first[i] + np.asarray(j)), counts)
             best[i] = block[j]

@@ -10,6 +10,7 @@ import numpy as np
 from ..abstraction.grid import Grid
 from ..abstraction.related import RelatedCells
 from ..coupling.certificate import check_covers
+from ..coupling.interface import CancellingInterface
 from ..errors import ModelError
 from ..geometry import Region, letters
 from ..io import check_header, header, write_json, write_npz
@@ -47,6 +48,12 @@ class RefinedController:
     halfwidths : ndarray of shape (H + 1, n), optional
         Growing box relations ``R_t = {|x − x̂| ≤ h_t}`` of a time-indexed controller
         (docs/method.md §5.5); at step t the related cells are those of ``R_t``.
+    transform : ndarray of shape (n, n), optional
+        With ``zwidths``: ``R_t`` is the parallelotope ``|T (x − x̂)| ≤ z_t`` inside the box
+        ``h_t`` (docs/method.md §5.7).
+    zwidths : ndarray of shape (H + 1, n), optional
+    interface : CancellingInterface, optional
+        Adds ``G⁺(f₀(x̂) − f₀(x))`` to the input (docs/method.md §5.7).
     covers : dict, optional
         The model class its bounds hold for (``SynthesisResult.covers``: Θ, the noise,
         the dynamics); None if unknown (a hand-built relation).
@@ -59,7 +66,8 @@ class RefinedController:
     """
 
     def __init__(self, grid, inputs, D, epsilon, value, policy, transitions, initial, accepting,
-                 regions, *, output_matrix=None, K=None, halfwidths=None, covers=None):
+                 regions, *, output_matrix=None, K=None, halfwidths=None, covers=None, transform=None, zwidths=None,
+                 interface=None):
         self.grid = grid
         self.inputs = np.asarray(inputs, dtype=float)
         self.D = np.asarray(D, dtype=float)
@@ -88,6 +96,17 @@ class RefinedController:
                 self.value.shape[0], n)):
             raise ModelError("halfwidths must have shape (H + 1, n) and come with a time-indexed value",
                              argument="halfwidths")
+        self.transform = None if transform is None else np.asarray(transform, dtype=float)
+        self.zwidths = None if zwidths is None else np.asarray(zwidths, dtype=float)
+        if (self.transform is None) != (self.zwidths is None) or (
+                self.transform is not None and (self.halfwidths is None or self.zwidths.shape != self.halfwidths.shape
+                                                or self.transform.shape != (n, n))):
+            raise ModelError("transform (n, n) and zwidths (H + 1, n) come together, with halfwidths",
+                             argument="transform")
+        if interface is not None and not isinstance(interface, CancellingInterface):
+            raise ModelError(f"interface must be a CancellingInterface, got {type(interface).__name__}",
+                             argument="interface")
+        self.interface = interface
         if covers is not None and not isinstance(covers, dict):
             raise ModelError(f"covers must be a dict (SynthesisResult.covers) or None, got {type(covers).__name__}",
                              argument="covers")
@@ -102,7 +121,9 @@ class RefinedController:
             return self._related
         t = int(np.clip(t, 0, self.halfwidths.shape[0] - 1))
         if t not in self._related_at:
-            self._related_at[t] = RelatedCells(self.grid, self.D, self.epsilon, halfwidths=self.halfwidths[t])
+            self._related_at[t] = RelatedCells(self.grid, self.D, self.epsilon, halfwidths=self.halfwidths[t],
+                                               transform=self.transform,
+                                               zwidths=None if self.zwidths is None else self.zwidths[t])
         return self._related_at[t]
 
     @classmethod
@@ -118,7 +139,9 @@ class RefinedController:
         return cls(result.grid, result.inputs, result.D, result.epsilon, result.value, result.policy,
                    result.dfa.transitions, result.dfa.initial, result.dfa.accepting, regions,
                    output_matrix=result.output_matrix, K=result.K,
-                   halfwidths=getattr(result, "halfwidths", None), covers=result.covers)
+                   halfwidths=getattr(result, "halfwidths", None), covers=result.covers,
+                   transform=getattr(result, "transform", None), zwidths=getattr(result, "zwidths", None),
+                   interface=getattr(result, "interface", None))
 
     def check_model(self, model) -> None:
         """Refuse a model class (Θ, noise, dynamics) other than the one the bounds hold for.
@@ -239,6 +262,8 @@ class RefinedController:
             cells[missing] = self.grid.locate(near)
         centers = self.grid.box.lower + (np.array(np.unravel_index(cells, self.grid.counts)).T + 0.5) * self.grid.widths
         u = self.inputs[policy[q, cells]] + (x - centers) @ self.K.T
+        if self.interface is not None:
+            u = u + self.interface.correction(x, centers)
         return u, cells
 
     def save(self, path: str | Path) -> None:
@@ -258,11 +283,13 @@ class RefinedController:
             "accepting": self.accepting,
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
             "covers": self.covers,
+            **({} if self.interface is None else {"interface": self.interface.to_dict()}),
         }
         write_npz(
             path.with_suffix(".npz"), inputs=self.inputs, D=self.D, **npz_fields("value", self.value),
             **npz_fields("policy", self.policy), transitions=self.transitions, output_matrix=self.output_matrix, K=self.K,
             **({} if self.halfwidths is None else {"halfwidths": self.halfwidths}),
+            **({} if self.transform is None else {"transform": self.transform, "zwidths": self.zwidths}),
         )
         write_json(path.with_suffix(".json"), meta)
 
@@ -284,7 +311,8 @@ class RefinedController:
         return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"],
                    StagedArray.from_arrays(a, "value"), StagedArray.from_arrays(a, "policy"), a["transitions"], meta["initial"], meta["accepting"], regions,
                    output_matrix=a["output_matrix"], K=a["K"], halfwidths=a.get("halfwidths"),
-                   covers=meta.get("covers"))
+                   covers=meta.get("covers"), transform=a.get("transform"), zwidths=a.get("zwidths"),
+                   interface=None if "interface" not in meta else CancellingInterface.from_dict(meta["interface"]))
 
     def __repr__(self) -> str:
         return (

@@ -100,7 +100,8 @@ def model_identity(system) -> dict[str, str] | None:
 
 
 def relation_digest(relation) -> str:
-    """SHA-256 of a relation's own numbers: ε, D, δ, K, the output precisions, the growing boxes.
+    """SHA-256 of a relation's own numbers: ε, D, δ, K, the output precisions, the growing boxes (their
+    parallelotopes and the cancelling interface included).
 
     The certification a construction issues is sealed with it (:meth:`Certification.seal`),
     so that a relation that reuses a certification with other numbers (a smaller δ, say) is
@@ -121,6 +122,15 @@ def relation_digest(relation) -> str:
         arr = np.ascontiguousarray(np.asarray(value, dtype=np.float64))
         h.update(repr(arr.shape).encode())
         h.update(arr.tobytes())
+    # the parallelotopes and the cancelling interface of a growing relation, where it has them
+    for name in ("transform", "zwidths"):
+        value = getattr(relation, name, None)
+        if value is not None:
+            arr = np.ascontiguousarray(np.asarray(value, dtype=np.float64))
+            h.update(name.encode() + repr(arr.shape).encode() + arr.tobytes())
+    interface = getattr(relation, "interface", None)
+    if interface is not None:
+        h.update(b"interface" + interface.digest().encode())
     return h.hexdigest()
 
 

@@ -22,6 +22,7 @@ known). The labels at step t use ``h_t`` (exact for boxes).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -33,8 +34,10 @@ from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import ModelError
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
+from .interface import CancellingInterface
 from .joint import deviation_hull, split_inputs
 from .mixture import robust_coupling_delta
+from .parametric import vertex_model
 
 __all__ = ["GrowingRelation", "growing_relation"]
 
@@ -57,6 +60,13 @@ class GrowingRelation:
         Interface feedback ``u = û + K e`` (m_ext the certification's external inputs).
     certified_for : Certification or None
     info : dict
+    transform : ndarray of shape (n, n) or None
+        T of the parallelotopes ``R_t = {|T e| ≤ z_t}`` (None: the boxes ``|e| ≤ h_t`` are the
+        relation); ``halfwidths`` are then boxes around them, for the labels.
+    zwidths : ndarray of shape (H + 1, n) or None
+        ``z_t``, with ``transform``.
+    interface : CancellingInterface or None
+        The nonlinearity the controller cancels: ``u = û + G⁺(f₀(x̂) − f₀(x)) + K e``.
 
     Raises
     ------
@@ -82,6 +92,9 @@ class GrowingRelation:
     K: np.ndarray | None
     certified_for: Certification | None
     info: dict = field(default_factory=dict)
+    transform: np.ndarray | None = None
+    zwidths: np.ndarray | None = None
+    interface: CancellingInterface | None = None
 
     def __post_init__(self):
         h = as_float_array(self.halfwidths, "halfwidths", ndim=2)
@@ -120,9 +133,33 @@ class GrowingRelation:
             K = as_float_array(K, "K", shape=(rows, n))
         if not isinstance(self.info, dict):
             raise ModelError(f"info must be a dict, got {type(self.info).__name__}", argument="info")
+        if self.interface is not None and not isinstance(self.interface, CancellingInterface):
+            raise ModelError(f"interface must be a CancellingInterface or None, got {type(self.interface).__name__}",
+                             argument="interface")
+        self._check_parallelotopes(h)
         object.__setattr__(self, "halfwidths", h)
         object.__setattr__(self, "delta", delta)
         object.__setattr__(self, "K", K)
+
+    def _check_parallelotopes(self, h: np.ndarray) -> None:
+        """Refuse a transform without its widths, or boxes that do not contain the parallelotopes."""
+        if (self.transform is None) != (self.zwidths is None):
+            raise ModelError("transform and zwidths come together", argument="transform")
+        if self.transform is None:
+            return
+        n = h.shape[1]
+        T = as_float_array(self.transform, "transform", shape=(n, n))
+        z = as_float_array(self.zwidths, "zwidths", shape=h.shape)
+        if np.any(z <= 0) or np.any(np.diff(z, axis=0) < 0):
+            raise ModelError("zwidths must be positive and non-decreasing over t", argument="zwidths")
+        Ti, eta = _inverse_bound(T)
+        if not np.isfinite(eta):
+            raise ModelError("transform must be well conditioned (invertible)", argument="transform")
+        # the labels read the boxes: each must contain its parallelotope
+        if np.any(z @ _times_inverse(np.eye(n), Ti, eta).T > h * (1 + 1e-9)):
+            raise ModelError("halfwidths must contain the parallelotopes |T e| <= zwidths", argument="halfwidths")
+        object.__setattr__(self, "transform", T)
+        object.__setattr__(self, "zwidths", z)
 
     @property
     def horizon(self) -> int:
@@ -173,14 +210,17 @@ def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
 
 def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
-                     input_halfwidths=None, region_widths=None, initial=None) -> GrowingRelation:
-    r"""Growing box relations for an affine (uncertain) model over a horizon (docs/method.md §5.5).
+                     input_halfwidths=None, region_widths=None, initial=None,
+                     interface: str = "auto") -> GrowingRelation:
+    r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     Parameters
     ----------
     model : UncertainSystem or System
         Dynamics affine in (x, u) at θ̂ (symbolic for an UncertainSystem; a LinearSystem, or
-        a System whose symbolic dynamics are affine with a constant term), output y = x.
+        a System whose symbolic dynamics are affine with a constant term), or affine in the
+        input with a constant input matrix, ``f = f₀(x) + G u`` (then with the cancelling
+        interface), output y = x.
     grid : Grid
     inputs : InputSet, or array_like of shape (U, m)
         Abstract input vectors (internal levels included).
@@ -188,8 +228,8 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     horizon : int
         H ≥ 1.
     feedback : array_like of shape (m_ext,), optional
-        Bounds on ``|K e|`` per external input; K is chosen to keep the boxes small
-        within them (K = 0 without).
+        Bounds on the interface's ``|u − û|`` per external input; K is chosen to keep the
+        boxes small within them (K = 0 without).
     external : sequence of int, optional
     input_halfwidths : array_like of shape (m,), optional
         Half-spacing of the internal-input levels.
@@ -199,6 +239,10 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     initial : array_like of shape (n,), optional
         ``h_0``, positive; default half a cell (so every state is related to the cell
         containing it). Where the recursion would shrink a larger box, the box is kept.
+    interface : {"auto", "cancel", "none"}, default "auto"
+        "cancel" applies the :class:`~subsim.coupling.interface.CancellingInterface`
+        ``u = û + G⁺(f₀(x̂) − f₀(x)) + K e`` (it needs feedback); "auto" applies it where the
+        dynamics are not affine in x and it applies; "none" never does.
 
     Returns
     -------
@@ -207,7 +251,8 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     Raises
     ------
     ModelError
-        If the model is not affine, y ≠ x, or the arguments are invalid.
+        If the model is covered by neither form, y ≠ x, the Jacobian enclosure grows
+        without bound with the boxes, or the arguments are invalid.
 
     Notes
     -----
@@ -218,35 +263,306 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     outward): so ``e⁺ ∈ R_{t+1}`` whenever the components are matched, which the maximal
     coupling of the weights does with probability ``Σ_k min(π_k, π̂_k)``. K is a
     choice of the controller (it implements it), fixed before any bound is computed;
-    the feedback bound ``Σ_j |K_ij| h_{t,j} ≤ k_i`` is checked at every step.
+    the feedback bound is checked at every step. With the cancelling interface the linear
+    part is ``(I − GG⁺)J̄ + GK`` and the unmatched spread of the Jacobian enters like a
+    parametric deviation (docs/soundness.md, "Interfaces that cancel"). Where a change of
+    coordinates ``z = T e`` keeps the boxes smaller, the relation is the parallelotope
+    ``|T e| ≤ h_t`` and its ``halfwidths`` are the boxes around it.
     """
     start = time.perf_counter()
     H = check_positive_int(horizon, "horizon")
+    if interface not in ("auto", "cancel", "none"):
+        raise ModelError(f"interface must be 'auto', 'cancel' or 'none', got {interface!r}", argument="interface")
     uncertain = isinstance(model, UncertainSystem)
     nominal = model.nominal
     n = nominal.n_states
     _check_output_is_state(nominal, n)
-    form = _nominal_affine_form(model, uncertain, nominal)
+    form = None if interface == "cancel" else _nominal_affine_form(model, uncertain, nominal)
     pts, m, ext, internal, h_int, kmax, adversarial = split_inputs(inputs, external, input_halfwidths, feedback)
-    A, B, input_spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m)
-    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
-    b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
     h0 = _initial_box(initial, grid, n)
     widths = np.asarray(nominal.state_space.widths if region_widths is None else region_widths, dtype=float)
-    dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
-                                              input_spread)
     weight_min = model.noise.weight_minimum(model.parameters) if uncertain else nominal.noise.weights
     delta_step = float(robust_coupling_delta(np.zeros(len(weight_min)), weight_min, nominal.noise.weights))
-    K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
+    cancel = _cancelling_interface(model, nominal, form, interface, kmax, ext, internal)
+    cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
+    if cancel is None:
+        A, B, input_spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m)
+        b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
+        dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
+                                                  input_spread)
+        K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
+        boxes = _Boxes(K, None, h, h, sup)
+        boxes = min([boxes, *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax,
+                                                     widths)], key=lambda c: c.cost(widths))
+    else:
+        boxes, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
+                                               internal, h_int, h0, H, kmax, widths)
+    h = boxes.outer
     if not np.all(np.isfinite(h)):
         raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
                          "are too unstable for it): use a shorter horizon or feedback", argument="horizon")
     info = {"coupling": "growing", "why": "docs/method.md §5.5: the residual is carried in boxes that grow over "
-            "the horizon instead of being paid by the noise coupling", "residual": b.tolist(),
-            "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
-            "feedback_sup": sup.max(axis=0).tolist() if sup.size else [], "seconds": time.perf_counter() - start}
-    K_rel = K if np.any(K) else None
-    return cert.with_gain(K_rel, n).seal(GrowingRelation(h, np.full(H, delta_step), K_rel, None, info))
+            "the horizon instead of being paid by the noise coupling"
+            + ("; the interface cancels the nonlinearity the input reaches (docs/method.md §5.7)" if cancel else ""),
+            "residual": b.tolist(), "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
+            "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
+            **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
+            "seconds": time.perf_counter() - start}
+    K_rel = boxes.K if np.any(boxes.K) else None
+    return cert.with_gain(K_rel, n).seal(GrowingRelation(
+        h, np.full(H, delta_step), K_rel, None, info, transform=boxes.transform,
+        zwidths=None if boxes.transform is None else boxes.inner, interface=cancel))
+
+
+@dataclass(frozen=True, eq=False)
+class _Boxes:
+    """One candidate interface: its gain, the coordinates of its boxes, the boxes, and the input it uses.
+
+    ``inner`` are the half-widths ``h_t`` of ``|T e| ≤ h_t`` (T = I: the boxes themselves),
+    ``outer`` the boxes in x around them, ``sup`` the largest ``|u − û|`` per input on each.
+    """
+
+    K: np.ndarray
+    transform: np.ndarray | None
+    inner: np.ndarray
+    outer: np.ndarray
+    sup: np.ndarray
+
+    def cost(self, widths) -> float:
+        """The growth weighed against the region widths (the design search's measure too)."""
+        return float(np.sum(self.outer[1:] / widths)) if np.all(np.isfinite(self.outer)) else np.inf
+
+
+def _inverse_bound(T: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(Ti, η)``: a computed inverse of T and a bound η with ``|T⁻¹ − Ti| ≤ η |Ti| 1 1ᵀ``.
+
+    ``T⁻¹ = Ti (I + E)⁻¹`` with ``E = T Ti − I``; for ``‖E‖∞ < 1`` every entry of
+    ``(I + E)⁻¹ − I`` is at most ``‖E‖∞ / (1 − ‖E‖∞)``. E is computed in floating point, so
+    its norm is raised by the rounding of the product, ``n u ‖|T| |Ti|‖∞`` (u the unit roundoff).
+    """
+    Ti = np.linalg.inv(T)
+    n = T.shape[0]
+    err = float(np.max(np.sum(np.abs(T @ Ti - np.eye(n)), axis=1)))
+    err += 4 * n * np.finfo(float).eps * float(np.max(np.sum(np.abs(T) @ np.abs(Ti), axis=1)))
+    if not err < 0.5:
+        return Ti, np.inf
+    return Ti, err / (1 - err)
+
+
+def _times_inverse(X: np.ndarray, Ti: np.ndarray, eta: float) -> np.ndarray:
+    """An elementwise bound on ``|X T⁻¹|`` from ``|X Ti|`` and η (:func:`_inverse_bound`)."""
+    Y = np.abs(X @ Ti)
+    return Y + eta * Y.sum(axis=1, keepdims=True)
+
+
+def _general_recursion(M, T, Ti, eta, b, dev_const, dJ, dB, Kshare, share_rad, h0, H):
+    """The boxes ``|T e| ≤ h_t`` of ``e⁺ = M e + ρ + β + d``, and the input they use.
+
+    With ``z = T e``: ``|z⁺| ≤ |T M T⁻¹| |z| + |T| (b + d̄ + R |T⁻¹| |z| + dB |k|)``, where R bounds
+    the spread of the linear part (the unmatched Jacobian, the parametric change of ∂f/∂x)
+    and ``|k| ≤ (|Kshare T⁻¹| + share_rad |T⁻¹|) |z|`` the interface's input. Each step is
+    rounded outward and kept non-decreasing (as in :func:`_recursion`).
+    """
+    n = len(h0)
+    absT = np.abs(T)
+    Tinv_abs = _times_inverse(np.eye(n), Ti, eta)
+    Mz = _times_inverse(T @ M, Ti, eta)
+    Rz = absT @ dJ @ Tinv_abs
+    Kz = _times_inverse(Kshare, Ti, eta) + share_rad @ Tinv_abs
+    cz = absT @ (b + dev_const)
+    Dz = absT @ dB @ Kz
+    z = np.empty((H + 1, n))
+    z[0] = (absT @ h0) * (1 + _OUTWARD)
+    for t in range(H):
+        z[t + 1] = np.maximum(z[t], (Mz @ z[t] + cz + Rz @ z[t] + Dz @ z[t]) * (1 + _OUTWARD))
+    outer = (z @ Tinv_abs.T) * (1 + _OUTWARD)
+    return z, outer, z @ Kz.T
+
+
+def _transforms(M: np.ndarray) -> list[np.ndarray]:
+    """Coordinates in which ``|T M T⁻¹|`` keeps M's stability: its real Schur basis, and its eigenbasis.
+
+    With real eigenvalues the Schur form ``Qᵀ M Q`` is triangular, so the spectral radius of
+    its absolute value is M's own, and Q is orthogonal (no loss in ``|T| b``). The eigenbasis
+    makes it diagonal, but only a well-conditioned one is worth its ``|T|``.
+    """
+    from scipy.linalg import schur
+
+    w = np.linalg.eigvals(M)
+    if np.any(np.abs(w.imag) > 1e-12):
+        return []
+    U, Q = schur(M, output="real")
+    out = [Q.T]
+    w, V = np.linalg.eig(M)
+    if len(np.unique(np.round(w.real, 9))) == len(w):
+        V = V.real / np.max(np.abs(V.real), axis=0)  # columns of unit max-norm
+        if np.linalg.cond(V) < 10:
+            out.append(np.linalg.inv(V))
+    return out
+
+
+#: Spectral radii of the closed-loop error dynamics the transformed candidates place.
+POLE_RADII = (0.05, 0.2, 0.4, 0.6, 0.8, 0.9, 0.95)
+
+
+def _transformed_candidates(A, Bext, b, dev_const, dJ, dB, shares, h0, H, kmax, widths) -> list[_Boxes]:
+    """Interfaces whose error dynamics have real, distinct poles, with the boxes in their eigen-coordinates.
+
+    A box recursion in x loses what a rotation or a shear of the error keeps: the boxes of
+    ``|M| h`` grow along an integrator even when M itself is nilpotent. In M's
+    eigen-coordinates ``|T M T⁻¹|`` is the diagonal of the poles. K places the poles at
+    :data:`POLE_RADII` (scipy's ``place_poles``; K = 0 without feedback, the open loop's own
+    eigen-coordinates then); a candidate that breaks a feedback bound is dropped.
+    """
+    from scipy.signal import place_poles
+
+    n, m_ext = A.shape[0], Bext.shape[1]
+    share_mid, share_rad = shares if shares is not None else (np.zeros((m_ext, n)), np.zeros((m_ext, n)))
+    gains = [np.zeros((m_ext, n))]
+    if kmax is not None and np.any(kmax > 0) and m_ext:
+        for rho in POLE_RADII:
+            poles = rho * np.linspace(1.0, 0.5, n) if n > 1 else np.array([rho])
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    gains.append(-place_poles(A, Bext, poles).gain_matrix)
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+    out = []
+    for K, T in ((K, T) for K in gains for T in _transforms(A + Bext @ K)):
+        Ti, eta = _inverse_bound(T)
+        if not np.isfinite(eta):
+            continue
+        z, outer, sup = _general_recursion(A + Bext @ K, T, Ti, eta, b, dev_const, dJ, dB, K + share_mid, share_rad,
+                                           h0, H)
+        if np.any(sup > (0.0 if kmax is None else kmax) * (1 + 1e-12)):
+            continue
+        out.append(_Boxes(K, T, z, outer, sup))
+    return out
+
+
+def _cancelling_interface(model, nominal, form, interface: str, kmax, ext: list, internal: list):
+    """The cancelling interface the relation uses, or None (docs/method.md §5.7).
+
+    "auto" uses it only where the dynamics are not affine in (x, u) and it applies; "cancel"
+    refuses, naming why, where it does not.
+    """
+    if interface == "none" or (interface == "auto" and form is not None):
+        return None
+    why = None
+    if internal:
+        why = "a cancelling interface for a subsystem with internal inputs is not supported"
+    elif kmax is None or not np.any(kmax > 0):
+        why = "the cancelling interface needs a share of the input range (feedback) to act in"
+    elif nominal.symbolic is None:
+        why = "the cancelling interface needs symbolic dynamics"
+    if why is None:
+        try:
+            return CancellingInterface(*nominal.symbolic, ext)
+        except ModelError as exc:
+            why = str(exc)
+    if interface == "cancel":
+        raise ModelError(why, argument="interface")
+    return None
+
+
+def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list):
+    """``(dev_const, dJ, dB)`` of an uncertain model whose offset γ = f(θ) − f(θ̂) is affine in x.
+
+    The structure :func:`~subsim.coupling.parametric.vertex_model` checks makes ``∂γ/∂x`` and
+    ``∂γ/∂u`` constant in (x, u) and extreme at the vertices of Θ: they are read at one
+    point, at every vertex.
+    """
+    if not uncertain:
+        return np.zeros(n), np.zeros((n, n)), np.zeros((n, len(ext)))
+    vm = vertex_model(model, need_gain=True)
+    hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
+    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), np.zeros(m))
+    dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
+    dyn = model.dynamics
+    x0, u0 = model.nominal.state_space.center[None], np.zeros((1, m))
+    theta0 = model.dynamics_theta(model.parameters.nominal)
+    J0, G0 = dyn.jacobian(x0, u0, theta0)[0], dyn.input_gain(theta0)
+    dJ, dB = np.zeros((n, n)), np.zeros((n, len(ext)))
+    for theta in vm.vertices:
+        th = model.dynamics_theta({**model.parameters.nominal, **theta})
+        dJ = np.maximum(dJ, np.abs(dyn.jacobian(x0, u0, th)[0] - J0))
+        dB = np.maximum(dB, np.abs(dyn.input_gain(th) - G0)[:, ext])
+    return dev_const, dJ * (1 + _OUTWARD), dB * (1 + _OUTWARD)
+
+
+#: Times the enclosure of ∂f₀/∂x is widened to the states the boxes reach before giving up.
+MARGIN_STEPS = 8
+
+
+def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterface, grid: Grid, subcells: int, pts,
+                     m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths):
+    """The boxes of the cancelled error dynamics ``e⁺ = ((I − GG⁺) J(ξ) + G K) e + β + d``.
+
+    J(ξ) is enclosed over the state space widened by the last box (ξ lies between x̂ ∈ X and
+    x); the enclosure and the boxes are recomputed until the boxes fit the widening.
+    """
+    sym, theta = nominal.symbolic
+    Bext = cancel.gain[:, ext]
+    P, pinv = cancel.projection, cancel.pinv
+    b = residual_halfwidths(grid.widths, subcells)
+    dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext)
+    X, U = nominal.state_space, nominal.input_space
+    margin = np.zeros(n)
+    for _ in range(MARGIN_STEPS):
+        lo, hi = sym.jacobian_enclosure(X.lower - margin, X.upper + margin, U.lower, U.upper, theta)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ModelError("∂f0/∂x cannot be bounded over the states the relation reaches (an unbounded "
+                             "enclosure): the cancelling interface does not apply", argument="model")
+        mid = 0.5 * (lo + hi)
+        rad = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
+        A = P @ mid
+        spread = np.abs(P) @ rad + dJ_par
+        shares = (-pinv @ mid, np.abs(pinv) @ rad)
+        found = [c for c in [_searched_candidate(A, Bext, b, dev_const, spread, dB, shares, h0, H, kmax, widths),
+                             *_transformed_candidates(A, Bext, b, dev_const, spread, dB, shares, h0, H, kmax,
+                                                      widths)] if c is not None]
+        if not found:
+            raise ModelError(f"the cancelling interface needs more of the input than the share {kmax.tolist()} "
+                             "reserves for it: reserve more (feedback), refine the grid or shorten the horizon",
+                             argument="feedback")
+        best = min(found, key=lambda c: c.cost(widths))
+        reach = best.outer[-1]
+        if not np.all(np.isfinite(reach)):
+            break
+        if np.all(reach <= margin):
+            return best, b, dev_const
+        margin = 1.25 * reach
+    raise ModelError(f"the enclosure of ∂f0/∂x over the states the boxes reach grows with the boxes within the "
+                     f"horizon of {H} steps (they blow up): shorten the horizon, refine the grid or use a "
+                     "stationary relation", argument="horizon")
+
+
+def _searched_candidate(A, Bext, b, dev_const, dJ, dB, shares, h0, H: int, kmax, widths) -> _Boxes | None:
+    """The gain found by Nelder–Mead for boxes in x itself (T = I), or None where it breaks the share."""
+    n, m_ext = A.shape[0], Bext.shape[1]
+    share_mid, share_rad = shares
+    eye = np.eye(n)
+
+    def evaluate(kvec):
+        K = kvec.reshape(m_ext, n)
+        z, outer, sup = _general_recursion(A + Bext @ K, eye, eye, 0.0, b, dev_const, dJ, dB, K + share_mid,
+                                           share_rad, h0, H)
+        return _Boxes(K, None, z, outer, sup)
+
+    def cost(kvec):
+        boxes = evaluate(kvec)
+        over = float(np.sum(np.maximum(boxes.sup / np.maximum(kmax, 1e-300) - 1, 0)))
+        return boxes.cost(widths) + 1e3 * over
+
+    k0 = -share_mid.reshape(-1)  # K = G⁺J̄ leaves the interface's linear part zero: a start that fits
+    res = minimize(cost, k0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000,
+                                                            "maxfev": 8000})
+    for kvec in (res.x, k0, np.zeros_like(k0)):
+        boxes = evaluate(kvec)
+        if np.all(boxes.sup <= kmax * (1 + 1e-12)) and np.all(np.isfinite(boxes.outer)):
+            return boxes
+    return None
 
 
 def _check_output_is_state(nominal, n: int) -> None:
@@ -283,9 +599,10 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
             input_spread = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
             form = (mid, np.zeros((n, m)), None)
     if form is None:
-        raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters, or, "
-                         "without feedback, dynamics f = A(u) x + g(u) whose state Jacobian is free of x",
-                         argument="model")
+        raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters; or, with "
+                         "feedback, dynamics affine in the input with a constant input matrix, f = f0(x) + G u (the "
+                         "cancelling interface); or, without feedback, dynamics f = A(u) x + g(u) whose state "
+                         "Jacobian is free of x", argument="model")
     return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), input_spread
 
 

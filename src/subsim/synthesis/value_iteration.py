@@ -15,6 +15,7 @@ from ..abstraction.grid import Grid
 from ..abstraction.memory import AUTO_FLOAT32_BYTES
 from ..abstraction.related import RelatedCells
 from ..coupling.growing import GrowingRelation
+from ..coupling.interface import CancellingInterface
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..geometry import Region, letters
@@ -222,6 +223,12 @@ class SynthesisResult:
         Per-axis precisions of the relation (None: the scalar ε).
     halfwidths : ndarray of shape (H + 1, n), optional
         Per-step half-widths of a growing relation (None otherwise).
+    transform : ndarray of shape (n, n), optional
+        T of a growing relation's parallelotopes ``|T e| ≤ z_t`` (None: the boxes are the relation).
+    zwidths : ndarray of shape (H + 1, n), optional
+        ``z_t``, with ``transform``.
+    interface : CancellingInterface, optional
+        The nonlinearity the controller cancels (docs/method.md §5.7).
     covers : dict or None
         The model class the bound holds for, from the relation's certification
         (:func:`~subsim.coupling.certificate.model_class`: Θ, the noise, the dynamics);
@@ -243,6 +250,9 @@ class SynthesisResult:
     output_precision: np.ndarray | None = None
     halfwidths: np.ndarray | None = None
     covers: dict | None = None
+    transform: np.ndarray | None = None
+    zwidths: np.ndarray | None = None
+    interface: object | None = None
 
     @property
     def label_precision(self):
@@ -297,7 +307,8 @@ class SynthesisResult:
             raise ModelError(f"x0 must have {self.grid.dim} coordinates, got {pts.shape[1]}", argument="x0")
         q = self.initial_states(pts)
         finder = RelatedCells(self.grid, self.D, self.epsilon,
-                              halfwidths=None if self.halfwidths is None else self.halfwidths[0])
+                              halfwidths=None if self.halfwidths is None else self.halfwidths[0],
+                              transform=self.transform, zwidths=None if self.zwidths is None else self.zwidths[0])
         _, best = finder.best(pts, self.final_value, q)
         return float(best[0]) if arr.ndim == 1 else best
 
@@ -329,6 +340,7 @@ class SynthesisResult:
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
             "reports": [asdict(r) for r in self.reports],
             "covers": self.covers,
+            **({} if self.interface is None else {"interface": self.interface.to_dict()}),
         }
         arrays = {"inputs": self.inputs, "D": self.D, **npz_fields("value", self.value),
                   **npz_fields("policy", self.policy)}
@@ -340,6 +352,8 @@ class SynthesisResult:
             arrays["output_precision"] = self.output_precision
         if self.halfwidths is not None:
             arrays["halfwidths"] = self.halfwidths
+        if self.transform is not None:
+            arrays["transform"], arrays["zwidths"] = self.transform, self.zwidths
         write_npz(path.with_suffix(".npz"), **arrays)
         write_json(path.with_suffix(".json"), meta)
 
@@ -373,6 +387,9 @@ class SynthesisResult:
             output_precision=arrays.get("output_precision"),
             halfwidths=arrays.get("halfwidths"),
             covers=meta.get("covers"),
+            transform=arrays.get("transform"),
+            zwidths=arrays.get("zwidths"),
+            interface=None if "interface" not in meta else CancellingInterface.from_dict(meta["interface"]),
         )
 
     def __repr__(self) -> str:
@@ -468,6 +485,9 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         output_precision=None if relation.output_precision is None else np.array(relation.output_precision),
         halfwidths=np.array(relation.halfwidths) if growing else None,
         covers=None if relation.certified_for is None else relation.certified_for.covers,
+        transform=relation.transform if growing else None,
+        zwidths=relation.zwidths if growing else None,
+        interface=relation.interface if growing else None,
     )
 
 

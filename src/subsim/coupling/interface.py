@@ -1,0 +1,132 @@
+r"""Interfaces that cancel the nonlinearity the input reaches (docs/method.md §5.7).
+
+The refined controller knows the state x and the centre x̂ of the related cell, so its
+interface may be any function ``u = û + k(x, x̂)`` within the input share it reserves. For
+dynamics affine in the input with a constant input matrix, ``f(x, u) = f₀(x) + G u`` at θ̂,
+the :class:`CancellingInterface` adds
+
+.. math:: k_c(x, \hat x) = G^+ \big(f_0(\hat x) - f_0(x)\big),
+
+so that ``f₀(x) + G k_c − f₀(x̂) = (I − G G⁺)(f₀(x) − f₀(x̂))``: the rows G reaches cancel
+exactly, and only the unmatched part is left for the relation to carry. The controller
+evaluates ``k_c`` from x, x̂ and θ̂ alone (the same expressions, bit for bit, after a save and
+a load); the uncertain θ enters the proof only through the parametric deviation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..errors import ModelError
+from ..models.symbolic import SymbolicDynamics
+
+__all__ = ["CancellingInterface"]
+
+
+class CancellingInterface:
+    """``k_c(x, x̂) = G⁺ (f₀(x̂) − f₀(x))`` for ``f(x, u) = f₀(x) + G u`` at the nominal parameters.
+
+    Parameters
+    ----------
+    dynamics : SymbolicDynamics
+        The model's dynamics.
+    theta : mapping of str to float
+        The nominal parameters the interface is evaluated at (every parameter of the dynamics).
+    external : sequence of int
+        The input components the controller sets; the interface acts on them only.
+
+    Attributes
+    ----------
+    gain : ndarray of shape (n, m)
+        ``G = ∂f/∂u`` at θ̂ (constant).
+    pinv : ndarray of shape (m_ext, n)
+        ``G⁺``, the pseudo-inverse of G's external columns.
+    projection : ndarray of shape (n, n)
+        ``I − G G⁺``: the rows the interface does not reach.
+
+    Raises
+    ------
+    ModelError
+        If ∂f/∂u depends on x or u at θ̂ (the input matrix is not constant), or the
+        interface would reach no row (G = 0).
+    """
+
+    def __init__(self, dynamics, theta: Mapping[str, float], external: Sequence[int]):
+        if not hasattr(dynamics, "input_gain"):
+            raise ModelError("a cancelling interface needs symbolic dynamics (SymbolicDynamics)", argument="dynamics")
+        self.dynamics = dynamics
+        self.theta = {k: float(v) for k, v in dict(theta).items()}
+        self.external = tuple(int(i) for i in external)
+        G = dynamics.input_gain(self.theta)
+        if G is None:
+            raise ModelError("a cancelling interface needs dynamics affine in the input with a constant input "
+                             "matrix, f(x, u) = f0(x) + G u, at the nominal parameters", argument="dynamics")
+        self.gain = np.asarray(G, dtype=float)
+        Gext = self.gain[:, list(self.external)]
+        if not np.any(Gext):
+            raise ModelError("the controller's inputs reach no row of the dynamics: nothing to cancel",
+                             argument="dynamics")
+        self.pinv = np.linalg.pinv(Gext)
+        self.projection = np.eye(self.gain.shape[0]) - Gext @ self.pinv
+        # rows G reaches fully: there the cancellation is exact up to rounding
+        self.projection[np.abs(self.projection) < 1e-12] = 0.0
+        self._zero_input = np.zeros(dynamics.m)
+
+    @property
+    def n(self) -> int:
+        return self.gain.shape[0]
+
+    def drift(self, x) -> np.ndarray:
+        """``f₀(x) = f(x, 0)`` at θ̂.
+
+        Parameters
+        ----------
+        x : array_like of shape (k, n)
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        return self.dynamics(x, np.broadcast_to(self._zero_input, (x.shape[0], len(self._zero_input))),
+                             self.theta)
+
+    def correction(self, x, x_hat) -> np.ndarray:
+        """``k_c = G⁺ (f₀(x̂) − f₀(x))`` per row, shape (k, m_ext).
+
+        Parameters
+        ----------
+        x, x_hat : array_like of shape (k, n)
+            The states and the centres of their related cells.
+        """
+        return (self.drift(x_hat) - self.drift(x)) @ self.pinv.T
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the dynamics' expressions, θ̂ and the external inputs (``from_dict`` rebuilds it)."""
+        return {"dynamics": self.dynamics.to_dict(), "theta": self.theta, "external": list(self.external)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> CancellingInterface:
+        """Rebuild from :meth:`to_dict` (the expressions are parsed again: load only trusted files).
+
+        Parameters
+        ----------
+        data : mapping
+        """
+        try:
+            return cls(SymbolicDynamics.from_dict(data["dynamics"]), data["theta"], data["external"])
+        except KeyError as exc:
+            raise ModelError(f"interface dictionary lacks the key {exc}", argument="data") from exc
+
+    def digest(self) -> str:
+        """SHA-256 of :meth:`to_dict`: what a relation's seal binds."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CancellingInterface) and other.digest() == self.digest()
+
+    def __hash__(self) -> int:
+        return hash(self.digest())
+
+    def __repr__(self) -> str:
+        return f"CancellingInterface(n={self.n}, external={list(self.external)}, theta={self.theta})"
