@@ -15,10 +15,12 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def reduced_run(tmp_path_factory):
-    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (5.5, 0.0), (3.0, -1.0)])
+    # the stationary couplings on the inputs the paper used
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (5.5, 0.0), (3.0, -1.0)],
+                               input_levels=(3, 3))
     out = tmp_path_factory.mktemp("pd")
     summary = run(case, out, grid=(200, 200), epsilon=0.2, feedback=0.1, mc_runs=400, vertex_runs=100,
-                       horizon=40, progress=False)
+                  horizon=40, relation="stationary", progress=False)
     return summary, out
 
 
@@ -64,7 +66,7 @@ def test_theta_override_and_unknown_name(tmp_path):
         run(case, tmp_path / "x", grid=(60, 60), epsilon=0.4, mc_runs=10, theta={"mass": 1.0}, progress=False)
     assert not (tmp_path / "x").exists()
     s = run(case, tmp_path / "y", grid=(60, 60), epsilon=0.4, feedback=0.1, mc_runs=20, vertex_runs=10,
-                 theta={"theta": 1.04}, horizon=20, compare=False, progress=False)
+            relation="stationary", theta={"theta": 1.04}, horizon=20, compare=False, progress=False)
     assert all(p["mc"]["theta"]["theta"] == 1.04 for p in s["points"])
     # θ̄ = 1.04 lies in Θ but outside the tight Θ̄: the summary says so
     assert {p["set"]: p["mc"]["theta_in_set"] for p in s["points"]} == {"Theta": True, "Theta_tight": False}
@@ -83,7 +85,21 @@ def test_bad_settings_fail_before_any_long_step(tmp_path, kwargs, exc, match):
     import subsim.errors as errors
 
     case = dataclasses.replace(CASES["package-delivery"], x0=[(5.5, 0.0)])
-    settings = {"grid": (60, 60), "epsilon": 0.4, "feedback": 0.1, "mc_runs": 10, **kwargs}
+    settings = {"grid": (60, 60), "epsilon": 0.4, "feedback": 0.1, "mc_runs": 10, "relation": "stationary", **kwargs}
     with pytest.raises(getattr(errors, exc), match=match):
         run(case, tmp_path / "bad", progress=False, **settings)
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_growing_relation_with_the_cancelling_interface_holds_at_the_vertices(tmp_path):
+    # the case's own construction (docs/method.md §5.7) on a reduced grid and horizon
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (0.0, 0.0)])
+    s = run(case, tmp_path / "g", grid=(200, 200), horizon=30, feedback=0.2, compare=False, mc_runs=400,
+            vertex_runs=100, progress=False)
+    assert s["coupling"] == "growing" and s["delta_max"] == 0.0
+    for p in s["points"]:
+        assert p["lower_bound"] > 0.5
+        assert p["lower_bound"] <= p["mc"]["ci95"][1]
+        assert len(p["mc_vertices"]) == 32
+        for v in p["mc_vertices"]:
+            assert p["lower_bound"] <= v["ci95"][1], (p["set"], p["x0"], v["theta"])
