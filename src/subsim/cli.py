@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--feedback", type=_auto_or_float("--feedback"), metavar="SHARE",
                      help="input share reserved for the interface feedback u = û + K(x − x̂) "
                           "(per input; 0 turns it off; 'auto' searches; default: the case's)")
-    run.add_argument("--coupling", choices=("joint", "transitive"), default="joint",
+    run.add_argument("--coupling", choices=("joint", "transitive"), default=None,
                      help="joint: one coupling for grid and parameters (default); transitive: the paper's")
     run.add_argument("--relation", choices=("stationary", "growing"), default=None,
                      help="one relation for every step, or boxes that grow over the horizon (affine models; "
@@ -79,7 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--theta", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                      help="true parameter value for the Monte Carlo check (repeatable; names in the case's docs)")
     run.add_argument("--vertex-runs", type=int, help="Monte Carlo runs per vertex of Θ (default mc-runs/10, min 100)")
-    run.add_argument("--seed", type=int, default=0, help="random seed of the Monte Carlo runs")
+    run.add_argument("--seed", type=int, default=None, help="random seed of the Monte Carlo runs (default 0)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -91,10 +91,23 @@ _FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "h
           "seed": "--seed", "client": "--scheduler"}
 
 
-def _with_flag(exc: Exception) -> str:
-    """The error's message, with the flag of the option it names."""
-    flag = _FLAGS.get(getattr(exc, "argument", None))
+def _with_flag(exc: Exception, given=()) -> str:
+    """The error's message, with the flag of the option it names where that option was given."""
+    argument = getattr(exc, "argument", None)
+    flag = _FLAGS.get(argument) if argument in given else None
     return str(exc) if flag is None else f"{exc} (option {flag})"
+
+
+def _writable(out: str) -> None:
+    """Refuse, before any long step, an output folder that cannot be created or written."""
+    import os
+    from pathlib import Path
+
+    path = Path(out).absolute()
+    existing = next(p for p in (path, *path.parents) if p.exists())
+    if not existing.is_dir() or (existing == path and not os.access(path, os.W_OK)) or (
+            existing != path and not os.access(existing, os.W_OK)):
+        raise SubsimError(f"cannot write the results to {out}: {existing} is not a writable folder")
 
 
 def _problem(name: str, cases: dict):
@@ -142,6 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         print(problem_text(args.name), end="")
         return 0
+    given: set = set()
     try:
         case = _problem(args.name, CASES)
         if args.command == "check":
@@ -150,14 +164,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(check_problem(case, coupling=args.coupling))
             return 0
     except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {_with_flag(exc)}", file=sys.stderr)
+        print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
     from .problem import NetworkProblem, make_plan, report, solve
 
     out = args.out or f"runs/{case.name}"
     try:
-        options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs, coupling=args.coupling,
-                       compare=args.compare, client=args.scheduler, seed=args.seed, progress=not args.quiet,
+        options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs,
+                       coupling=args.coupling or "joint", compare=args.compare, client=args.scheduler,
+                       seed=0 if args.seed is None else args.seed, progress=not args.quiet,
                        grid=args.grid, epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
                        feedback=args.feedback, relation=args.relation)
         if isinstance(case, NetworkProblem):
@@ -170,10 +185,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             options["theta"] = theta
         else:
             options["theta"] = dict(args.theta)
+        given = {k for k, v in options.items() if v not in (None, (), [], {})} - {"progress", "coupling", "seed"}
+        given |= {k for k, v in (("coupling", args.coupling), ("seed", args.seed)) if v is not None}
         # every option is checked before the long steps; the results are written once they are done
+        _writable(out)
         summary = report(solve(make_plan(case, **options)), out)
     except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {_with_flag(exc)}", file=sys.stderr)
+        print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"subsim: error: cannot write the results to {out}: {exc}", file=sys.stderr)
         return 2
     estimate = summary.get("memory_estimate_mb")
     print(f"wrote {out}/summary.json (total {summary['timings_s']['total']:.1f} s, "

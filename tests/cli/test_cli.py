@@ -51,6 +51,7 @@ def test_small_run_writes_summary_and_figures(tmp_path):
         (["--epsilon", "0.01"], "feasible range"),
         (["--grid", "100000", "100000"], "too large"),
         (["--mc-runs", "-1"], "mc-runs"),
+        (["--seed", "-1"], "--seed"),
     ],
 )
 def test_bad_input_is_refused_and_writes_nothing(tmp_path, capsys, args, message):
@@ -175,3 +176,24 @@ steps = 6
     for p in s["points"]:
         assert 0 <= p["lower_bound"] <= p["mc"]["ci95"][1]
     assert s["points"][0]["lower_bound"] > 0.25  # 7 steps at delta about 0.1 each
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_step(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["run", "package-delivery-lti", "--out", str(blocker / "x"), "--grid", "30", "30", "--quiet"]) == 2
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_a_flag_is_named_only_where_it_was_given(tmp_path, capsys):
+    # the file's own bad feedback share is the file's, not a flag's
+    from subsim.cases import problem_text
+
+    path = tmp_path / "fb.toml"
+    text = problem_text("package-delivery-lti").replace("subcells = 1\n", "subcells = 1\nfeedback = [2.0, 2.0]\n")
+    path.write_text(text)
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "feedback" in err and "(option --feedback)" not in err
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--feedback", "2.0", "--quiet"]) == 2
+    assert "(option --feedback)" in capsys.readouterr().err

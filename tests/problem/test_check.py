@@ -73,7 +73,7 @@ def test_epsilon_below_floor_not_feasible():
 
 
 def test_joint_and_transitive_reports_differ():
-    case = CASES["package-delivery"]
+    case = dataclasses.replace(CASES["package-delivery"], relation="stationary", epsilon="auto")
     joint = check_problem(case)
     transitive = check_problem(case, coupling="transitive")
     assert joint != transitive

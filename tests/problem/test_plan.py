@@ -29,8 +29,8 @@ def test_the_problem_settings_fill_what_the_options_leave():
 
 def test_an_uncertain_problem_gets_its_sets_its_truth_and_the_comparison():
     problem = CASES["package-delivery"]
-    plan = make_plan(problem, grid=(40, 40), coupling="transitive", compare=True, theta={"theta": 1.01},
-                     progress=False)
+    plan = make_plan(problem, grid=(40, 40), coupling="transitive", compare=True, relation="stationary",
+                     theta={"theta": 1.01}, progress=False)
     assert plan.couplings == ("transitive", "joint") and plan.coupling == "transitive"
     assert list(plan.sets) == list(problem.parameter_sets)
     assert plan.true_theta["theta"] == 1.01
@@ -99,3 +99,26 @@ def test_only_problems_are_planned():
     with pytest.raises(ModelError) as err:
         make_plan("package-delivery")
     assert err.value.argument == "problem"
+
+
+def test_the_seed_the_trajectories_and_a_theta_that_cannot_be_used_are_checked():
+    for options, argument in [({"seed": -1}, "seed"), ({"n_trajectories": 0}, "n_trajectories")]:
+        with pytest.raises(ModelError) as err:
+            make_plan(lti(), **options)
+        assert err.value.argument == argument
+    with pytest.raises(ModelError, match="finite") as err:
+        make_plan(CASES["package-delivery"], theta={"theta": float("nan")})
+    assert err.value.argument == "theta"
+    # a problem that simulates another file's model as the truth has no θ to set
+    with pytest.raises(ModelError, match="truth") as err:
+        make_plan(CASES["package-delivery-from-data"], theta={"theta": 0.5})
+    assert err.value.argument == "theta"
+    # no vertex checks is a choice, not an error
+    assert make_plan(lti(), vertex_runs=0).vertex_runs == 0
+
+
+def test_a_set_name_that_reads_as_a_comparison_is_refused():
+    problem = CASES["package-delivery"]
+    with pytest.raises(ModelError, match="'/'") as err:
+        dataclasses.replace(problem, parameter_sets={"T/x": problem.parameter_sets["Theta"]})
+    assert err.value.argument == "parameter_sets"

@@ -302,7 +302,7 @@ class Certification:
                 raise ModelError(
                     f"abstract inputs moved by the feedback bounds {kmax.tolist()} leave the input "
                     f"space [{lo.tolist()}, {hi.tolist()}]: shrink the input levels by the feedback "
-                    "share (subsim.problem.run.abstract_inputs does this)", argument="inputs")
+                    "share (subsim.synthesis.design.abstract_inputs does this)", argument="inputs")
         return cls(lower=np.array(grid.box.lower), upper=np.array(grid.box.upper),
                    counts=tuple(int(c) for c in grid.counts), subcells=int(subcells), inputs=pts.copy(),
                    model=identity, covers=model_class(model), feedback=kmax, external=ext,

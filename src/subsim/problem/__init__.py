@@ -14,8 +14,8 @@ from .plan import NetworkPlan, Plan, make_plan
 from .problem import NetworkProblem, Problem
 from .reporter import report
 from .pipeline import run
-from .solution import Solution
+from .solution import NetworkRun, SetSolution, Solution
 from .solve import solve
 
 __all__ = ["Problem", "NetworkProblem", "load_problem", "parse_problem", "Plan", "NetworkPlan", "make_plan",
-           "Solution", "solve", "report", "run"]
+           "Solution", "SetSolution", "NetworkRun", "solve", "report", "run"]

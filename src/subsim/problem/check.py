@@ -9,6 +9,7 @@ from ..abstraction.grid import Grid
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
+from ..coupling.interface import CancellingInterface
 from ..coupling.relate import COUPLINGS, floor
 from ..errors import InfeasibleCouplingError, ModelError
 from ..network.local import local_setup
@@ -39,6 +40,21 @@ def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[flo
         return found, f"{how}; the joint coupling does not apply ({exc}), the run uses the transitive one"
 
 
+def _interface_note(model, case: Problem) -> str:
+    """Whether the growing relation needs the cancelling interface, and whether it applies (docs/method.md §5.7)."""
+    nominal = model.nominal
+    affine = nominal.affine_form() is not None if not isinstance(model, UncertainSystem) else (
+        model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal)) is not None)
+    if affine or nominal.symbolic is None:
+        return ""
+    try:
+        CancellingInterface(*nominal.symbolic, range(nominal.n_inputs))
+    except ModelError as exc:
+        return f"; not affine in (x, u), and the cancelling interface does not apply ({exc})"
+    share = "" if _share(case.feedback, nominal.n_inputs) else " (it needs a feedback share)"
+    return f"; the interface cancels the nonlinearity the inputs reach (docs/method.md §5.7){share}"
+
+
 def _share(feedback, n_inputs: int):
     """The feedback share a fixed setting gives (an "auto" search starts without one)."""
     if feedback is None or (isinstance(feedback, str) and feedback == "auto"):
@@ -67,8 +83,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
         The problem, as :func:`~subsim.problem.load_problem` reads it or the Python API
         builds it; a network problem is handed to :func:`check_network`.
     coupling : {"joint", "transitive"}, default "joint"
-        The construction the run will use for an uncertain monolithic problem (a network's
-        subsystems name theirs in their designs): the feasible ε is that construction's floor.
+        The construction the run will use for an uncertain model (for a network: every
+        uncertain subsystem's, as the run gives it): the feasible ε is that construction's floor.
 
     Returns
     -------
@@ -76,7 +92,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
         The report, one line per item (what ``subsim check`` prints).
     """
     if isinstance(case, NetworkProblem):
-        return check_network(case)
+        return check_network(case, coupling=coupling)
     if coupling not in COUPLINGS:
         raise ModelError(f"coupling must be one of {COUPLINGS}, got {coupling!r}", argument="coupling")
     model = case.system
@@ -94,7 +110,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     chosen = case.epsilon
     if case.relation == "growing":
         lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
-                     "the run reports the boxes' half-widths")
+                     "the run reports the boxes' half-widths" + _interface_note(model, case))
     elif np.isfinite(floor):
         verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
                                                f" (the file's epsilon = {chosen} is NOT feasible)")
@@ -111,11 +127,11 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     return "\n".join(lines)
 
 
-def check_network(case: NetworkProblem) -> str:
+def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
     """:func:`check_problem` for a network: the wiring, and per subsystem its model, grid, memory and time.
 
-    The feasible ε of a subsystem with a stationary relation is the floor of the
-    construction its design names (the gridding coupling for a known subsystem), over the
+    The feasible ε of a subsystem with a stationary relation is the floor of ``coupling``
+    (the gridding coupling for a known subsystem), over the
     setup :func:`~subsim.network.local.local_synthesis` relates over
     (:func:`~subsim.network.local.local_setup`): the residual is the grid's plus ``|B_int|``
     times the half-spacing of the internal levels, placed in the bounds widened by the
@@ -126,6 +142,8 @@ def check_network(case: NetworkProblem) -> str:
     ----------
     case : NetworkProblem
         The network problem; its first uncertainty set's network gives the wiring.
+    coupling : {"joint", "transitive"}, default "joint"
+        The construction of every uncertain subsystem's stationary relation.
 
     Returns
     -------
@@ -157,7 +175,7 @@ def check_network(case: NetworkProblem) -> str:
         need, seconds = _cost(nominal, grid, n_inputs, design.subcells, dfa, case.horizon,
                               pair_delta=design.relation != "growing")
         total += seconds * len(case.sets) * (2 if case.compare_couplings else 1)
-        lines.append(f"    {_local_epsilon_floor(net, name, case.designs)}")
+        lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")
         lines.append(f"    memory estimate: {need / 2**20:.0f} MiB; time estimate: about {seconds:.0f} s per set")
     lines.append(f"  time estimate: about {total:.0f} s for abstractions and syntheses of {len(case.sets)} set(s)"
                  + (" and the comparison run" if case.compare_couplings else "")
@@ -166,7 +184,7 @@ def check_network(case: NetworkProblem) -> str:
     return "\n".join(lines)
 
 
-def _local_epsilon_floor(net, name: str, designs) -> str:
+def _local_epsilon_floor(net, name: str, designs, coupling: str) -> str:
     """One line on the feasible ε of a subsystem's stationary relation (see :func:`check_network`)."""
     design = designs[name]
     if design.relation == "growing":
@@ -175,7 +193,8 @@ def _local_epsilon_floor(net, name: str, designs) -> str:
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
     # the setup the local synthesis relates over, with the predecessors' ε widening the internal inputs
     setup = local_setup(net, name, design, source_epsilon={n: d.epsilon for n, d in designs.items()})
-    construction = design.coupling if setup.uncertain else "gridding"
+    # the run gives every subsystem the plan's coupling (make_plan), as this report does
+    construction = coupling if setup.uncertain else "gridding"
     found, how = floor(setup, construction)
     eps = design.epsilon
     verdict = " (the file's epsilon is feasible)" if np.min(eps) > found else \

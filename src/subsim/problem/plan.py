@@ -165,7 +165,8 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
         ("stationary" or "growing"), ``x0`` (extra initial states), ``theta`` (true
         parameters), ``mc_runs``, ``vertex_runs``, ``seed``, ``n_trajectories``, ``progress``
         and ``client`` (a ``dask.distributed.Client`` or a scheduler address). A network
-        takes ``coupling``, ``compare``, ``x0`` (flat network states), ``theta``
+        takes ``coupling`` (it replaces every subsystem's design's), ``compare``, ``x0`` (flat network states),
+        ``theta``
         (``{subsystem: {name: value}}``), ``mc_runs``, ``vertex_runs``, ``seed``,
         ``progress`` and ``client``.
 
@@ -176,7 +177,9 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
     Raises
     ------
     ModelError
-        On an unknown or invalid option; the error's ``argument`` names it.
+        On an invalid option; the error's ``argument`` names it.
+    TypeError
+        On an option this kind of problem does not take.
     GridTooLargeError
         If one abstraction and synthesis would not fit the memory budget.
     """
@@ -188,12 +191,16 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
                      f"{type(problem).__name__}", argument="problem")
 
 
+def _non_negative_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ModelError(f"{name} must be an integer >= 0, got {value!r}", argument=name)
+    return int(value)
+
+
 def _runs(problem, mc_runs, vertex_runs) -> tuple[int, int]:
-    runs = problem.mc_runs if mc_runs is None else mc_runs
-    for name, value in (("mc_runs", runs), ("vertex_runs", vertex_runs)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0):
-            raise ModelError(f"{name} must be an integer >= 0, got {value!r}", argument=name)
-    return int(runs), max(100, int(runs) // 10) if vertex_runs is None else int(vertex_runs)
+    """Monte Carlo runs at the truth and per vertex (0: no check, no vertex checks)."""
+    runs = _non_negative_int(problem.mc_runs if mc_runs is None else mc_runs, "mc_runs")
+    return runs, max(100, runs // 10) if vertex_runs is None else _non_negative_int(vertex_runs, "vertex_runs")
 
 
 def _couplings(coupling: str, compare: bool) -> tuple[str, ...]:
@@ -254,8 +261,15 @@ def _sets(problem: Problem, theta) -> tuple[dict, dict]:
     """The model restricted to each uncertainty set, and the true parameters (none without Θ)."""
     model = problem.system
     if isinstance(model, UncertainSystem):
+        if theta and problem.true_system is not None:
+            raise ModelError(f"problem {problem.name!r} simulates {problem.true_system.name!r} as the truth; theta "
+                             "is not used", argument="theta")
         sets = {name: model.with_parameters(box) for name, box in problem.parameter_sets.items()}
-        return sets, model.parameters.complete({**problem.true_theta, **(theta or {})})
+        true_theta = model.parameters.complete({**problem.true_theta, **(theta or {})})
+        bad = [k for k, v in true_theta.items() if not np.isfinite(v)]
+        if bad:
+            raise ModelError(f"theta must be finite, got {bad[0]} = {true_theta[bad[0]]}", argument="theta")
+        return sets, true_theta
     if theta:
         raise ModelError(f"problem {problem.name!r} has no uncertain parameters; theta is not used",
                          argument="theta")
@@ -293,8 +307,9 @@ def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, 
                 feedback=_feedback(problem.feedback if feedback is None else feedback, base.n_inputs),
                 couplings=couplings, points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
                 sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
-                mc_runs=runs, vertex_runs=n_vertex_runs, seed=int(seed), n_trajectories=int(n_trajectories),
-                progress=bool(progress), client=as_client(client))
+                mc_runs=runs, vertex_runs=n_vertex_runs, seed=_non_negative_int(seed, "seed"),
+                n_trajectories=_positive_int(n_trajectories, "n_trajectories"), progress=bool(progress),
+                client=as_client(client))
 
 
 def split_state(network: Network, flat: Sequence[float]) -> dict[str, np.ndarray]:
@@ -362,4 +377,4 @@ def _network_plan(problem: NetworkProblem, *, coupling: str = "joint", compare: 
                                  argument="x0")
     return NetworkPlan(problem=problem, couplings=couplings, points=points,
                        true_theta=_network_theta(first, problem, theta), mc_runs=runs, vertex_runs=n_vertex_runs,
-                       seed=int(seed), progress=bool(progress), client=as_client(client))
+                       seed=_non_negative_int(seed, "seed"), progress=bool(progress), client=as_client(client))

@@ -103,6 +103,10 @@ class Problem:
                                        ("input_levels", self.input_levels, nominal.n_inputs, "level count per input")):
             if len(value) != size or any(int(v) < 1 for v in value):
                 raise ModelError(f"{arg} needs one positive {what} ({size}), got {list(value)}", argument=arg)
+        if isinstance(self.system, UncertainSystem) and not self.parameter_sets:
+            raise ModelError("an uncertain system needs at least one parameter set to synthesise for",
+                             argument="parameter_sets")
+        _check_set_names(self.parameter_sets, "parameter_sets")
         if self.relation not in ("stationary", "growing"):
             raise ModelError(f"relation must be 'stationary' or 'growing', got {self.relation!r}",
                              argument="relation")
@@ -161,6 +165,7 @@ class NetworkProblem:
         bad = [k for k, net in self.networks.items() if not isinstance(net, Network)]
         if bad:
             raise ModelError(f"networks[{bad[0]!r}] is not a Network", argument="networks")
+        _check_set_names(self.networks, "networks")
         names = list(next(iter(self.networks.values())).subsystems)
         if set(self.designs) != set(names):
             raise ModelError(f"designs must give one LocalDesign per subsystem {names}, got {list(self.designs)}",
@@ -171,6 +176,13 @@ class NetworkProblem:
     def sets(self) -> tuple[str, ...]:
         """The uncertainty sets' names, in the order they are synthesised."""
         return tuple(self.networks)
+
+
+def _check_set_names(sets, argument: str) -> None:
+    # "SET/COUPLING" names a comparison run: a set name must not look like one
+    bad = [k for k in sets if not isinstance(k, str) or "/" in k or not k]
+    if bad:
+        raise ModelError(f"set names must be non-empty strings without '/', got {bad[0]!r}", argument=argument)
 
 
 def _check_horizon(horizon) -> None:

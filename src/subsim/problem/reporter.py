@@ -174,7 +174,7 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
         run.controller.check_model(set_model)
         vertices = set_model.parameters.vertices() if plan.uncertain else []
         # a vertex of a learned weight box need not be a mixture (weights not summing to 1)
-        valid = [vtx for vtx in vertices if _is_model(model, vtx)]
+        valid = [vtx for vtx in vertices if _is_model(model, vtx)] if plan.vertex_runs > 0 else []
         if plan.uncertain and plan.problem.true_system is None and not set_model.parameters.contains(plan.true_theta):
             plan.log(f"{run.set}: WARNING the true parameters lie outside this set; its bound does not cover them")
         for row, p in zip(rows, plan.points):
@@ -186,7 +186,7 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
             row["mc"] = _mc_row(plan, set_model, ests[0])
             plan.log(f"{run.set}/{run.coupling}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC "
                      f"{ests[0].estimate:.4f} [{ests[0].ci95[0]:.4f}, {ests[0].ci95[1]:.4f}]")
-            if len(valid) < len(vertices):
+            if plan.vertex_runs > 0 and len(valid) < len(vertices):
                 row["vertices_not_models"] = len(vertices) - len(valid)
             if valid:
                 row["mc_vertices"] = [{"theta": vtx, **v.to_dict()} for vtx, v in zip(valid, ests[1:])]

@@ -138,7 +138,8 @@ def report_network(solution: Solution, out: str | Path) -> dict:
     summary = summary_of_network(solution)
     rng = np.random.default_rng(plan.seed)
     # drawn in the order of the runs, before any simulation: the points do not depend on the runs' count
-    thetas = [validation_thetas(run.network, rng) if plan.mc_runs > 0 else [] for run in solution.runs.values()]
+    thetas = [validation_thetas(run.network, rng) if plan.mc_runs > 0 and plan.vertex_runs > 0 else []
+              for run in solution.runs.values()]
 
     def validate():
         if plan.mc_runs > 0:

@@ -69,7 +69,8 @@ class Solution:
         :class:`SetSolution`, or for a network a
         :class:`NetworkRun`.
     timings : dict of str to float
-        Seconds per step (design search, coupling, abstraction, synthesis, total).
+        Seconds per step (design search, coupling, abstraction, synthesis, total); a
+        network's holds the total only (each run has its own seconds).
     """
 
     plan: Plan | NetworkPlan

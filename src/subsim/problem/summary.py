@@ -53,7 +53,7 @@ def validated_summary(out: Path, summary: dict, solution: Solution, validate) ->
     dict
         The summary, with the validation "done" (or "skipped"), its time and the peak memory.
     """
-    # the synthesis results are on disk before validation starts: a failure there keeps them
+    # the summary (and a monolithic run's arrays) are on disk before validation starts: a failure keeps them
     write_json(out / "summary.json", summary)
     t = time.perf_counter()
     try:
