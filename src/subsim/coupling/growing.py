@@ -39,7 +39,7 @@ from .joint import deviation_hull, split_inputs
 from .mixture import robust_coupling_delta
 from .parametric import vertex_model
 
-__all__ = ["GrowingRelation", "growing_relation"]
+__all__ = ["GrowingRelation", "growing_relation", "growing_candidates"]
 
 #: Relative outward rounding of every step of the recursion.
 _OUTWARD = 1e-12
@@ -214,6 +214,38 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      interface: str = "auto") -> GrowingRelation:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
+    The candidate of :func:`growing_candidates` whose boxes grow least; the parameters,
+    returns and raises are that function's (it returns all of them, least growth first).
+
+    Parameters
+    ----------
+    model : UncertainSystem or System
+    grid : Grid
+    inputs : InputSet, or array_like of shape (U, m)
+    subcells : int
+    horizon : int
+    feedback : array_like of shape (m_ext,), optional
+    external : sequence of int, optional
+    input_halfwidths : array_like of shape (m,), optional
+    region_widths : array_like of shape (n,), optional
+    initial : array_like of shape (n,), optional
+    interface : {"auto", "cancel", "none"}, default "auto"
+
+    Returns
+    -------
+    GrowingRelation
+    """
+    return growing_candidates(model, grid, inputs, subcells, horizon, feedback=feedback, external=external,
+                              input_halfwidths=input_halfwidths, region_widths=region_widths, initial=initial,
+                              interface=interface)[0]
+
+
+def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *,
+                       feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
+                       input_halfwidths=None, region_widths=None, initial=None,
+                       interface: str = "auto") -> list[GrowingRelation]:
+    r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
+
     Parameters
     ----------
     model : UncertainSystem or System
@@ -246,7 +278,11 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
 
     Returns
     -------
-    GrowingRelation
+    list of GrowingRelation
+        Every interface (gain and coordinates) that respects the feedback bounds, each
+        sealed, the one whose boxes grow least (``Σ_t Σ_i h_{t,i} / w_i``) first; which one
+        gives the best bound is the design search's question
+        (:func:`~subsim.synthesis.design.choose_growing`).
 
     Raises
     ------
@@ -291,27 +327,31 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
                                                   input_spread)
         K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
-        boxes = _Boxes(K, None, h, h, sup)
-        boxes = min([boxes, *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax,
-                                                     widths)], key=lambda c: c.cost(widths))
+        found = [_Boxes(K, None, h, h, sup),
+                 *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax, widths)]
     else:
-        boxes, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
+        found, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
                                                internal, h_int, h0, H, kmax, widths)
-    h = boxes.outer
-    if not np.all(np.isfinite(h)):
+    found = sorted((c for c in found if np.all(np.isfinite(c.outer))), key=lambda c: c.cost(widths))
+    if not found:
         raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
                          "are too unstable for it): use a shorter horizon or feedback", argument="horizon")
-    info = {"coupling": "growing", "why": "docs/method.md §5.5: the residual is carried in boxes that grow over "
-            "the horizon instead of being paid by the noise coupling"
-            + ("; the interface cancels the nonlinearity the input reaches (docs/method.md §5.7)" if cancel else ""),
-            "residual": b.tolist(), "deviation": dev_const.tolist(), "h0": h[0].tolist(), "hH": h[-1].tolist(),
-            "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
-            **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
-            "seconds": time.perf_counter() - start}
-    K_rel = boxes.K if np.any(boxes.K) else None
-    return cert.with_gain(K_rel, n).seal(GrowingRelation(
-        h, np.full(H, delta_step), K_rel, None, info, transform=boxes.transform,
-        zwidths=None if boxes.transform is None else boxes.inner, interface=cancel))
+    why = ("docs/method.md §5.5: the residual is carried in boxes that grow over the horizon instead of being "
+           "paid by the noise coupling"
+           + ("; the interface cancels the nonlinearity the input reaches (docs/method.md §5.7)" if cancel else ""))
+    out = []
+    for boxes in found:
+        h = boxes.outer
+        info = {"coupling": "growing", "why": why, "residual": b.tolist(), "deviation": dev_const.tolist(),
+                "h0": h[0].tolist(), "hH": h[-1].tolist(),
+                "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
+                **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
+                "seconds": time.perf_counter() - start}
+        K_rel = boxes.K if np.any(boxes.K) else None
+        out.append(cert.with_gain(K_rel, n).seal(GrowingRelation(
+            h, np.full(H, delta_step), K_rel, None, info, transform=boxes.transform,
+            zwidths=None if boxes.transform is None else boxes.inner, interface=cancel)))
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -531,7 +571,8 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
         if not np.all(np.isfinite(reach)):
             break
         if np.all(reach <= margin):
-            return best, b, dev_const
+            # every candidate whose boxes stay within the widening the enclosure was taken over
+            return [c for c in found if np.all(c.outer[-1] <= margin)], b, dev_const
         margin = 1.25 * reach
     raise ModelError(f"the enclosure of ∂f0/∂x over the states the boxes reach grows with the boxes within the "
                      f"horizon of {H} steps (they blow up): shorten the horizon, refine the grid or use a "

@@ -21,7 +21,7 @@ from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
 from ..errors import ModelError
-from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, choose_growing
+from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, search_growing
 from ..synthesis.value_iteration import synthesize
 from .plan import NetworkPlan, Plan, make_plan
 from .problem import NetworkProblem, Problem
@@ -94,19 +94,24 @@ class _Design:
     relation: object
     report: CouplingReport
     search: DesignSearch | None = None
+    abstraction: object | None = None
+    result: object | None = None
 
 
 def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
     problem, share = plan.problem, plan.feedback
     t = time.perf_counter()
     if plan.growing:
-        k_set, relation, rows = choose_growing(model, plan.grid, problem.input_levels, horizon=plan.horizon,
-                                               subcells=plan.subcells, feedbacks=None if share == "auto" else [share])
-        timings["coupling"] += time.perf_counter() - t
-        plan.log(f"{name}: growing relation, feedback {k_set}, h_0 {np.round(relation.halfwidths[0], 4).tolist()} "
-                 f"-> h_{plan.horizon} {np.round(relation.halfwidths[-1], 4).tolist()}")
+        found = search_growing(model, plan.dfa, plan.grid, problem.input_levels, plan.points, horizon=plan.horizon,
+                               subcells=plan.subcells, feedbacks=None if share == "auto" else [share], log=plan.log)
+        timings["design_search"] += found.seconds
+        relation = found.relation
+        plan.log(f"{name}: growing relation, feedback {found.share}, h_0 "
+                 f"{np.round(relation.halfwidths[0], 4).tolist()} -> h_{plan.horizon} "
+                 f"{np.round(relation.halfwidths[-1], 4).tolist()}")
         eps = None if plan.epsilon == "auto" else plan.epsilon
-        return _Design(eps, k_set, relation, growing_report(relation, rows))
+        return _Design(eps, found.share, relation, growing_report(relation, found.rows),
+                       abstraction=found.abstraction, result=found.result)
     if plan.epsilon == "auto" or share == "auto":
         plan.log(f"{name}: choosing the design (coupling {plan.coupling})")
         search = choose_design(
@@ -117,7 +122,8 @@ def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
         timings["design_search"] += search.seconds["total"]
         plan.log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
                  f"{search.seconds['total']:.1f} s")
-        return _Design(search.best.epsilon, search.best.feedback, search.relation, search.report, search)
+        return _Design(search.best.epsilon, search.best.feedback, search.relation, search.report, search,
+                       abstraction=search.abstraction, result=search.result)
     relation, report = relation_for(model, grid, abstract_inputs(model.nominal, problem.input_levels, share),
                                     plan.subcells, plan.epsilon, regions=problem.coupling_regions,
                                     feedback=share, coupling=plan.coupling)
@@ -130,7 +136,7 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
     problem, nominal = plan.problem, model.nominal
     inputs = abstract_inputs(nominal, problem.input_levels, design.feedback)
     search = design.search
-    ab = None if search is None else search.abstraction  # one abstraction serves every construction
+    ab = design.abstraction  # one abstraction serves every construction
     runs = {}
     for cname in plan.couplings:
         chosen = cname == plan.coupling
@@ -150,8 +156,11 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
         ranges = ", ".join(f"{k} {lo:.4g}..{hi:.4g}" for k, (lo, hi) in report.ranges().items())
         plan.log(f"{name}/{cname}: {report.construction} coupling, epsilon={relation.epsilon:g}, {ranges}")
         t = time.perf_counter()
-        if chosen and search is not None:
-            result, search.result, search.abstraction = search.result, None, None
+        if chosen and design.result is not None:
+            # the search's synthesis of the chosen design: kept once, not twice
+            result, design.result = design.result, None
+            if search is not None:
+                search.result, search.abstraction = None, None
         else:
             result = synthesize(ab, plan.dfa, relation, horizon=plan.horizon, progress=plan.progress, model=model)
             timings["synthesis"] += time.perf_counter() - t
@@ -162,4 +171,5 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
         runs[name if chosen else f"{name}/{cname}"] = SetSolution(
             name, cname, result, RefinedController.from_result(result), relation, report, design.feedback,
             np.asarray(result.lower_bound(plan.points), dtype=float), value_map, search if chosen else None)
+    design.abstraction = None  # the set is done: its abstraction need not outlive it
     return runs

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..abstraction.abstraction import GridAbstraction, abstract
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
-from ..coupling.growing import growing_relation
+from ..coupling.growing import growing_candidates, growing_relation
 from ..coupling.relate import CouplingSetup, floor, relation_for
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
@@ -29,7 +29,8 @@ from ..parallel import run_tasks
 from ..spec.dfa import DFA
 from .value_iteration import SynthesisResult, synthesize
 
-__all__ = ["Design", "DesignSearch", "choose_design", "choose_growing", "abstract_inputs"]
+__all__ = ["Design", "DesignSearch", "GrowingSearch", "choose_design", "choose_growing", "search_growing",
+           "abstract_inputs"]
 
 #: Multiples of the smallest feasible ε tried for each feedback share.
 EPSILON_FACTORS = (1.1, 1.4)
@@ -368,3 +369,103 @@ def choose_growing(model: System | UncertainSystem, grid: Sequence[int], input_l
         if best is None or growth < best[0]:
             best = (growth, share, rel)
     return best[1], best[2], rows
+
+
+@dataclass
+class GrowingSearch:
+    """Outcome of :func:`search_growing`: the growing relation with the best bound, and what it cost.
+
+    Attributes
+    ----------
+    share : tuple of float or None
+        The feedback share chosen.
+    relation : GrowingRelation
+    rows : list of dict
+        Per candidate: ``feedback``, ``growth``, ``hH``, and ``bound`` where it was synthesised.
+    abstraction : GridAbstraction
+        The abstraction the chosen relation was synthesised on.
+    result : SynthesisResult
+        Its synthesis over the whole horizon.
+    seconds : float
+    """
+
+    share: tuple | None
+    relation: object
+    rows: list
+    abstraction: GridAbstraction
+    result: SynthesisResult
+    seconds: float
+
+
+def _distinct_gains(relations: list) -> list:
+    """The least-growing relation of each distinct gain (the coordinates of one gain barely differ)."""
+    seen, out = set(), []
+    for rel in relations:
+        key = None if rel.K is None else tuple(np.round(np.asarray(rel.K).ravel(), 6))
+        if key not in seen:
+            seen.add(key)
+            out.append(rel)
+    return out
+
+
+def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
+                   horizon: int, subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None,
+                   finalists: int = 5, log=None) -> GrowingSearch:
+    """The growing relation whose synthesis gives the best mean bound at ``points``.
+
+    The growth of the boxes ranks a share's interfaces (gain and coordinates,
+    :func:`~subsim.coupling.growing.growing_candidates`), but it weighs a box's axes against
+    the regions, not against what the specification needs: a deadbeat gain with a wide
+    velocity box and no feedback with a long position box can trade places. So the
+    ``finalists`` least-growing candidates of each share are synthesised over the whole
+    horizon on that share's abstraction (built once per share) and the best mean bound wins.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    dfa : DFA
+    grid : sequence of int
+    input_levels : int or sequence of int
+    points : array_like of shape (P, n)
+        The initial states whose mean bound is maximised.
+    horizon : int
+    subcells : int, default 1
+    feedbacks : sequence, optional
+        Candidate feedback shares (default :data:`FEEDBACK_SHARES`).
+    region_widths : array_like of shape (n,), optional
+    finalists : int, default 5
+        Candidates synthesised per share, one per distinct gain.
+    log : callable, optional
+        Receives one line per candidate.
+
+    Returns
+    -------
+    GrowingSearch
+    """
+    start = time.perf_counter()
+    nominal = model.nominal
+    grid_obj = Grid(nominal.state_space, grid)
+    widths = nominal.narrowest_region_widths() if region_widths is None else np.asarray(region_widths, dtype=float)
+    m = nominal.n_inputs
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    rows, best = [], None
+    for share in FEEDBACK_SHARES if feedbacks is None else feedbacks:
+        share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
+        inputs = abstract_inputs(nominal, input_levels, share)
+        candidates = _distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon, feedback=share,
+                                                        region_widths=widths))[:max(1, finalists)]
+        ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon)
+        for rel in candidates:
+            res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
+            bound = float(np.mean(res.lower_bound(pts)))
+            growth = float(np.sum(rel.halfwidths[1:] / widths))
+            rows.append({"feedback": None if share is None else list(share), "growth": growth,
+                         "hH": rel.halfwidths[-1].tolist(), "bound": bound})
+            if log:
+                log(f"  growing feedback={share} h_H={np.round(rel.halfwidths[-1], 4).tolist()}: mean bound "
+                    f"{bound:.4f}")
+            if best is None or bound > best[0] + 1e-12:
+                best = (bound, share, rel, ab, res)
+        del ab
+    _, share, rel, ab, res = best
+    return GrowingSearch(share, rel, rows, ab, res, time.perf_counter() - start)
