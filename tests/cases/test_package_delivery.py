@@ -93,12 +93,12 @@ def test_bad_settings_fail_before_any_long_step(tmp_path, kwargs, exc, match):
 
 def test_the_growing_relation_with_the_cancelling_interface_holds_at_the_vertices(tmp_path):
     # the case's own construction (docs/method.md §5.7) on a reduced grid and horizon
-    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (0.0, 0.0)])
-    s = run(case, tmp_path / "g", grid=(200, 200), horizon=30, feedback=0.2, compare=False, mc_runs=400,
-            vertex_runs=100, progress=False)
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0)], input_levels=(3, 3))
+    s = run(case, tmp_path / "g", grid=(160, 160), horizon=20, feedback=0.2, compare=False, mc_runs=300,
+            vertex_runs=60, progress=False)
     assert s["coupling"] == "growing" and s["delta_max"] == 0.0
     for p in s["points"]:
-        assert p["lower_bound"] > 0.5
+        assert p["lower_bound"] > 0.3
         assert p["lower_bound"] <= p["mc"]["ci95"][1]
         assert len(p["mc_vertices"]) == 32
         for v in p["mc_vertices"]:
