@@ -36,6 +36,9 @@ __all__ = ["Design", "DesignSearch", "GrowingSearch", "choose_design", "choose_g
 EPSILON_FACTORS = (1.1, 1.4)
 #: Feedback shares tried (fraction of each input's range reserved for K e).
 FEEDBACK_SHARES = (0.05, 0.1)
+#: Shares of each input's half-range the growing search tries when the problem says "auto"
+#: (a cancelling interface needs more room than a plain gain).
+GROWING_SHARES = (0.1, 0.2, 0.35)
 
 
 def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:
@@ -431,7 +434,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     horizon : int
     subcells : int, default 1
     feedbacks : sequence, optional
-        Candidate feedback shares (default :data:`FEEDBACK_SHARES`).
+        Candidate feedback shares (default :data:`GROWING_SHARES` of each input's
+        half-range); a share the interface does not fit in is skipped, and said in the rows.
     region_widths : array_like of shape (n,), optional
     finalists : int, default 5
         Candidates synthesised per share, one per distinct gain.
@@ -449,11 +453,22 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     m = nominal.n_inputs
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     rows, best = [], None
-    for share in FEEDBACK_SHARES if feedbacks is None else feedbacks:
+    half = 0.5 * nominal.input_space.widths
+    shares = [tuple((f * half).tolist()) for f in GROWING_SHARES] if feedbacks is None else feedbacks
+    refused = None
+    for share in shares:
         share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
         inputs = abstract_inputs(nominal, input_levels, share)
-        candidates = _distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon, feedback=share,
-                                                        region_widths=widths))[:max(1, finalists)]
+        try:
+            candidates = _distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon,
+                                                            feedback=share, region_widths=widths))[:max(1, finalists)]
+        except ModelError as exc:
+            if feedbacks is not None and len(feedbacks) == 1:
+                raise
+            # a share the interface does not fit in: the others may; said in the rows
+            refused = exc
+            rows.append({"feedback": None if share is None else list(share), "error": str(exc)})
+            continue
         ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon)
         for rel in candidates:
             res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
@@ -467,5 +482,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             if best is None or bound > best[0] + 1e-12:
                 best = (bound, share, rel, ab, res)
         del ab
+    if best is None:
+        raise refused
     _, share, rel, ab, res = best
     return GrowingSearch(share, rel, rows, ab, res, time.perf_counter() - start)
