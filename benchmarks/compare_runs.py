@@ -41,13 +41,13 @@ def _cases(names):
 
 
 def run(out: Path, scale: float, mc_runs: int, names) -> None:
-    from subsim.errors import InfeasibleCouplingError
+    from subsim.errors import InfeasibleCouplingError, ModelError
     from subsim.problem import NetworkProblem, run as run_problem
 
     for name, case in _cases(names).items():
         target = out / name
         factor = scale
-        while True:  # a fixed ε may be infeasible on the coarse grid: double the grid until it is not
+        while True:  # a fixed ε, or an interface's share, may not fit the coarse grid: double it until it does
             try:
                 if isinstance(case, NetworkProblem):
                     designs = {n: dataclasses.replace(d, grid=tuple(max(8, int(g * factor)) for g in d.grid))
@@ -59,8 +59,9 @@ def run(out: Path, scale: float, mc_runs: int, names) -> None:
                     run_problem(case, target, grid=grid, mc_runs=mc_runs, vertex_runs=max(10, mc_runs // 5),
                                 progress=False)
                 break
-            except InfeasibleCouplingError:
-                if factor >= 1:
+            except (InfeasibleCouplingError, ModelError) as exc:
+                # an infeasible ε, or an interface whose share a coarse grid's boxes outgrow
+                if factor >= 1 or not (isinstance(exc, InfeasibleCouplingError) or exc.argument == "feedback"):
                     raise
                 factor = min(1.0, 2 * factor)
         print(f"{name}: done at scale {factor:g}", flush=True)

@@ -181,8 +181,8 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
             # one task per system, each with its own seed: the same numbers serially or on a cluster
             systems = [(plan.true_system, plan.mc_runs)] + [(model.at(vtx), plan.vertex_runs) for vtx in valid]
             seeds = rng.integers(2**63, size=len(systems))
-            ests = run_tasks(plan.client, _monte_carlo_task, [(sy, p, r, int(sd)) for (sy, r), sd in
-                                                              zip(systems, seeds)], shared=(run.controller, plan.horizon))
+            tasks = [(sy, p, r, int(sd)) for (sy, r), sd in zip(systems, seeds)]
+            ests = run_tasks(plan.client, _monte_carlo_task, tasks, shared=(run.controller, plan.horizon))
             row["mc"] = _mc_row(plan, set_model, ests[0])
             plan.log(f"{run.set}/{run.coupling}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC "
                      f"{ests[0].estimate:.4f} [{ests[0].ci95[0]:.4f}, {ests[0].ci95[1]:.4f}]")
