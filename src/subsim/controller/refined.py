@@ -48,15 +48,15 @@ class RefinedController:
     halfwidths : ndarray of shape (H + 1, n), optional
         Growing box relations ``R_t = {|x − x̂| ≤ h_t}`` of a time-indexed controller
         (docs/method.md §5.5); at step t the related cells are those of ``R_t``.
+    covers : dict, optional
+        The model class its bounds hold for (``SynthesisResult.covers``: Θ, the noise,
+        the dynamics); None if unknown (a hand-built relation).
     transform : ndarray of shape (n, n), optional
         With ``zwidths``: ``R_t`` is the parallelotope ``|T (x − x̂)| ≤ z_t`` inside the box
         ``h_t`` (docs/method.md §5.7).
     zwidths : ndarray of shape (H + 1, n), optional
     interface : CancellingInterface, optional
         Adds ``G⁺(f₀(x̂) − f₀(x))`` to the input (docs/method.md §5.7).
-    covers : dict, optional
-        The model class its bounds hold for (``SynthesisResult.covers``: Θ, the noise,
-        the dynamics); None if unknown (a hand-built relation).
 
     Notes
     -----
