@@ -156,7 +156,7 @@ class GrowingRelation:
         if not np.isfinite(eta):
             raise ModelError("transform must be well conditioned (invertible)", argument="transform")
         # the labels read the boxes: each must contain its parallelotope
-        if np.any(z @ _times_inverse(np.eye(n), Ti, eta).T > h * (1 + 1e-9)):
+        if np.any(z @ _times_inverse(np.eye(n), Ti, eta).T > h):
             raise ModelError("halfwidths must contain the parallelotopes |T e| <= zwidths", argument="halfwidths")
         object.__setattr__(self, "transform", T)
         object.__setattr__(self, "zwidths", z)
@@ -380,7 +380,10 @@ def _inverse_bound(T: np.ndarray) -> tuple[np.ndarray, float]:
     ``(I + E)⁻¹ − I`` is at most ``‖E‖∞ / (1 − ‖E‖∞)``. E is computed in floating point, so
     its norm is raised by the rounding of the product, ``n u ‖|T| |Ti|‖∞`` (u the unit roundoff).
     """
-    Ti = np.linalg.inv(T)
+    try:
+        Ti = np.linalg.inv(T)
+    except np.linalg.LinAlgError:
+        return np.full_like(T, np.nan), np.inf
     n = T.shape[0]
     err = float(np.max(np.sum(np.abs(T @ Ti - np.eye(n)), axis=1)))
     err += 4 * n * np.finfo(float).eps * float(np.max(np.sum(np.abs(T) @ np.abs(Ti), axis=1)))
@@ -557,10 +560,11 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
         mid = 0.5 * (lo + hi)
         rad = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
         A = P @ mid
-        spread = np.abs(P) @ rad + dJ_par
+        spread = np.abs(P) @ rad + dJ_par + _projection_rounding(P, Bext, pinv, lo, hi)
+        b_round = b + _correction_rounding(sym, theta, X, U, margin, Bext, pinv)
         shares = (-pinv @ mid, np.abs(pinv) @ rad)
-        found = [c for c in [_searched_candidate(A, Bext, b, dev_const, spread, dB, shares, h0, H, kmax, widths),
-                             *_transformed_candidates(A, Bext, b, dev_const, spread, dB, shares, h0, H, kmax,
+        found = [c for c in [_searched_candidate(A, Bext, b_round, dev_const, spread, dB, shares, h0, H, kmax, widths),
+                             *_transformed_candidates(A, Bext, b_round, dev_const, spread, dB, shares, h0, H, kmax,
                                                       widths)] if c is not None]
         if not found:
             raise ModelError(f"the cancelling interface needs more of the input than the share {kmax.tolist()} "
@@ -572,11 +576,38 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
             break
         if np.all(reach <= margin):
             # every candidate whose boxes stay within the widening the enclosure was taken over
-            return [c for c in found if np.all(c.outer[-1] <= margin)], b, dev_const
+            return [c for c in found if np.all(c.outer[-1] <= margin)], b_round, dev_const
         margin = 1.25 * reach
     raise ModelError(f"the enclosure of ∂f0/∂x over the states the boxes reach grows with the boxes within the "
                      f"horizon of {H} steps (they blow up): shorten the horizon, refine the grid or use a "
                      "stationary relation", argument="horizon")
+
+
+def _projection_rounding(P, Bext, pinv, lo, hi) -> np.ndarray:
+    """A bound on what the computed ``P = I − G G⁺`` misses of the exact one, times ``|J|`` (per |e|).
+
+    The controller's G⁺ is the computed matrix, so ``I − G G⁺`` with it is exact algebra; its
+    floating-point evaluation errs by at most ``n u (1 + |G||G⁺|)`` per entry.
+    """
+    n = P.shape[0]
+    err = n * np.finfo(float).eps * (1.0 + np.abs(Bext) @ np.abs(pinv))
+    return err @ np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _correction_rounding(sym, theta, X, U, margin, Bext, pinv) -> np.ndarray:
+    """An absolute bound on the rounding of ``G k_c = G G⁺ (f₀(x̂) − f₀(x))`` as the controller computes it.
+
+    ``k_c`` is computed from values of the size of ``f₀``, not of e: its rounding, about
+    ``u |f₀|`` per evaluation and per product, is an absolute error on e⁺, bounded with the
+    enclosure of f over the widened state space (generously: 8 (n + 2) u).
+    """
+    n = Bext.shape[0]
+    f_lo, f_hi = sym.enclosure(X.lower - margin, X.upper + margin, U.lower, U.upper, theta)
+    size = np.maximum(np.abs(f_lo), np.abs(f_hi))
+    if not np.all(np.isfinite(size)):
+        raise ModelError("f cannot be bounded over the states the relation reaches: the cancelling interface "
+                         "does not apply", argument="model")
+    return 8 * (n + 2) * np.finfo(float).eps * (np.abs(Bext) @ np.abs(pinv) @ size + size)
 
 
 def _searched_candidate(A, Bext, b, dev_const, dJ, dB, shares, h0, H: int, kmax, widths) -> _Boxes | None:

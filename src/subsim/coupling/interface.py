@@ -72,8 +72,6 @@ class CancellingInterface:
                              argument="dynamics")
         self.pinv = np.linalg.pinv(Gext)
         self.projection = np.eye(self.gain.shape[0]) - Gext @ self.pinv
-        # rows G reaches fully: there the cancellation is exact up to rounding
-        self.projection[np.abs(self.projection) < 1e-12] = 0.0
         self._zero_input = np.zeros(dynamics.m)
 
     @property
