@@ -35,6 +35,16 @@ def test_input_levels():
     assert {tuple(p) for p in s.points} == set(product([-1, 0, 1], [0, 2]))
 
 
+def test_external_inputs_must_be_distinct_and_in_order():
+    points = np.array([[0.0, 1.0], [0.5, 1.0]])
+    assert InputSet(points, external=(0, 1)).external == (0, 1)
+    # the simulation feeds the controller's inputs to the model's components in increasing order
+    for external in ((1, 0), (0, 0), (2,)):
+        with pytest.raises(ModelError) as err:
+            InputSet(points, external=external)
+        assert err.value.argument == "external"
+
+
 def test_memory_estimate_refuses_before_allocating():
     system = small_system()
     need = estimate_memory(system, (20000, 20000), 9)

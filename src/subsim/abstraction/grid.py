@@ -147,13 +147,14 @@ class InputSet:
         Number of adversarial levels per controller choice (internal inputs of a
         network subsystem, docs/method.md §7); the synthesis takes the min over them.
     external : sequence of int, optional
-        Components of the input vector the controller sets (default: all).
+        Components of the input vector the controller sets (default: all), in increasing order.
 
     Raises
     ------
     ModelError
-        If the number of points is not a multiple of ``adversarial``, or the
-        controller part of the points is not the same across adversary levels.
+        If the number of points is not a multiple of ``adversarial``, the controller
+        part of the points is not the same across adversary levels, or ``external`` is
+        not a set of distinct indices in increasing order.
     """
 
     def __init__(self, points, *, adversarial: int = 1, external=None):
@@ -168,6 +169,10 @@ class InputSet:
         if any(not 0 <= i < pts.shape[1] for i in ext) or len(set(ext)) != len(ext):
             raise ModelError(f"external components {ext} are not distinct indices of the input vector",
                              argument="external")
+        if list(ext) != sorted(ext):
+            # the controller's inputs come out in this order and the simulation feeds them to the
+            # model's components in increasing order: a permutation would drive the wrong inputs
+            raise ModelError(f"external components must be in increasing order, got {ext}", argument="external")
         blocks = pts[:, ext].reshape(-1, a, len(ext))
         if not np.all(blocks == blocks[:, :1]):
             raise ModelError("the controller part of the inputs must not change across adversary levels",
