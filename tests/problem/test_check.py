@@ -1,6 +1,7 @@
 """subsim check: the feasible ε, the memory estimate and the wording of the report, against independent computations."""
 
 import dataclasses
+from pathlib import Path
 import re
 
 import numpy as np
@@ -222,3 +223,13 @@ def test_network_memory_lines():
                                pair_delta=False)
         assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB;")
     assert len(lines) == 2
+
+
+def test_the_report_says_whether_and_how_a_growing_relation_applies():
+    from subsim import load_problem
+
+    vdp = load_problem(Path(__file__).resolve().parents[2] / "benchmarks" / "arch" / "van-der-pol.toml")
+    assert "applies: the cancelling interface" in line(check_problem(vdp), "growing relation")
+    no_share = dataclasses.replace(vdp, feedback=None)
+    assert "does not apply" in line(check_problem(no_share), "growing relation")
+    assert "applies: dynamics affine" in line(check_problem(CASES["package-delivery-lti"]), "growing relation")

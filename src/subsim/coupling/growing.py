@@ -39,7 +39,7 @@ from .joint import deviation_hull, split_inputs
 from .mixture import robust_coupling_delta
 from .parametric import vertex_model
 
-__all__ = ["GrowingRelation", "growing_relation", "growing_candidates"]
+__all__ = ["GrowingRelation", "growing_relation", "growing_candidates", "growing_form"]
 
 #: Relative outward rounding of every step of the recursion.
 _OUTWARD = 1e-12
@@ -482,6 +482,46 @@ def _transformed_candidates(A, Bext, b, dev_const, dJ, dB, shares, h0, H, kmax, 
             continue
         out.append(_Boxes(K, T, z, outer, sup))
     return out
+
+
+def growing_form(model, feedback=None) -> str:
+    """Which form of the growing relation applies to ``model``, in words; why none does, as the error.
+
+    Decided from the model alone, before any relation is built (``subsim check``): dynamics
+    affine in (x, u); with a feedback share, the cancelling interface for ``f = f₀(x) + G u``;
+    without one, a state Jacobian free of x (``f = A(u) x + g(u)``).
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    feedback : sequence of float, optional
+        The share of each input kept for the interface (None: no feedback).
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ModelError
+        Naming why no form applies.
+    """
+    uncertain = isinstance(model, UncertainSystem)
+    nominal = model.nominal
+    _check_output_is_state(nominal, nominal.n_states)
+    if _nominal_affine_form(model, uncertain, nominal) is not None:
+        return "dynamics affine in (x, u)"
+    kmax = None if feedback is None else np.asarray(feedback, dtype=float).reshape(-1)
+    cancel = _cancelling_interface(model, nominal, None, "auto", kmax, list(range(nominal.n_inputs)), [])
+    if cancel is not None:
+        if uncertain:
+            vertex_model(model, need_gain=True)
+        return "the cancelling interface of docs/method.md §5.7 (f = f0(x) + G u)"
+    if not uncertain and nominal.symbolic is not None and kmax is None and \
+            nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]):
+        return "a state Jacobian free of x, without feedback (f = A(u) x + g(u))"
+    _linear_part(None, nominal, uncertain, kmax, [], nominal.n_states, nominal.n_inputs)  # raises with the reason
+    raise AssertionError("unreachable")
 
 
 def _cancelling_interface(model, nominal, form, interface: str, kmax, ext: list, internal: list):

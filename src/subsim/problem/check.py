@@ -9,7 +9,7 @@ from ..abstraction.grid import Grid
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
-from ..coupling.interface import CancellingInterface
+from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS, floor
 from ..errors import InfeasibleCouplingError, ModelError
 from ..network.local import local_setup
@@ -40,19 +40,12 @@ def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[flo
         return found, f"{how}; the joint coupling does not apply ({exc}), the run uses the transitive one"
 
 
-def _interface_note(model, case: Problem) -> str:
-    """Whether the growing relation needs the cancelling interface, and whether it applies (docs/method.md §5.7)."""
-    nominal = model.nominal
-    affine = nominal.affine_form() is not None if not isinstance(model, UncertainSystem) else (
-        model.dynamics.affine_form(model.dynamics_theta(model.parameters.nominal)) is not None)
-    if affine or nominal.symbolic is None:
-        return ""
+def _growing_note(model, case: Problem) -> str:
+    """Whether a growing relation applies to the file's model and share, and in which form (docs/method.md §5.5, §5.7)."""
     try:
-        CancellingInterface(*nominal.symbolic, range(nominal.n_inputs))
+        return f"applies: {growing_form(model, _share(case.feedback, model.nominal.n_inputs))}"
     except ModelError as exc:
-        return f"; not affine in (x, u), and the cancelling interface does not apply ({exc})"
-    share = "" if _share(case.feedback, nominal.n_inputs) else " (it needs a feedback share)"
-    return f"; the interface cancels the nonlinearity the inputs reach (docs/method.md §5.7){share}"
+        return f"does not apply ({exc})"
 
 
 def _share(feedback, n_inputs: int):
@@ -110,13 +103,14 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     chosen = case.epsilon
     if case.relation == "growing":
         lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
-                     "the run reports the boxes' half-widths" + _interface_note(model, case))
+                     "the run reports the boxes' half-widths")
     elif np.isfinite(floor):
         verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
                                                f" (the file's epsilon = {chosen} is NOT feasible)")
         lines.append(f"  feasible epsilon: > {floor:.4g} ({how}){verdict}")
     else:
         lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")
+    lines.append(f"  growing relation (relation = \"growing\"): {_growing_note(model, case)}")
     need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
     lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis "
                  f"(available now: {available_memory() / 2**20:.0f} MiB)")
