@@ -40,12 +40,14 @@ def test_the_interface_cancels_the_rows_the_input_reaches():
     assert again == ci and np.array_equal(again.correction(x, xh), ci.correction(x, xh))
 
 
-def _coupled_step(model, grid, centers, x, xh, u, uh, w):
-    """One step of the model and of its abstraction with the same noise sample (s = 1)."""
-    f = model.nominal.symbolic[0]
-    theta = model.nominal.symbolic[1]
-    x_next = f(x[None], u[None], theta)[0] + w
-    mean = f(xh[None], uh[None], theta)[0]
+def _coupled_step(f, grid, centers, x, xh, u, uh, w, theta, theta_nominal, shift=0.0):
+    """One step of the model at θ and of the abstraction of θ̂ with the same noise sample (s = 1).
+
+    The model's component mean is moved by ``shift`` (its θ against θ̂); the abstraction snaps
+    its mean to a cell centre, adds the noise and snaps again. None where it leaves the grid.
+    """
+    x_next = f(x[None], u[None], theta)[0] + shift + w
+    mean = f(xh[None], uh[None], theta_nominal)[0]
     if not grid.box.contains(mean):
         return None, None
     raw = centers[grid.locate(mean[None])[0]] + w
@@ -82,7 +84,9 @@ def test_the_cancelled_error_stays_in_the_parallelotopes(vdp_relation):
             uh = inputs[rng.integers(len(inputs))]
             u = uh + K @ e + rel.interface.correction(x[None], xh[None])[0]
             assert np.all(np.abs(u - uh) <= np.array(share) * (1 + 1e-12))
-            x_next, xh_next = _coupled_step(model, grid, centers, x, xh, u, uh, rng.normal(size=2) * np.sqrt(0.2))
+            f, theta = model.nominal.symbolic
+            x_next, xh_next = _coupled_step(f, grid, centers, x, xh, u, uh, rng.normal(size=2) * np.sqrt(0.2), theta,
+                                            theta)
             if x_next is None:
                 continue
             checked += 1
@@ -120,15 +124,10 @@ def test_an_uncertain_input_gain_and_noise_means_enter_as_a_deviation():
             theta = {n: rng.choice([box.lower[n], box.upper[n]]) for n in box.names}
             k = rng.integers(2)
             shift = model.noise.means_at(theta)[k] - model.noise.means_at(nominal)[k]
-            v = rng.normal(size=2) * np.sqrt(0.2)
-            x_next = dyn(x[None], u[None], model.dynamics_theta(theta))[0] + shift + v
-            mean = dyn(xh[None], uh[None], model.dynamics_theta(nominal))[0]
-            if not grid.box.contains(mean):
+            x_next, xh_next = _coupled_step(dyn, grid, centers, x, xh, u, uh, rng.normal(size=2) * np.sqrt(0.2),
+                                            model.dynamics_theta(theta), model.dynamics_theta(nominal), shift)
+            if x_next is None:
                 continue
-            raw = centers[grid.locate(mean[None])[0]] + v
-            if not grid.box.contains(raw):
-                continue
-            xh_next = centers[grid.locate(raw[None])[0]]
             worst = max(worst, float(np.max(np.abs(T @ (x_next - xh_next)) / z_all[t + 1])))
         assert worst <= 1.0 + 1e-9, (t, worst)
 

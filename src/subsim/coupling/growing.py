@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import schur
 from scipy.optimize import minimize
 
 from .._validation import as_float_array, check_positive_int
@@ -282,7 +283,7 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
         Every interface (gain and coordinates) that respects the feedback bounds, each
         sealed, the one whose boxes grow least (``Σ_t Σ_i h_{t,i} / w_i``) first; which one
         gives the best bound is the design search's question
-        (:func:`~subsim.synthesis.design.choose_growing`).
+        (:func:`~subsim.synthesis.design.search_growing`).
 
     Raises
     ------
@@ -429,8 +430,6 @@ def _transforms(M: np.ndarray) -> list[np.ndarray]:
     its absolute value is M's own, and Q is orthogonal (no loss in ``|T| b``). The eigenbasis
     makes it diagonal, but only a well-conditioned one is worth its ``|T|``.
     """
-    from scipy.linalg import schur
-
     w = np.linalg.eigvals(M)
     if np.any(np.abs(w.imag) > 1e-12):
         return []

@@ -338,7 +338,7 @@ def growing_report(relation, candidates: list | None = None) -> CouplingReport:
         ``info`` gives the report's ``why``, ``residual`` and ``details``.
     candidates : list of dict, optional
         The candidates a feedback search tried (the rows of
-        :func:`~subsim.synthesis.design.choose_growing`); None if there was no search.
+        :func:`~subsim.synthesis.design.search_growing`); None if there was no search.
 
     Returns
     -------

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
+from .plan import feedback_share
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
@@ -49,10 +50,9 @@ def _growing_note(model, case: Problem) -> str:
 
 
 def _share(feedback, n_inputs: int):
-    """The feedback share a fixed setting gives (an "auto" search starts without one)."""
-    if feedback is None or (isinstance(feedback, str) and feedback == "auto"):
-        return None
-    return tuple(np.broadcast_to(np.asarray(feedback, dtype=float), (n_inputs,)).tolist())
+    """The feedback share the run starts from: the plan's reading of the setting ("auto" starts without one)."""
+    share = feedback_share(feedback, n_inputs)
+    return None if share == "auto" else share
 
 
 def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool):

@@ -23,7 +23,7 @@ from ..parallel import as_client
 from ..spec.dfa import DFA, to_dfa
 from .problem import NetworkProblem, Problem
 
-__all__ = ["Plan", "NetworkPlan", "make_plan", "MONOLITHIC_OPTIONS", "split_state"]
+__all__ = ["Plan", "NetworkPlan", "make_plan", "feedback_share", "MONOLITHIC_OPTIONS", "split_state"]
 
 #: Options that only a monolithic problem takes (a network's local designs are in the problem).
 MONOLITHIC_OPTIONS = ("grid", "epsilon", "subcells", "horizon", "feedback", "relation")
@@ -221,8 +221,19 @@ def _epsilon(value) -> float | str:
     return eps
 
 
-def _feedback(value, n_inputs: int):
-    """A feedback setting as a per-input tuple, None (K = 0) or "auto"."""
+def feedback_share(value, n_inputs: int):
+    """A feedback setting as a per-input tuple, None (K = 0) or "auto".
+
+    Parameters
+    ----------
+    value : float, sequence of float, "auto" or None
+        A share for every input, one per input, 0 or None for no feedback, or "auto".
+    n_inputs : int
+
+    Returns
+    -------
+    tuple of float, "auto" or None
+    """
     if value is None or (isinstance(value, str) and value == "auto"):
         return value
     if np.ndim(value) == 0:
@@ -304,7 +315,7 @@ def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, 
     estimate = check_memory(base, counts, int(np.prod(problem.input_levels)), subcells=s,
                             n_dfa_states=dfa.n_states, horizon=T)
     return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T,
-                feedback=_feedback(problem.feedback if feedback is None else feedback, base.n_inputs),
+                feedback=feedback_share(problem.feedback if feedback is None else feedback, base.n_inputs),
                 couplings=couplings, points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
                 sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
                 mc_runs=runs, vertex_runs=n_vertex_runs, seed=_non_negative_int(seed, "seed"),
