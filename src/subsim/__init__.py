@@ -20,7 +20,8 @@ from .models import (
 from .spec import DFA, parse, to_dfa
 
 # Abstraction: grid, inputs, transition operator, robust labels
-from .abstraction import Grid, GridAbstraction, InputSet, RobustLabelling, TransitionOperator, abstract
+from .abstraction import (Budget, Grid, GridAbstraction, InputSet, RobustLabelling, TransitionOperator, abstract,
+                          choose_grid)
 
 # Coupling: (ε, δ) relations between abstraction and model
 from .coupling import (
@@ -82,7 +83,7 @@ __all__ = [
     "Box", "Region", "GaussianMixture", "System", "LinearSystem", "SymbolicDynamics", "ParameterBox",
     "ParametricMixture", "UncertainSystem",
     "DFA", "parse", "to_dfa",
-    "Grid", "InputSet", "TransitionOperator", "RobustLabelling", "GridAbstraction", "abstract",
+    "Grid", "InputSet", "TransitionOperator", "RobustLabelling", "GridAbstraction", "abstract", "Budget", "choose_grid",
     "GriddingCoupling", "gridding_coupling", "feasible_epsilon_range", "nonlinear_gridding_coupling",
     "coupling_delta", "parametric_delta", "joint_relation", "growing_relation", "GrowingRelation",
     "relation_for", "CouplingReport", "Relation", "Certification",

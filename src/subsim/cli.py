@@ -39,6 +39,34 @@ def _auto_or_float(flag: str):
     return parse
 
 
+def _auto_or_int(text: str):
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--grid expects cell counts or 'auto', got {text!r}") from None
+
+
+def _grid(values):
+    """The --grid flag as make_plan takes it: None, "auto" or the cell counts."""
+    if values is None or "auto" not in values:
+        return values
+    if len(values) > 1:
+        raise SubsimError(f"--grid takes either cell counts or 'auto', got {' '.join(map(str, values))}")
+    return "auto"
+
+
+def _budget(args):
+    """The --budget-* flags as a Budget (None when neither is given)."""
+    from .abstraction.sizing import DEFAULT_SECONDS, Budget
+
+    if args.budget_seconds is None and args.budget_mib is None:
+        return None
+    return Budget(DEFAULT_SECONDS if args.budget_seconds is None else args.budget_seconds,
+                  None if args.budget_mib is None else int(args.budget_mib * 2**20))
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="subsim", description="Controller synthesis with formal guarantees "
                                 "for stochastic systems with partly known models.")
@@ -54,7 +82,13 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a built-in case or a problem file end to end")
     run.add_argument("name", metavar="NAME|FILE", help="case name (see `subsim list`) or problem file (.toml)")
     run.add_argument("--out", default=None, help="output folder (default: runs/NAME)")
-    run.add_argument("--grid", type=int, nargs="+", metavar="N", help="cells per state axis")
+    run.add_argument("--grid", type=_auto_or_int, nargs="+", metavar="N",
+                     help="cells per state axis, or 'auto': the finest grid the budget allows")
+    run.add_argument("--budget-seconds", type=float, metavar="S",
+                     help="estimated seconds the abstractions and syntheses may take, for --grid auto (default 120)")
+    run.add_argument("--budget-mib", type=float, metavar="MIB",
+                     help="memory one abstraction and synthesis may use, for --grid auto (default: half the "
+                          "available memory)")
     run.add_argument("--mc-runs", type=int, help="Monte Carlo runs per initial state (0: none)")
     run.add_argument("--x0", type=_point, action="append", default=[], metavar="X1,X2,...",
                      help="extra initial state (repeatable)")
@@ -66,9 +100,9 @@ def _parser() -> argparse.ArgumentParser:
                           "(per input; 0 turns it off; 'auto' searches; default: the case's)")
     run.add_argument("--coupling", choices=("joint", "transitive"), default=None,
                      help="joint: one coupling for grid and parameters (default); transitive: the paper's")
-    run.add_argument("--relation", choices=("stationary", "growing"), default=None,
-                     help="one relation for every step, or boxes that grow over the horizon (affine models; "
-                          "default: the case's)")
+    run.add_argument("--relation", choices=("stationary", "growing", "auto"), default=None,
+                     help="one relation for every step, boxes that grow over the horizon, or 'auto': each that "
+                          "applies, the better bound kept (default: the case's)")
     run.add_argument("--compare", action=argparse.BooleanOptionalAction, default=None,
                      help="also run the other coupling at the same (epsilon, K) (default: the case's)")
     run.add_argument("--horizon", type=int, help="horizon of the guarantee and of the Monte Carlo runs, in steps")
@@ -88,7 +122,8 @@ def _parser() -> argparse.ArgumentParser:
 _FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "horizon": "--horizon",
           "feedback": "--feedback", "coupling": "--coupling", "relation": "--relation", "compare": "--compare",
           "mc_runs": "--mc-runs", "vertex_runs": "--vertex-runs", "x0": "--x0", "theta": "--theta",
-          "seed": "--seed", "client": "--scheduler"}
+          "seed": "--seed", "client": "--scheduler", "budget_seconds": "--budget-seconds",
+          "budget_mib": "--budget-mib"}
 
 
 def _with_flag(exc: Exception, given=()) -> str:
@@ -173,7 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs,
                        coupling=args.coupling or "joint", compare=args.compare, client=args.scheduler,
                        seed=0 if args.seed is None else args.seed, progress=not args.quiet,
-                       grid=args.grid, epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
+                       grid=_grid(args.grid), epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
                        feedback=args.feedback, relation=args.relation)
         if isinstance(case, NetworkProblem):
             theta: dict[str, dict[str, float]] = {}
@@ -186,6 +221,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             options["theta"] = dict(args.theta)
         given = {k for k, v in options.items() if v not in (None, (), [], {})} - {"progress", "coupling", "seed"}
+        given |= {k for k in ("budget_seconds", "budget_mib") if getattr(args, k) is not None}
+        options["budget"] = _budget(args)
         given |= {k for k, v in (("coupling", args.coupling), ("seed", args.seed)) if v is not None}
         # every option is checked before the long steps; the results are written once they are done
         _writable(out)

@@ -52,6 +52,9 @@ def test_small_run_writes_summary_and_figures(tmp_path):
         (["--grid", "100000", "100000"], "too large"),
         (["--mc-runs", "-1"], "mc-runs"),
         (["--seed", "-1"], "--seed"),
+        (["--grid", "auto", "--budget-seconds", "0"], "option --budget-seconds"),
+        (["--grid", "auto", "30"], "either cell counts or 'auto'"),
+        (["--grid", "auto", "--budget-mib", "0.0001"], "too large"),
     ],
 )
 def test_bad_input_is_refused_and_writes_nothing(tmp_path, capsys, args, message):

@@ -67,6 +67,13 @@ def test_a_good_file_builds_the_objects():
                        [[0.3 - 0.02, -0.2 - 0.1 * np.sin(0.3) + 0.055]])
 
 
+def test_what_a_file_leaves_out_is_chosen_automatically_within_its_budget():
+    p = parse_problem(GOOD.replace("grid = [50, 40]\n", ""))
+    assert p.grid == "auto" and p.relation == "auto" and p.budget is None
+    p = parse_problem(GOOD.replace("grid = [50, 40]", 'grid = "auto"\nbudget_seconds = 30\nbudget_mib = 512'))
+    assert p.grid == "auto" and p.budget.seconds == 30.0 and p.budget.memory == 512 * 2**20
+
+
 def test_a_known_linear_or_nonlinear_system_needs_no_parameters():
     lin = GOOD.replace('w - 0.1*sin(a) + 0.1*k*u', '0.9*w + 0.1*u').replace(
         'k = { range = [0.9, 1.1], nominal = 1.0 }', '').replace('true = { k = 1.05 }', '')
@@ -121,6 +128,13 @@ BAD = [
     (('mean = [0.0, 0.0]', 'mean = [0.0]'), "noise[1].mean", "mean =", "2 entries"),
     (('grid = [50, 40]', 'grid = [50, 40, 3]'), "abstraction.grid", "grid =", "2 positive integers"),
     (('w = "w - 0.1*sin(a) + 0.1*k*u"', ''), "dynamics", "[dynamics]", "missing an expression for state 'w'"),
+    (('grid = [50, 40]', 'grid = "fine"'), "abstraction.grid", "grid =", "2 positive integers"),
+    (('grid = [50, 40]', 'grid = [50, 40]\nrelation = "best"'), "abstraction.relation", "relation =",
+     "'stationary', 'growing', 'auto'"),
+    (('grid = [50, 40]', 'grid = "auto"\nbudget_seconds = 0'), "abstraction.budget_seconds", "budget_seconds",
+     "positive number"),
+    (('grid = [50, 40]', 'grid = "auto"\nbudget_mib = -1'), "abstraction.budget_mib", "budget_mib",
+     "positive number"),
 ]
 
 

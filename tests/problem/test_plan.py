@@ -122,3 +122,17 @@ def test_a_set_name_that_reads_as_a_comparison_is_refused():
     with pytest.raises(ModelError, match="'/'") as err:
         dataclasses.replace(problem, parameter_sets={"T/x": problem.parameter_sets["Theta"]})
     assert err.value.argument == "parameter_sets"
+
+
+def test_relation_and_grid_auto_are_accepted_and_anything_else_is_named():
+    from subsim.abstraction.sizing import Budget
+
+    plan = make_plan(lti(), grid="auto", relation="auto", budget=Budget(seconds=5.0), progress=False)
+    assert plan.relation == "auto" and plan.grid == plan.grid_choice.counts and plan.budget.seconds == 5.0
+    # the time budget bounds the estimate of everything the run will synthesise
+    assert plan.grid_choice.seconds <= 5.0
+    for options, argument in ((dict(relation="fancy"), "relation"), (dict(grid="fine"), "grid"),
+                              (dict(budget=5.0), "budget")):
+        with pytest.raises(ModelError) as err:
+            make_plan(lti(), progress=False, **options)
+        assert err.value.argument == argument

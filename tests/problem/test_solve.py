@@ -64,3 +64,43 @@ def test_report_refuses_what_is_not_a_solution(tmp_path):
     with pytest.raises(ModelError) as err:
         report({"points": []}, tmp_path)
     assert err.value.argument == "solution" and not list(tmp_path.iterdir())
+
+
+def test_relation_auto_keeps_the_better_of_the_constructions_it_tried():
+    settings = {**SETTINGS, "relation": "auto", "epsilon": "auto", "feedback": None}
+    solution = solve(lti(), **settings)
+    run_ = solution.runs["known"]
+    rows = {row["relation"]: row for row in run_.relation_choice}
+    assert set(rows) == {"growing", "stationary"} and all(r["applies"] for r in rows.values())
+    chosen = [r for r in rows.values() if r["chosen"]]
+    assert len(chosen) == 1 and chosen[0]["mean_bound"] == max(r["mean_bound"] for r in rows.values())
+    # the kept run is exactly what that construction alone gives
+    alone = solve(lti(), **{**settings, "relation": chosen[0]["relation"]}).runs["known"]
+    assert run_.coupling == alone.coupling
+    np.testing.assert_array_equal(run_.bounds, alone.bounds)
+    assert np.mean(run_.bounds) == pytest.approx(chosen[0]["mean_bound"])
+    # with no comparison asked for, the other candidate is not run again as one
+    assert list(solution.runs) == ["known"]
+
+
+def test_relation_auto_skips_a_stationary_search_over_the_budget_and_says_so():
+    from subsim.abstraction.sizing import Budget
+
+    problem = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0)])
+    solution = solve(problem, **{**SETTINGS, "relation": "auto", "epsilon": "auto", "feedback": (0.1, 0.1),
+                                 "budget": Budget(seconds=1e-3)})
+    for name in solution.sets:
+        rows = {row["relation"]: row for row in solution.runs[name].relation_choice}
+        assert rows["growing"]["chosen"] and "over the time budget" in rows["stationary"]["skipped"]
+        assert solution.runs[name].coupling == "growing"
+
+
+def test_an_automatic_grid_is_the_plan_grid_and_in_the_summary(tmp_path):
+    from subsim.abstraction.sizing import Budget
+
+    solution = solve(lti(), **{**SETTINGS, "grid": "auto", "budget": Budget(seconds=0.5)})
+    choice = solution.plan.grid_choice
+    assert choice.counts == solution.plan.grid and choice.limited_by == "time" and choice.seconds <= 0.5
+    summary = report(solution, tmp_path / "out")
+    assert summary["grid_choice"]["counts"] == list(solution.plan.grid)
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["grid"] == list(choice.counts)

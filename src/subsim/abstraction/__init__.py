@@ -6,6 +6,7 @@ from .grid import Grid, InputSet
 from .labels import RobustLabelling
 from .memory import check_memory, estimate_memory
 from .operator import TransitionOperator
+from .sizing import Budget, GridChoice, choose_grid
 
 __all__ = [
     "Grid",
@@ -16,6 +17,9 @@ __all__ = [
     "abstract",
     "estimate_memory",
     "check_memory",
+    "Budget",
+    "GridChoice",
+    "choose_grid",
     "write_drn",
     "read_drn",
     "write_prism",

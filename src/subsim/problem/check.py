@@ -6,7 +6,8 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
-from .plan import feedback_share
+from ..abstraction.sizing import synthesis_seconds
+from .plan import feedback_share, make_plan
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
@@ -17,13 +18,7 @@ from ..network.local import local_setup
 from ..spec.dfa import to_dfa
 from ..synthesis.design import abstract_inputs, epsilon_floor
 
-__all__ = ["check_problem", "check_network", "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR"]
-
-#: Seconds per (cell, input, step, varying DFA state) of the synthesis on the 2-core CI machine
-#: (package-delivery-lti at 400x400, docs/benchmarks.md), for the rough time estimate.
-SECONDS_PER_UPDATE = 1e-8
-#: Seconds per (cell, input) of the abstraction on the same machine.
-SECONDS_PER_PAIR = 5e-8
+__all__ = ["check_problem", "check_network"]
 
 
 def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[float, str]:
@@ -59,8 +54,7 @@ def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, 
     """Estimated peak bytes and seconds of one abstraction and synthesis."""
     need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
                            horizon=horizon, pair_delta=pair_delta)
-    inner = max(dfa.n_states - 1 - (dfa.rejecting is not None), 1)
-    return need, grid.n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * inner)
+    return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.n_varying_states)
 
 
 def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> str:
@@ -68,7 +62,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
 
     Nothing long runs: the feasible ε comes from closed forms or interval enclosures,
     the memory from :func:`~subsim.abstraction.estimate_memory`, the time from the
-    per-update costs measured on the CI machine (:data:`SECONDS_PER_UPDATE`).
+    per-update costs measured on the CI machine (:func:`~subsim.abstraction.sizing.synthesis_seconds`).
 
     Parameters
     ----------
@@ -92,13 +86,19 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     uncertain = isinstance(model, UncertainSystem)
     nominal = model.nominal
     dfa = to_dfa(case.spec, nominal.atoms)
-    grid = Grid(nominal.state_space, case.grid)
+    choice = make_plan(case, progress=False).grid_choice if case.grid == "auto" else None
+    grid = Grid(nominal.state_space, case.grid if choice is None else choice.counts)
     n_inputs = int(np.prod(case.input_levels))
     kind = ("uncertain, Θ = " + ", ".join(f"{k}: {v!r}" for k, v in case.parameter_sets.items())) if uncertain \
         else ("linear" if isinstance(nominal, LinearSystem) else "known nonlinear (symbolic)")
     lines = [f"{case.name}: {nominal.n_states} states, {nominal.n_inputs} inputs, {kind}",
              f"  specification {case.spec!r}: {dfa.n_states} DFA states, guarantee over {case.horizon} steps",
              f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
+    if choice is not None:
+        lines.append(f"  {choice.describe()}")
+    if case.relation == "auto":
+        lines.append("  relation auto: the growing relation where it applies, then the stationary one where its "
+                     "estimated cost fits the budget; the better mean bound at the initial states is kept")
     floor, how = (np.nan, "") if case.relation == "growing" else _epsilon_floor(model, grid, case, coupling)
     chosen = case.epsilon
     if case.relation == "growing":

@@ -18,8 +18,8 @@ from ..errors import ProblemFileError
 from ..geometry import Box, Region
 
 __all__ = ["KeyLines", "Table", "Source", "expect", "table_of", "string", "name_list", "number", "positive_int",
-           "non_negative_int", "boolean", "vector", "int_vector", "box_of", "region_of", "matrix", "number_or",
-           "choice"]
+           "positive_number", "non_negative_int", "boolean", "vector", "int_vector", "box_of", "region_of", "matrix",
+           "number_or", "choice"]
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
 _KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
@@ -272,6 +272,18 @@ def number(v) -> float:
     """
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         raise ValueError(f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def positive_number(v) -> float:
+    """A finite number > 0 (not a boolean).
+
+    Parameters
+    ----------
+    v : object
+    """
+    if number(v) <= 0:
+        raise ValueError(f"must be a positive number, got {v!r}")
     return float(v)
 
 

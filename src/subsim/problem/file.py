@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from .checked_toml import (KeyLines, Source, Table, boolean, box_of, choice, expect, int_vector, matrix, name_list,
-                           non_negative_int, number, number_or, positive_int, region_of, string, table_of, vector)
-from .problem import NetworkProblem, Problem
+                           non_negative_int, number, number_or, positive_int, positive_number, region_of, string,
+                           table_of, vector)
+from .problem import RELATIONS, NetworkProblem, Problem
+from ..abstraction.sizing import DEFAULT_SECONDS, Budget
 from ..errors import ModelError, ProblemFileError, SpecificationError
 from ..models.noise import GaussianMixture
 from ..models.parameters import ParameterBox
@@ -134,21 +136,7 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
         if not X.contains(np.array(x)):
             initial.fail("states", f"initial state {i + 1} = {list(x)} lies outside the state space {X!r}")
 
-    ab = top.table("abstraction")
-    settings = dict(
-        grid=tuple(ab.get("grid", int_vector(n, "state"), default=[100] * n)),
-        input_levels=tuple(ab.get("inputs", int_vector(m, "input"), default=[3] * m)),
-        epsilon=ab.get("epsilon", number_or("auto"), default="auto"),
-        subcells=ab.get("subcells", positive_int, default=1),
-        feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
-                                                                     tuple(vector(m, "input")(v)))),
-        coupling_regions=ab.get("coupling_regions", lambda v: tuple(int_vector(n, "state")(v))),
-        relation=ab.get("relation", choice("stationary", "growing"), default="stationary"),
-        compare_couplings=ab.get("compare", boolean, default=False),
-    )
-    ab.finish()
-    if isinstance(settings["epsilon"], float) and settings["epsilon"] <= 0:
-        ab.fail("epsilon", f"must be positive or \"auto\", got {settings['epsilon']}")
+    settings = _abstraction_settings(top.table("abstraction"), n, m)
 
     val = top.table("validation")
     runs = val.get("runs", non_negative_int, default=2000)
@@ -198,6 +186,31 @@ class _Model:
     spec_table: Table  # left open: a problem file also reads its horizon there
     learned: dict
 
+
+
+def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
+    """A monolithic problem's [abstraction] table: the Problem's settings (what it leaves out is "auto")."""
+    cells = int_vector(n, "state")
+    settings = dict(
+        grid=ab.get("grid", lambda v: v if v == "auto" else tuple(cells(v)), default="auto"),
+        input_levels=tuple(ab.get("inputs", int_vector(m, "input"), default=[3] * m)),
+        epsilon=ab.get("epsilon", number_or("auto"), default="auto"),
+        subcells=ab.get("subcells", positive_int, default=1),
+        feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
+                                                                     tuple(vector(m, "input")(v)))),
+        coupling_regions=ab.get("coupling_regions", lambda v: tuple(int_vector(n, "state")(v))),
+        relation=ab.get("relation", choice(*RELATIONS), default="auto"),
+        compare_couplings=ab.get("compare", boolean, default=False),
+    )
+    budget_seconds = ab.get("budget_seconds", positive_number)
+    budget_mib = ab.get("budget_mib", positive_number)
+    ab.finish()
+    if budget_seconds is not None or budget_mib is not None:
+        settings["budget"] = Budget(DEFAULT_SECONDS if budget_seconds is None else budget_seconds,
+                                    None if budget_mib is None else int(budget_mib * 2**20))
+    if isinstance(settings["epsilon"], float) and settings["epsilon"] <= 0:
+        ab.fail("epsilon", f"must be positive or \"auto\", got {settings['epsilon']}")
+    return settings
 
 def _model(top: Table, name: str, path: str) -> _Model:
     """The system and the formula of a problem file or of one [[subsystem]] table."""

@@ -14,19 +14,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..abstraction.memory import check_memory
+from ..abstraction.sizing import Budget, GridChoice, choose_grid
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
-from ..models.system import System
+from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
 from ..network.network import Network
 from ..parallel import as_client
 from ..spec.dfa import DFA, to_dfa
-from .problem import NetworkProblem, Problem
+from ..synthesis.design import EPSILON_FACTORS, FEEDBACK_SHARES, GROWING_FINALISTS, GROWING_SHARES
+from .problem import RELATIONS, NetworkProblem, Problem
 
-__all__ = ["Plan", "NetworkPlan", "make_plan", "feedback_share", "MONOLITHIC_OPTIONS", "split_state"]
+__all__ = ["Plan", "NetworkPlan", "make_plan", "feedback_share", "run_cost", "MONOLITHIC_OPTIONS", "split_state"]
 
 #: Options that only a monolithic problem takes (a network's local designs are in the problem).
-MONOLITHIC_OPTIONS = ("grid", "epsilon", "subcells", "horizon", "feedback", "relation")
+MONOLITHIC_OPTIONS = ("grid", "epsilon", "subcells", "horizon", "feedback", "relation", "budget")
 
 
 class _Progress:
@@ -60,6 +62,13 @@ class Plan(_Progress):
         Horizon H of the guarantee and of the Monte Carlo runs.
     feedback : tuple of float, "auto" or None
         Input share per input reserved for the interface feedback (None: K = 0).
+    relation : {"stationary", "growing", "auto"}
+        The relation kind asked for ("auto": :func:`~subsim.solve` tries each that applies).
+    grid_choice : GridChoice or None
+        How the grid was chosen, when the problem or the options said ``grid="auto"``.
+    budget : Budget
+        What the abstractions and syntheses may cost: it sizes an automatic grid and decides
+        whether ``relation="auto"`` also tries a stationary relation after a growing one.
     couplings : tuple of str
         The constructions to run: the chosen one first, then the ones it is compared with.
     points : ndarray of shape (P, n)
@@ -92,6 +101,9 @@ class Plan(_Progress):
     subcells: int
     horizon: int
     feedback: tuple[float, ...] | str | None
+    relation: str
+    grid_choice: GridChoice | None
+    budget: Budget
     couplings: tuple[str, ...]
     points: np.ndarray
     sets: dict
@@ -162,7 +174,8 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
         For a monolithic problem: ``grid``, ``epsilon`` (a number or "auto"), ``subcells``,
         ``horizon``, ``feedback`` (a share, one per input, 0, or "auto"), ``coupling``
         ("joint" or "transitive"), ``compare`` (also run the other coupling), ``relation``
-        ("stationary" or "growing"), ``x0`` (extra initial states), ``theta`` (true
+        ("stationary", "growing" or "auto"), ``budget`` (a :class:`~subsim.abstraction.sizing.Budget`
+        for ``grid="auto"``), ``x0`` (extra initial states), ``theta`` (true
         parameters), ``mc_runs``, ``vertex_runs``, ``seed``, ``n_trajectories``, ``progress``
         and ``client`` (a ``dask.distributed.Client`` or a scheduler address). A network
         takes ``coupling`` (it replaces every subsystem's design's), ``compare``, ``x0`` (flat network states),
@@ -261,6 +274,8 @@ def _positive_int(value, name: str) -> int:
 
 
 def _grid(counts, n_states: int) -> tuple[int, ...]:
+    if isinstance(counts, str):
+        raise ModelError(f"grid must be {n_states} cell counts or 'auto', got {counts!r}", argument="grid")
     counts = tuple(counts)
     if len(counts) != n_states or any(int(c) < 1 for c in counts):
         raise ModelError(f"grid needs {n_states} cell counts (positive integers), got {list(counts)}",
@@ -287,20 +302,66 @@ def _sets(problem: Problem, theta) -> tuple[dict, dict]:
     return {"known": model}, {}
 
 
-def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, subcells: int | None = None,
+def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions) -> tuple[int, int, int]:
+    """Syntheses and stationary relations (with a per-cell δ) a run performs, design searches included.
+
+    Parameters
+    ----------
+    kind : {"stationary", "growing", "auto"}
+    epsilon, share
+        The plan's ε and feedback settings ("auto" means a search).
+    model : System or UncertainSystem
+        A stationary relation's δ is computed per cell for an uncertain or nonlinear model;
+        a known linear model's is a closed form and costs nothing here.
+    n_sets : int
+        Uncertainty sets solved.
+    n_compared : int
+        Stationary constructions run for comparison per set.
+    coupling_regions : sequence of int or None
+        The problem's coupling regions (counted for a nonlinear model's stationary relation
+        only: with ``kind="auto"`` the stationary design is tried only where its whole cost
+        fits the budget, so the grid is sized without it).
+
+    Returns
+    -------
+    tuple of int
+        ``(syntheses, coupling_builds, regions)`` for :func:`~subsim.abstraction.sizing.choose_grid`.
+    """
+    growing = (len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS
+    searched = epsilon == "auto" or share == "auto"
+    candidates = (len(FEEDBACK_SHARES) if share == "auto" else 1) * (len(EPSILON_FACTORS) if epsilon == "auto"
+                                                                      else 1)
+    # a surrogate runs over a fifth of the horizon; the winner gets one full synthesis and one more relation
+    stationary = 1 + (int(np.ceil(0.2 * candidates)) if searched else 0)
+    builds = (candidates + 1 if searched else 1) if kind != "growing" else 0
+    one = {"growing": growing, "stationary": stationary, "auto": growing + stationary}[kind]
+    linear = isinstance(model.nominal, LinearSystem)
+    per_cell = isinstance(model, UncertainSystem) or not linear
+    # with "auto" the grid is sized without the region LMIs: the stationary design is tried only if it fits
+    regions = 0 if linear or kind != "stationary" else int(np.prod(coupling_regions or (1,)))
+    return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
+
+
+def _budget(budget, problem: Problem) -> Budget:
+    if budget is not None and not isinstance(budget, Budget):
+        raise ModelError(f"budget must be a subsim.Budget, got {type(budget).__name__}", argument="budget")
+    return budget or problem.budget or Budget()
+
+
+def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=None, subcells: int | None = None,
           horizon: int | None = None, feedback=None, coupling: str = "joint", compare: bool | None = None,
-          relation: str | None = None, x0: Sequence[Sequence[float]] = (), theta: Mapping[str, float] | None = None,
-          mc_runs: int | None = None, vertex_runs: int | None = None, seed: int = 0, n_trajectories: int = 8,
-          progress: bool = True, client=None) -> Plan:
+          relation: str | None = None, budget: Budget | None = None, x0: Sequence[Sequence[float]] = (),
+          theta: Mapping[str, float] | None = None, mc_runs: int | None = None, vertex_runs: int | None = None,
+          seed: int = 0, n_trajectories: int = 8, progress: bool = True, client=None) -> Plan:
     model = problem.system
     base = model.nominal
-    counts = _grid(problem.grid if grid is None else grid, base.n_states)
     eps = _epsilon(problem.epsilon if epsilon is None else epsilon)
     s = _positive_int(problem.subcells if subcells is None else subcells, "subcells")
     T = _positive_int(problem.horizon if horizon is None else horizon, "horizon")
     kind = problem.relation if relation is None else relation
-    if kind not in ("stationary", "growing"):
-        raise ModelError(f"relation must be 'stationary' or 'growing', got {kind!r}", argument="relation")
+    if kind not in RELATIONS:
+        raise ModelError(f"relation must be one of {RELATIONS}, got {kind!r}", argument="relation")
+    share = feedback_share(problem.feedback if feedback is None else feedback, base.n_inputs)
     runs, n_vertex_runs = _runs(problem, mc_runs, vertex_runs)
     sets, true_theta = _sets(problem, theta)
     # a known system has one relation: there is no other coupling to compare it with
@@ -312,11 +373,21 @@ def _plan(problem: Problem, *, grid: Sequence[int] | None = None, epsilon=None, 
     truth = problem.true_system if problem.true_system is not None else (
         model.at(true_theta) if isinstance(model, UncertainSystem) else model)
     dfa = to_dfa(problem.spec, base.atoms)
-    estimate = check_memory(base, counts, int(np.prod(problem.input_levels)), subcells=s,
-                            n_dfa_states=dfa.n_states, horizon=T)
-    return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T,
-                feedback=feedback_share(problem.feedback if feedback is None else feedback, base.n_inputs),
-                couplings=couplings, points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
+    n_inputs = int(np.prod(problem.input_levels))
+    budget = _budget(budget, problem)
+    grid = problem.grid if grid is None else grid
+    choice = None
+    if isinstance(grid, str) and grid == "auto":
+        syntheses, builds, regions = run_cost(kind, eps, share, model, len(sets), len(couplings) - 1,
+                                              problem.coupling_regions)
+        choice = choose_grid(base, n_inputs, horizon=T, n_dfa_states=dfa.n_states,
+                             varying_dfa_states=dfa.n_varying_states, subcells=s, syntheses=syntheses,
+                             coupling_builds=builds, regions=regions, budget=budget)
+    counts = _grid(grid if choice is None else choice.counts, base.n_states)
+    estimate = check_memory(base, counts, n_inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
+    return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T, feedback=share,
+                relation=kind, grid_choice=choice, budget=budget, couplings=couplings,
+                points=_points(list(problem.x0) + [tuple(p) for p in x0], base),
                 sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
                 mc_runs=runs, vertex_runs=n_vertex_runs, seed=_non_negative_int(seed, "seed"),
                 n_trajectories=_positive_int(n_trajectories, "n_trajectories"), progress=bool(progress),

@@ -6,13 +6,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..abstraction.sizing import Budget
 from ..errors import ModelError
 from ..models.parameters import ParameterBox
 from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from ..network.network import Network
 
-__all__ = ["Problem", "NetworkProblem"]
+__all__ = ["Problem", "NetworkProblem", "RELATIONS"]
+
+#: The relation kinds a monolithic problem may ask for.
+RELATIONS = ("stationary", "growing", "auto")
 
 
 @dataclass(frozen=True)
@@ -33,8 +37,9 @@ class Problem:
         :class:`~subsim.models.uncertain.UncertainSystem` with the parameter set Θ.
     spec : str
         scLTL formula over the system's region names.
-    grid : tuple of int
-        Default cells per axis.
+    grid : tuple of int or "auto"
+        Default cells per axis; "auto" lets :func:`~subsim.abstraction.sizing.choose_grid`
+        pick the finest grid that fits ``budget``.
     input_levels : tuple of int
         Input levels per axis.
     epsilon : float or "auto"
@@ -62,9 +67,14 @@ class Problem:
     compare_couplings : bool, default False
         Also run the other coupling (joint or transitive) at the chosen (ε, K), for the
         side-by-side figure ``couplings.png``.
-    relation : {"stationary", "growing"}, default "stationary"
-        One relation for every step, or box relations growing over the horizon
-        (docs/method.md §5.5; affine models).
+    relation : {"stationary", "growing", "auto"}, default "stationary"
+        One relation for every step, box relations growing over the horizon
+        (docs/method.md §5.5 and §5.7), or "auto": both where both apply, the one with the
+        better mean bound at ``x0`` kept.
+    budget : Budget, optional
+        What the abstractions and syntheses of a run may cost (estimated), for the grid
+        "auto" chooses and for the constructions "auto" tries (default
+        :class:`~subsim.abstraction.sizing.Budget`).
     true_system : System, optional
         The system the Monte Carlo check simulates as the truth, when it is not the model
         at ``true_theta`` (a problem learned from data names the file of the
@@ -78,7 +88,7 @@ class Problem:
     description: str
     system: System | UncertainSystem
     spec: str
-    grid: tuple[int, ...]
+    grid: tuple[int, ...] | str
     input_levels: tuple[int, ...]
     epsilon: float | str
     subcells: int = 1
@@ -93,6 +103,7 @@ class Problem:
     relation: str = "stationary"
     true_system: System | None = None
     theta_source: dict = field(default_factory=dict)
+    budget: Budget | None = None
 
     def __post_init__(self):
         if not isinstance(self.system, (System, UncertainSystem)):
@@ -101,15 +112,18 @@ class Problem:
         nominal = self.system.nominal
         for arg, value, size, what in (("grid", self.grid, nominal.n_states, "cell count per state axis"),
                                        ("input_levels", self.input_levels, nominal.n_inputs, "level count per input")):
-            if len(value) != size or any(int(v) < 1 for v in value):
+            if arg == "grid" and value == "auto":
+                continue
+            if isinstance(value, str) or len(value) != size or any(int(v) < 1 for v in value):
                 raise ModelError(f"{arg} needs one positive {what} ({size}), got {list(value)}", argument=arg)
         if isinstance(self.system, UncertainSystem) and not self.parameter_sets:
             raise ModelError("an uncertain system needs at least one parameter set to synthesise for",
                              argument="parameter_sets")
         _check_set_names(self.parameter_sets, "parameter_sets")
-        if self.relation not in ("stationary", "growing"):
-            raise ModelError(f"relation must be 'stationary' or 'growing', got {self.relation!r}",
-                             argument="relation")
+        if self.relation not in RELATIONS:
+            raise ModelError(f"relation must be one of {RELATIONS}, got {self.relation!r}", argument="relation")
+        if self.budget is not None and not isinstance(self.budget, Budget):
+            raise ModelError(f"budget must be a Budget, got {type(self.budget).__name__}", argument="budget")
         if self.true_system is not None and not isinstance(self.true_system, System):
             raise ModelError(f"true_system must be a System, got {type(self.true_system).__name__}",
                              argument="true_system")

@@ -100,8 +100,9 @@ def summary_of(solution: Solution) -> dict:
         "spec": problem.spec,
         "guarantee": f"P(spec satisfied within {plan.horizon} steps) >= lower_bound, for every parameter in the set",
         "horizon": plan.horizon,
-        "coupling": plan.coupling,
+        "coupling": solution.runs[solution.sets[0]].coupling,
         "grid": list(plan.grid),
+        **({"grid_choice": plan.grid_choice.to_dict()} if plan.grid_choice is not None else {}),
         "n_abstract_states": int(np.prod(plan.grid)),
         "n_inputs": int(np.prod(problem.input_levels)),
         "n_dfa_states": plan.dfa.n_states,
@@ -148,6 +149,8 @@ def _set_row(run, horizon: int) -> dict:
     }
     if run.search is not None:
         row["design_search"] = run.search.to_dict()
+    if run.relation_choice is not None:
+        row["relation_choice"] = run.relation_choice
     return row
 
 

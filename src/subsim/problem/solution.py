@@ -42,6 +42,9 @@ class SetSolution:
         The bound per grid cell (2-D state spaces, for the figures).
     search : DesignSearch or None
         The design search that chose ε and the feedback, when one ran.
+    relation_choice : list of dict or None
+        With ``relation="auto"``: per relation kind tried, whether it applies (and why not),
+        its mean bound at the plan's points, its seconds and whether it was chosen.
     """
 
     set: str
@@ -54,6 +57,7 @@ class SetSolution:
     bounds: np.ndarray
     value_map: np.ndarray | None = None
     search: DesignSearch | None = None
+    relation_choice: list | None = None
 
 
 @dataclass(eq=False)

@@ -17,13 +17,14 @@ import numpy as np
 
 from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid
+from ..abstraction.sizing import run_seconds
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
 from ..errors import ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, search_growing
 from ..synthesis.value_iteration import synthesize
-from .plan import NetworkPlan, Plan, make_plan
+from .plan import NetworkPlan, Plan, make_plan, run_cost
 from .problem import NetworkProblem, Problem
 from .solution import SetSolution, Solution
 from .solve_network import solve_network
@@ -76,6 +77,8 @@ def solve(problem: Problem | NetworkProblem | Plan | NetworkPlan, **options) -> 
     start = time.perf_counter()
     timings = {"design_search": 0.0, "coupling": 0.0, "abstraction": 0.0, "synthesis": 0.0}
     grid = Grid(plan.problem.system.nominal.state_space, plan.grid)
+    if plan.grid_choice is not None:
+        plan.log(plan.grid_choice.describe())
     # every set's design first: an infeasible ε is reported before any abstraction is built
     designs = {name: _design(plan, grid, name, model, timings) for name, model in plan.sets.items()}
     runs = {}
@@ -96,23 +99,94 @@ class _Design:
     search: DesignSearch | None = None
     abstraction: object | None = None
     result: object | None = None
+    construction: str = ""
+    relation_choice: list | None = None
 
 
 def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
+    if plan.relation == "auto":
+        return _auto_design(plan, grid, name, model, timings)
+    if plan.growing:
+        return _growing_design(plan, name, model, timings)
+    return _stationary_design(plan, grid, name, model, timings)
+
+
+def _growing_design(plan: Plan, name: str, model, timings: dict) -> _Design:
+    share = plan.feedback
+    found = search_growing(model, plan.dfa, plan.grid, plan.problem.input_levels, plan.points, horizon=plan.horizon,
+                           subcells=plan.subcells, feedbacks=None if share == "auto" else [share], log=plan.log)
+    timings["design_search"] += found.seconds
+    relation = found.relation
+    plan.log(f"{name}: growing relation, feedback {found.share}, h_0 "
+             f"{np.round(relation.halfwidths[0], 4).tolist()} -> h_{plan.horizon} "
+             f"{np.round(relation.halfwidths[-1], 4).tolist()}")
+    eps = None if plan.epsilon == "auto" else plan.epsilon
+    return _Design(eps, found.share, relation, growing_report(relation, found.rows),
+                   abstraction=found.abstraction, result=found.result, construction="growing")
+
+
+def _auto_design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
+    """Each relation kind that applies, designed and synthesised; the better mean bound at the plan's points kept.
+
+    Every candidate's bound is sound for its own relation and controller, so keeping the best
+    after looking at the bounds is (as for ε in the design search) a choice of which proven
+    statement to make, not a weakening of one.
+    """
+    tried, designs = [], []
+    for kind, build in (("growing", _growing_design), ("stationary", _stationary_design)):
+        t = time.perf_counter()
+        skip = _over_budget(plan, model) if kind == "stationary" and designs else None
+        if skip:
+            tried.append({"relation": kind, "applies": True, "skipped": skip, "seconds": 0.0})
+            plan.log(f"{name}: stationary relation not tried: {skip}")
+            continue
+        try:
+            design = build(plan, name, model, timings) if kind == "growing" else build(plan, grid, name, model,
+                                                                                        timings, searched=True)
+        except ModelError as exc:
+            # a kind that does not apply (or admits no feasible design) is said, and the other decides
+            tried.append({"relation": kind, "applies": False, "why": str(exc), "seconds": time.perf_counter() - t})
+            plan.log(f"{name}: {kind} relation does not apply: {exc}")
+            continue
+        bound = float(np.mean(design.result.lower_bound(plan.points)))
+        tried.append({"relation": kind, "applies": True, "coupling": design.report.construction,
+                      "mean_bound": bound, "seconds": time.perf_counter() - t})
+        designs.append((bound, design))
+    if not designs:
+        raise ModelError(f"no relation applies to {plan.problem.name!r}: " + "; ".join(
+            f"{row['relation']}: {row['why']}" for row in tried), argument="relation")
+    bound, best = max(designs, key=lambda item: item[0])
+    plan.log(f"{name}: relation auto chose {best.construction} (mean bound {bound:.4f}; " + ", ".join(
+        f"{row['relation']} {row['mean_bound']:.4f} in {row['seconds']:.1f} s" if "mean_bound" in row else
+        f"{row['relation']} {'skipped' if row['applies'] else 'not applicable'}" for row in tried) + ")")
+    for row in tried:
+        row["chosen"] = row["relation"] == ("growing" if best.construction == "growing" else "stationary")
+    best.relation_choice = tried
+    stationary = [d for _, d in designs if d.construction != "growing"]
+    if best.construction == "growing" and stationary:
+        # the comparisons of the plan run at the stationary design's ε
+        best.epsilon = stationary[0].epsilon
+    return best
+
+
+def _over_budget(plan: Plan, model) -> str | None:
+    """Why a stationary design is not worth trying after a growing one: its estimated cost exceeds the budget."""
+    syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
+                                          plan.problem.coupling_regions)
+    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
+                          plan.dfa.n_varying_states, syntheses=syntheses, coupling_builds=builds, regions=regions)
+    if seconds <= plan.budget.seconds:
+        return None
+    return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "
+            "(raise budget_seconds to try it)")
+
+
+def _stationary_design(plan: Plan, grid: Grid, name: str, model, timings: dict, *, searched: bool = False) -> _Design:
+    """The stationary relation's design: searched where ε or the share is "auto" (or ``searched``, so that the
+    synthesis is there to compare), else built directly."""
     problem, share = plan.problem, plan.feedback
     t = time.perf_counter()
-    if plan.growing:
-        found = search_growing(model, plan.dfa, plan.grid, problem.input_levels, plan.points, horizon=plan.horizon,
-                               subcells=plan.subcells, feedbacks=None if share == "auto" else [share], log=plan.log)
-        timings["design_search"] += found.seconds
-        relation = found.relation
-        plan.log(f"{name}: growing relation, feedback {found.share}, h_0 "
-                 f"{np.round(relation.halfwidths[0], 4).tolist()} -> h_{plan.horizon} "
-                 f"{np.round(relation.halfwidths[-1], 4).tolist()}")
-        eps = None if plan.epsilon == "auto" else plan.epsilon
-        return _Design(eps, found.share, relation, growing_report(relation, found.rows),
-                       abstraction=found.abstraction, result=found.result)
-    if plan.epsilon == "auto" or share == "auto":
+    if searched or plan.epsilon == "auto" or share == "auto":
         plan.log(f"{name}: choosing the design (coupling {plan.coupling})")
         search = choose_design(
             model, plan.dfa, plan.grid, problem.input_levels, plan.points, horizon=plan.horizon,
@@ -123,12 +197,12 @@ def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
         plan.log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
                  f"{search.seconds['total']:.1f} s")
         return _Design(search.best.epsilon, search.best.feedback, search.relation, search.report, search,
-                       abstraction=search.abstraction, result=search.result)
+                       abstraction=search.abstraction, result=search.result, construction=plan.coupling)
     relation, report = relation_for(model, grid, abstract_inputs(model.nominal, problem.input_levels, share),
                                     plan.subcells, plan.epsilon, regions=problem.coupling_regions,
                                     feedback=share, coupling=plan.coupling)
     timings["coupling"] += time.perf_counter() - t
-    return _Design(plan.epsilon, share, relation, report)
+    return _Design(plan.epsilon, share, relation, report, construction=plan.coupling)
 
 
 def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timings: dict) -> dict:
@@ -138,8 +212,13 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
     search = design.search
     ab = design.abstraction  # one abstraction serves every construction
     runs = {}
-    for cname in plan.couplings:
-        chosen = cname == plan.coupling
+    # the design's construction first, then the plan's comparisons (which need an ε); with relation "auto"
+    # and no comparison asked for, the plan's one stationary construction was a candidate, not a comparison
+    compared = tuple(c for c in plan.couplings if c != design.construction)
+    if design.epsilon is None or (plan.relation == "auto" and len(plan.couplings) == 1):
+        compared = ()
+    for cname in (design.construction,) + compared:
+        chosen = cname == design.construction
         if chosen:
             relation, report = design.relation, design.report
         else:
@@ -170,6 +249,7 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
             if nominal.n_states == 2 else None
         runs[name if chosen else f"{name}/{cname}"] = SetSolution(
             name, cname, result, RefinedController.from_result(result), relation, report, design.feedback,
-            np.asarray(result.lower_bound(plan.points), dtype=float), value_map, search if chosen else None)
+            np.asarray(result.lower_bound(plan.points), dtype=float), value_map, search if chosen else None,
+            design.relation_choice if chosen else None)
     design.abstraction = None  # the set is done: its abstraction need not outlive it
     return runs

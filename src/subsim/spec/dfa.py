@@ -212,6 +212,11 @@ class DFA:
         return self._rejecting
 
     @property
+    def n_varying_states(self) -> int:
+        """States whose values change over a synthesis: neither the accepting nor the rejecting one."""
+        return self.n_states - 1 - (self._rejecting is not None)
+
+    @property
     def transitions(self) -> np.ndarray:
         return self._transitions
 

@@ -39,6 +39,8 @@ FEEDBACK_SHARES = (0.05, 0.1)
 #: Shares of each input's half-range the growing search tries when the problem says "auto"
 #: (a cancelling interface needs more room than a plain gain).
 GROWING_SHARES = (0.1, 0.2, 0.35)
+#: Candidates of each share the growing search synthesises (one per distinct gain).
+GROWING_FINALISTS = 5
 
 
 def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:
@@ -413,7 +415,7 @@ def _distinct_gains(relations: list) -> list:
 
 def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                    horizon: int, subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None,
-                   finalists: int = 5, log=None) -> GrowingSearch:
+                   finalists: int = GROWING_FINALISTS, log=None) -> GrowingSearch:
     """The growing relation whose synthesis gives the best mean bound at ``points``.
 
     The growth of the boxes ranks a share's interfaces (gain and coordinates,
@@ -437,7 +439,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
         Candidate feedback shares (default :data:`GROWING_SHARES` of each input's
         half-range); a share the interface does not fit in is skipped, and said in the rows.
     region_widths : array_like of shape (n,), optional
-    finalists : int, default 5
+    finalists : int, default :data:`GROWING_FINALISTS`
         Candidates synthesised per share, one per distinct gain.
     log : callable, optional
         Receives one line per candidate.

@@ -1,0 +1,270 @@
+"""Choosing a grid: the finest one whose abstractions and syntheses fit a memory and time budget.
+
+A grid is fine enough when its cells are small against the two lengths the guarantee
+depends on (docs/method.md §4 and §5.5): the narrowest labelled region, which the relation
+shrinks by the gridding error, and the noise, whose kernel the grid must resolve. The
+finest grid :func:`choose_grid` considers has :data:`CELLS_PER_SCALE` cells across that
+length on every axis; where the budget does not allow it, every axis is coarsened by the
+same factor, so the shape of the grid stays the shape of the problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import GridTooLargeError, ModelError
+from ..models.system import System
+from .memory import available_memory, estimate_memory
+
+__all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "coupling_seconds", "run_seconds",
+           "choose_grid",
+           "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_PAIR", "SECONDS_PER_REGION",
+           "CELLS_PER_SCALE",
+           "MIN_CELLS_PER_SCALE"]
+
+#: Seconds per (cell, input, step, varying DFA state) of the synthesis on the 2-core CI machine
+#: (package-delivery-lti at 400x400, docs/benchmarks.md), for the time estimates.
+SECONDS_PER_UPDATE = 1e-8
+#: Seconds per (cell, input) of the abstraction on the same machine.
+SECONDS_PER_PAIR = 5e-8
+#: Seconds per (cell, input) of one stationary relation whose δ varies per cell (an uncertain
+#: or nonlinear model: parametric and remainder terms per pair; pendulum.toml at 200x200).
+SECONDS_PER_COUPLING_PAIR = 1e-5
+#: Seconds per coupling region of one piecewise-linear gridding coupling (a nonlinear model's
+#: region LMI and its re-check; van-der-pol.toml's 40x40 regions).
+SECONDS_PER_REGION = 0.1
+#: Cells across the resolution scale of an axis on the finest grid chosen (the tuned shipped
+#: files have 25 to 90 across their narrowest region).
+CELLS_PER_SCALE = 80
+#: Below this many cells across the scale a grid is reported as too coarse for a useful bound.
+MIN_CELLS_PER_SCALE = 8
+#: The default time budget, in seconds, for the abstractions and syntheses of a whole run.
+DEFAULT_SECONDS = 120.0
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What the abstractions and syntheses of a run may cost.
+
+    Parameters
+    ----------
+    seconds : float, default :data:`DEFAULT_SECONDS`
+        Estimated seconds for all syntheses of the run (design search included).
+    memory : int, optional
+        Bytes one abstraction and synthesis may hold at its peak (default half the memory
+        available when the budget is made).
+    """
+
+    seconds: float = DEFAULT_SECONDS
+    memory: int | None = None
+
+    def __post_init__(self):
+        if not np.isfinite(self.seconds) or self.seconds <= 0:
+            raise ModelError(f"the time budget must be a positive number of seconds, got {self.seconds!r}",
+                             argument="budget_seconds")
+        if self.memory is None:
+            object.__setattr__(self, "memory", int(0.5 * available_memory()))
+        elif isinstance(self.memory, bool) or int(self.memory) <= 0:
+            raise ModelError(f"the memory budget must be a positive number of bytes, got {self.memory!r}",
+                             argument="budget_mib")
+
+
+@dataclass(frozen=True)
+class GridChoice:
+    """The grid :func:`choose_grid` chose, and why.
+
+    Attributes
+    ----------
+    counts : tuple of int
+        Cells per axis.
+    scale : ndarray of shape (n,)
+        The resolution scale per axis (:func:`resolution_scale`).
+    cells_per_scale : float
+        Cells across the scale on the coarsest axis of the chosen grid.
+    memory : int
+        Estimated peak bytes of one abstraction and synthesis.
+    seconds : float
+        Estimated seconds of all ``syntheses`` and stationary relations.
+    syntheses : int
+        The syntheses the run is expected to perform (design search included).
+    budget : Budget
+    limited_by : {"resolution", "memory", "time"}
+        What stopped the grid from being finer.
+    """
+
+    counts: tuple[int, ...]
+    scale: np.ndarray
+    cells_per_scale: float
+    memory: int
+    seconds: float
+    syntheses: int
+    budget: Budget
+    limited_by: str
+
+    @property
+    def too_coarse(self) -> bool:
+        """Whether fewer than :data:`MIN_CELLS_PER_SCALE` cells lie across the scale of an axis."""
+        return self.cells_per_scale < MIN_CELLS_PER_SCALE
+
+    def describe(self) -> str:
+        """One line for the log: the grid, what limited it and its estimated cost."""
+        text = (f"grid {list(self.counts)} chosen ({self.cells_per_scale:.0f} cells across the resolution scale "
+                f"{np.round(self.scale, 4).tolist()}; limited by {self.limited_by}; estimated "
+                f"{self.memory / 2**20:.0f} MiB and {self.seconds:.0f} s for {self.syntheses} syntheses)")
+        if self.too_coarse:
+            text += (f"; WARNING: fewer than {MIN_CELLS_PER_SCALE} cells across the scale, the bound will be "
+                     "poor: raise the budget or narrow the state space")
+        return text
+
+    def to_dict(self) -> dict:
+        return {"counts": list(self.counts), "scale": self.scale.tolist(), "cells_per_scale": self.cells_per_scale,
+                "memory_mb": self.memory / 2**20, "seconds": self.seconds, "syntheses": self.syntheses,
+                "budget_seconds": self.budget.seconds, "budget_mb": self.budget.memory / 2**20,
+                "limited_by": self.limited_by, "too_coarse": self.too_coarse}
+
+
+def resolution_scale(system: System) -> np.ndarray:
+    """Per axis, the length a grid must resolve: the narrowest region or four noise deviations.
+
+    Parameters
+    ----------
+    system : System
+        The nominal model.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        The smaller of the narrowest labelled box (:meth:`~subsim.models.system.System.narrowest_region_widths`)
+        and four times the smallest per-component standard deviation of the noise.
+    """
+    return np.minimum(system.narrowest_region_widths(), 4.0 * system.noise.stds.min(axis=0))
+
+
+def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int) -> float:
+    """Estimated seconds of one abstraction and synthesis on the CI machine.
+
+    Parameters
+    ----------
+    n_cells, n_inputs : int
+        Cells of the grid and abstract inputs.
+    horizon : int
+        Steps of the synthesis.
+    varying_dfa_states : int
+        DFA states whose values change over the steps (neither accepting nor rejecting).
+    """
+    return n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * max(varying_dfa_states, 1))
+
+
+def coupling_seconds(n_cells: int, n_inputs: int, builds: int, regions: int = 0) -> float:
+    """Estimated seconds of ``builds`` stationary relations whose δ varies per (cell, input).
+
+    Parameters
+    ----------
+    n_cells, n_inputs : int
+    builds : int
+        Relations built (each ε candidate of a design search is one; a known linear model's
+        relation is a closed form and counts as none).
+    regions : int, default 0
+        Coupling regions of a nonlinear model's piecewise-linear coupling (one LMI each).
+    """
+    return builds * (n_cells * n_inputs * SECONDS_PER_COUPLING_PAIR + regions * SECONDS_PER_REGION)
+
+
+def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int, *, syntheses: int,
+                coupling_builds: int, regions: int = 0) -> float:
+    """Estimated seconds of a run's syntheses and stationary relations on one grid.
+
+    Parameters
+    ----------
+    n_cells, n_inputs, horizon, varying_dfa_states
+        As for :func:`synthesis_seconds`.
+    syntheses, coupling_builds, regions : int
+        As for :func:`choose_grid`.
+    """
+    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states) + \
+        coupling_seconds(n_cells, n_inputs, coupling_builds, regions)
+
+
+def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: int,
+                subcells: int = 1, syntheses: int = 1, coupling_builds: int = 0, regions: int = 0,
+                budget: Budget | None = None) -> GridChoice:
+    """The finest grid, in the problem's proportions, whose estimated cost fits the budget.
+
+    Parameters
+    ----------
+    system : System
+        The nominal model.
+    n_inputs : int
+        Abstract inputs (the product of the input levels).
+    horizon : int
+        Steps of the synthesis.
+    n_dfa_states, varying_dfa_states : int
+        DFA states, and those whose values change over the steps.
+    subcells : int, default 1
+    syntheses : int, default 1
+        How many syntheses the run performs on this grid (each share and candidate of a
+        design search is one); the time budget is shared among them.
+    coupling_builds : int, default 0
+        How many stationary relations with a per-cell δ the run builds (:func:`coupling_seconds`).
+    regions : int, default 0
+        Coupling regions of each of those relations (a nonlinear model's).
+    budget : Budget, optional
+
+    Returns
+    -------
+    GridChoice
+
+    Raises
+    ------
+    GridTooLargeError
+        If even a grid of two cells per axis exceeds the memory budget.
+
+    Notes
+    -----
+    Cells per axis are ``ceil(λ · CELLS_PER_SCALE · width / scale)`` (at least 2), with λ ≤ 1
+    the largest factor, found by bisection, whose memory estimate
+    (:func:`~subsim.abstraction.memory.estimate_memory`) and time estimate
+    (:func:`run_seconds`) fit the budget. The choice changes only how fine the abstraction
+    is, never what is proven about it.
+    """
+    budget = Budget() if budget is None else budget
+    syntheses = max(int(syntheses), 1)
+    # the region LMIs cost the same on every grid: the grid gets what they leave (at least a quarter)
+    fixed = coupling_seconds(0, n_inputs, coupling_builds, regions)
+    seconds_left = max(budget.seconds - fixed, 0.25 * budget.seconds)
+    scale = resolution_scale(system)
+    ratio = system.state_space.widths / scale
+
+    def counts_at(lam: float) -> tuple[int, ...]:
+        return tuple(int(c) for c in np.maximum(np.ceil(lam * CELLS_PER_SCALE * ratio), 2))
+
+    def cost(counts) -> tuple[int, float]:
+        memory = estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
+                                 horizon=horizon)
+        return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
+                                   syntheses=syntheses, coupling_builds=coupling_builds)
+
+    memory, seconds = cost(counts_at(1.0))
+    limited_by = "resolution"
+    lam = 1.0
+    if memory > budget.memory or seconds > seconds_left:
+        lo, hi = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            m, s = cost(counts_at(mid))
+            if m <= budget.memory and s <= seconds_left:
+                lo = mid
+            else:
+                hi = mid
+        lam = lo
+        memory, seconds = cost(counts_at(lam))
+        over_memory, _ = cost(counts_at(hi))
+        limited_by = "memory" if over_memory > budget.memory else "time"
+    counts = counts_at(lam)
+    if memory > budget.memory:
+        raise GridTooLargeError(f"even the coarsest grid {counts} with {n_inputs} inputs is too large for the memory "
+                                "budget", required_bytes=memory, limit_bytes=budget.memory)
+    across = float(np.min(np.array(counts) * scale / system.state_space.widths))
+    return GridChoice(counts, scale, across, memory, seconds + fixed, syntheses, budget, limited_by)
