@@ -69,7 +69,7 @@ def test_region_lmis_are_a_fixed_cost_the_grid_does_not_pay_for():
     assert np.prod(taxed.counts) < np.prod(free.counts)
     cells = int(np.prod(taxed.counts))
     assert taxed.seconds == pytest.approx(run_seconds(cells, 9, 20, 1, syntheses=1, coupling_builds=2, regions=40))
-    assert coupling_seconds(0, 9, 2, 40) == pytest.approx(8.0)
+    assert coupling_seconds(0, 2, 40) == pytest.approx(8.0)
 
 
 @pytest.mark.parametrize("kw, argument", [(dict(seconds=0.0), "budget_seconds"), (dict(seconds=float("nan")),

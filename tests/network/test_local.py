@@ -218,3 +218,30 @@ def test_repeated_controller_levels_keep_their_adversarial_structure(relation):
     design = dataclasses.replace(BASE_LOCAL, grid=(60,), feedback=(0.4,), epsilon=0.3, relation=relation)
     result = local_synthesis(cascade(), "follower", design, horizon=5)
     assert result.relation.certified_for.adversarial == BASE_LOCAL.internal_levels
+
+
+def test_feedback_auto_keeps_the_share_with_the_best_mean_local_bound():
+    from subsim.network.local import LOCAL_SHARES, local_shares
+
+    platoon = get_case("car-platoon")
+    net = platoon.networks["Theta"]
+    design = dataclasses.replace(platoon.designs["leader"], grid=(500, 20), feedback="auto")
+    points = [p["leader"] for p in platoon.x0]
+    found = local_synthesis(net, "leader", design, horizon=platoon.horizon, points=points)
+    rows = found.feedback_search
+    # the first fractions, then the two midpoints beside the best of them
+    assert [r["fraction"] for r in rows[:len(LOCAL_SHARES)]] == list(LOCAL_SHARES) and len(rows) == 6
+    chosen = [r for r in rows if r["chosen"]]
+    assert len(chosen) == 1 and chosen[0]["mean_bound"] == max(r["mean_bound"] for r in rows if "mean_bound" in r)
+    assert list(found.feedback) == chosen[0]["feedback"]
+    assert local_shares(net, "leader", [chosen[0]["fraction"]])[0] == found.feedback
+    # the kept result is exactly the synthesis at that share
+    alone = local_synthesis(net, "leader", dataclasses.replace(design, feedback=found.feedback),
+                            horizon=platoon.horizon)
+    np.testing.assert_array_equal(found.lower_bound(np.array(points)), alone.lower_bound(np.array(points)))
+    with pytest.raises(ModelError) as err:
+        local_synthesis(net, "leader", design, horizon=platoon.horizon)
+    assert err.value.argument == "points"
+    with pytest.raises(ModelError, match="shares, 'none' or 'auto'"):
+        local_synthesis(net, "leader", dataclasses.replace(design, feedback="best"), horizon=platoon.horizon,
+                        points=points)

@@ -12,7 +12,7 @@ from subsim.abstraction.memory import estimate_memory
 from subsim.cases import CASES
 from subsim.coupling.relate import floor
 from subsim.errors import ModelError
-from subsim.network.local import local_setup
+from subsim.network.local import local_setup, local_shares
 from subsim.problem.check import check_network, check_problem
 from subsim.spec.dfa import to_dfa
 from subsim.synthesis.design import abstract_inputs, epsilon_floor
@@ -199,7 +199,7 @@ def test_successor_of_growing_waits():
 def test_stationary_uncertain_subsystem_floor():
     case = CASES["car-platoon"]
     designs = dict(case.designs, leader=dataclasses.replace(case.designs["leader"], relation="stationary",
-                                                            grid=(200, 20)))
+                                                            grid=(200, 20), feedback=(0.15,)))
     changed = dataclasses.replace(case, designs=designs)
     report = check_network(changed)
     setup, (found, how) = network_floors(changed)["leader"]
@@ -207,6 +207,10 @@ def test_stationary_uncertain_subsystem_floor():
     assert line(report, "feasible epsilon").startswith(f"feasible epsilon: > {found:.4g} (joint coupling")
     # the follower keeps its growing relation
     assert report.count("epsilon is not used") == 1
+    # with feedback "auto", the floor of every share the run will try
+    designs["leader"] = dataclasses.replace(designs["leader"], feedback="auto")
+    searched = line(check_network(dataclasses.replace(case, designs=designs)), "feasible epsilon")
+    assert searched.count("at feedback") == len(local_shares(case.networks["Theta"], "leader"))
 
 
 def test_network_memory_lines():

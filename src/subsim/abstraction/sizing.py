@@ -20,7 +20,7 @@ from .memory import available_memory, estimate_memory
 
 __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "coupling_seconds", "run_seconds",
            "choose_grid",
-           "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_PAIR", "SECONDS_PER_REGION",
+           "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
            "CELLS_PER_SCALE",
            "MIN_CELLS_PER_SCALE"]
 
@@ -29,9 +29,10 @@ __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "cou
 SECONDS_PER_UPDATE = 1e-8
 #: Seconds per (cell, input) of the abstraction on the same machine.
 SECONDS_PER_PAIR = 5e-8
-#: Seconds per (cell, input) of one stationary relation whose δ varies per cell (an uncertain
-#: or nonlinear model: parametric and remainder terms per pair; pendulum.toml at 200x200).
-SECONDS_PER_COUPLING_PAIR = 1e-5
+#: Seconds per cell of one stationary relation whose δ varies per cell (an uncertain or
+#: nonlinear model: parametric and remainder terms per cell; pendulum.toml at 200x200 takes
+#: 2 s per relation, the patrol robot and package delivery less).
+SECONDS_PER_COUPLING_CELL = 5e-5
 #: Seconds per coupling region of one piecewise-linear gridding coupling (a nonlinear model's
 #: region LMI and its re-check; van-der-pol.toml's 40x40 regions).
 SECONDS_PER_REGION = 0.1
@@ -157,19 +158,19 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
     return n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * max(varying_dfa_states, 1))
 
 
-def coupling_seconds(n_cells: int, n_inputs: int, builds: int, regions: int = 0) -> float:
-    """Estimated seconds of ``builds`` stationary relations whose δ varies per (cell, input).
+def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
+    """Estimated seconds of ``builds`` stationary relations whose δ varies per cell.
 
     Parameters
     ----------
-    n_cells, n_inputs : int
+    n_cells : int
     builds : int
         Relations built (each ε candidate of a design search is one; a known linear model's
         relation is a closed form and counts as none).
     regions : int, default 0
         Coupling regions of a nonlinear model's piecewise-linear coupling (one LMI each).
     """
-    return builds * (n_cells * n_inputs * SECONDS_PER_COUPLING_PAIR + regions * SECONDS_PER_REGION)
+    return builds * (n_cells * SECONDS_PER_COUPLING_CELL + regions * SECONDS_PER_REGION)
 
 
 def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int, *, syntheses: int,
@@ -184,7 +185,7 @@ def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: i
         As for :func:`choose_grid`.
     """
     return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states) + \
-        coupling_seconds(n_cells, n_inputs, coupling_builds, regions)
+        coupling_seconds(n_cells, coupling_builds, regions)
 
 
 def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: int,
@@ -232,7 +233,7 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
     budget = Budget() if budget is None else budget
     syntheses = max(int(syntheses), 1)
     # the region LMIs cost the same on every grid: the grid gets what they leave (at least a quarter)
-    fixed = coupling_seconds(0, n_inputs, coupling_builds, regions)
+    fixed = coupling_seconds(0, coupling_builds, regions)
     seconds_left = max(budget.seconds - fixed, 0.25 * budget.seconds)
     scale = resolution_scale(system)
     ratio = system.state_space.widths / scale

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,7 +37,7 @@ from ..synthesis.value_iteration import SynthesisResult, synthesize
 from .network import Network, compose_delta, compose_epsilon, global_lower_bound
 
 __all__ = ["LocalDesign", "LocalResult", "NetworkResult", "affine_parts", "internal_levels",
-           "internal_input_levels", "local_setup", "local_synthesis", "synthesize_network"]
+           "internal_input_levels", "local_setup", "local_shares", "local_synthesis", "LOCAL_SHARES", "synthesize_network"]
 
 
 @dataclass(frozen=True)
@@ -55,8 +55,11 @@ class LocalDesign:
     internal_levels : int or tuple of int, default 3
         Levels per internal input inside its bound C^j.
     subcells : int, default 1
-    feedback : tuple of float, optional
-        Share of each external input reserved for the interface feedback ``K e``.
+    feedback : tuple of float or "auto", optional
+        Share of each external input reserved for the interface feedback ``K e``; "auto"
+        synthesises the subsystem with each share of :data:`LOCAL_SHARES` of its inputs'
+        half-ranges, then with the midpoints beside the best, and keeps the best mean local
+        bound at the network's initial states.
     coupling : {"joint", "transitive"}, default "joint"
         The relation between the abstraction and the uncertain subsystem: one coupling
         for grid and parameters (docs/method.md §5.4), or the paper's transitive one (§5.3).
@@ -71,7 +74,7 @@ class LocalDesign:
     epsilon: float | tuple[float, ...]
     internal_levels: int | tuple[int, ...] = 3
     subcells: int = 1
-    feedback: tuple[float, ...] | None = None
+    feedback: tuple[float, ...] | str | None = None
     coupling: str = "joint"
     relation: str = "stationary"
 
@@ -114,6 +117,11 @@ class LocalResult:
         Size of the abstraction and of the automaton.
     seconds : dict of str to float
         Wall time of the coupling, the abstraction and the synthesis.
+    feedback : tuple of float or None
+        The feedback share the relation was built with.
+    feedback_search : list of dict or None
+        With ``feedback="auto"``: per share tried, its mean local bound at the initial states
+        (or why it failed) and its seconds.
     """
 
     name: str
@@ -126,6 +134,8 @@ class LocalResult:
     n_inputs: int = 0
     n_dfa_states: int = 0
     seconds: dict = field(default_factory=dict)
+    feedback: tuple | None = None
+    feedback_search: list | None = None
 
     @property
     def output_precision(self) -> list[float] | None:
@@ -284,7 +294,8 @@ def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: in
 
 
 def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon: int,
-                    source_epsilon: Mapping[str, float] | None = None, progress: bool = False) -> LocalResult:
+                    source_epsilon: Mapping[str, float] | None = None, progress: bool = False,
+                    points=None) -> LocalResult:
     """Abstract, couple and synthesise one subsystem, robust to its internal inputs.
 
     Parameters
@@ -301,6 +312,9 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
         the levels are placed.
     progress : bool, default False
         Show progress bars.
+    points : array_like of shape (P, n), optional
+        The subsystem's initial states: with ``design.feedback == "auto"`` the share with
+        the best mean bound there is kept (required then).
 
     Notes
     -----
@@ -309,6 +323,9 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     levels). For an uncertain subsystem δ1 also covers the internal inputs'
     deviation from their levels and the feedback ``K e``.
     """
+    if isinstance(design.feedback, str):
+        return _feedback_search(network, name, design, horizon=horizon, source_epsilon=source_epsilon,
+                                progress=progress, points=points)
     sub = network.subsystems[name]
     model, nominal = sub.model, sub.nominal
     if design.relation not in ("stationary", "growing"):
@@ -336,11 +353,83 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     result = synthesize(ab, dfa, relation, horizon=horizon, hold=hold, progress=progress, model=model)
     seconds["synthesis"] = time.perf_counter() - t0
     return LocalResult(name, result, RefinedController.from_result(result), relation, report, hold=hold,
-                       n_cells=ab.n_cells, n_inputs=ab.n_inputs, n_dfa_states=dfa.n_states, seconds=seconds)
+                       n_cells=ab.n_cells, n_inputs=ab.n_inputs, n_dfa_states=dfa.n_states, seconds=seconds,
+                       feedback=design.feedback)
 
 
-def _local_task(network, name, design, horizon, source_epsilon, progress):
-    return local_synthesis(network, name, design, horizon=horizon, source_epsilon=source_epsilon, progress=progress)
+#: Fractions of each external input's half-range that ``feedback="auto"`` tries first; the
+#: search then tries the midpoints on either side of the best one.
+LOCAL_SHARES = (0.1, 0.2, 0.35, 0.5)
+
+
+def local_shares(network: Network, name: str, fractions=LOCAL_SHARES) -> list[tuple[float, ...]]:
+    """Feedback shares of a subsystem: ``fractions`` of its external inputs' half-ranges.
+
+    Parameters
+    ----------
+    network : Network
+    name : str
+        The subsystem (its external inputs' ranges set the shares).
+    fractions : sequence of float, default :data:`LOCAL_SHARES`
+    """
+    sub = network.subsystems[name]
+    half = 0.5 * sub.nominal.input_space.widths[list(sub.external)]
+    # rounded so that the shares read as they are meant (0.035, not 0.034999999999999996)
+    return [tuple(np.round(f * half, 12).tolist()) for f in fractions]
+
+
+def _feedback_search(network: Network, name: str, design: LocalDesign, *, horizon: int, source_epsilon, progress,
+                     points) -> LocalResult:
+    """The subsystem synthesised at each share of :func:`local_shares`; the best mean bound at ``points`` kept.
+
+    Each share's bound is proven for its own relation and controller, so keeping the best is a
+    choice of which proven statement to make (docs/soundness.md, "Choices").
+    """
+    if design.feedback != "auto":
+        raise ModelError(f"feedback of {name!r} must be shares, 'none' or 'auto', got {design.feedback!r}",
+                         argument="designs")
+    if points is None or len(points) == 0:
+        raise ModelError(f"feedback 'auto' for {name!r} needs the initial states to compare its shares at",
+                         argument="points")
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    rows, best, failure = [], None, None
+
+    def attempt(fraction: float):
+        nonlocal best, failure
+        share = local_shares(network, name, [fraction])[0]
+        t = time.perf_counter()
+        try:
+            result = local_synthesis(network, name, replace(design, feedback=share), horizon=horizon,
+                                     source_epsilon=source_epsilon, progress=progress)
+        except ModelError as exc:  # a share the interface or the ε does not fit: the others may
+            failure = exc
+            rows.append({"fraction": fraction, "feedback": list(share), "error": str(exc),
+                         "seconds": time.perf_counter() - t})
+            return
+        bound = float(np.mean(result.lower_bound(pts)))
+        rows.append({"fraction": fraction, "feedback": list(share), "mean_bound": bound,
+                     "seconds": time.perf_counter() - t})
+        if best is None or bound > best[0] + 1e-12:
+            best = (bound, result, fraction)
+
+    for fraction in LOCAL_SHARES:
+        attempt(fraction)
+    if best is None:
+        raise failure
+    # one refinement: the midpoints towards the neighbours of the best fraction
+    ladder = (0.0,) + LOCAL_SHARES + (1.0,)
+    i = ladder.index(best[2])
+    for fraction in (0.5 * (ladder[i - 1] + best[2]), 0.5 * (best[2] + ladder[i + 1])):
+        if 0.0 < fraction < 1.0:
+            attempt(fraction)
+    for row in rows:
+        row["chosen"] = row["fraction"] == best[2]
+    return replace(best[1], feedback_search=rows)
+
+
+def _local_task(network, name, design, horizon, source_epsilon, progress, points):
+    return local_synthesis(network, name, design, horizon=horizon, source_epsilon=source_epsilon, progress=progress,
+                           points=points)
 
 
 @dataclass
@@ -398,7 +487,7 @@ class NetworkResult:
 
 
 def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, horizon: int,
-                       progress: bool = False, client=None) -> NetworkResult:
+                       progress: bool = False, client=None, points=None) -> NetworkResult:
     """Synthesise every subsystem's local controller (cost grows with the number of subsystems).
 
     Parameters
@@ -412,6 +501,9 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
         predecessor with a growing relation done, since its precision widens the
         successor's bounds) run as parallel tasks, wave by wave. Without one they run in
         this process, with identical results (``pip install 'subsim[distributed]'``).
+    points : sequence of dict of str to array_like, optional
+        Initial network states (a state per subsystem), where a design with
+        ``feedback="auto"`` compares its shares.
     """
     missing = [n for n in network.subsystems if n not in designs]
     if missing:
@@ -427,7 +519,8 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     while remaining:
         ready = [n for n in remaining
                  if all(p in results or designs[p].relation != "growing" for p in network.predecessors(n))]
-        done = run_tasks(client, _local_task, [(network, n, designs[n], horizon, dict(eps), progress) for n in ready])
+        done = run_tasks(client, _local_task, [(network, n, designs[n], horizon, dict(eps), progress,
+                                                 None if points is None else [p[n] for p in points]) for n in ready])
         for n, result in zip(ready, done):
             results[n] = result
             if designs[n].relation == "growing":  # successors see the largest precision over the horizon

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
@@ -14,7 +16,7 @@ from ..models.uncertain import UncertainSystem
 from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS, floor
 from ..errors import InfeasibleCouplingError, ModelError
-from ..network.local import local_setup
+from ..network.local import local_setup, local_shares
 from ..spec.dfa import to_dfa
 from ..synthesis.design import abstract_inputs, epsilon_floor
 
@@ -185,6 +187,10 @@ def _local_epsilon_floor(net, name: str, designs, coupling: str) -> str:
         return "relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used"
     if any(designs[w.source].relation == "growing" for w in net.incoming(name).values()):
         return "feasible epsilon: known once its predecessors with growing relations are synthesised"
+    if design.feedback == "auto":
+        # the floor of each share the run will try
+        return "; ".join(_local_epsilon_floor(net, name, {**designs, name: dataclasses.replace(design, feedback=k)},
+                                              coupling) + f" at feedback {list(k)}" for k in local_shares(net, name))
     # the setup the local synthesis relates over, with the predecessors' ε widening the internal inputs
     setup = local_setup(net, name, design, source_epsilon={n: d.epsilon for n, d in designs.items()})
     # the run gives every subsystem the plan's coupling (make_plan), as this report does

@@ -474,7 +474,8 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
         epsilon=ab.get("epsilon", epsilon, required=relation == "stationary"),
         internal_levels=ab.get("internal_levels", per_internal, default=3),
         subcells=ab.get("subcells", positive_int, default=1),
-        feedback=ab.get("feedback", lambda v: None if v == "none" else tuple(vector(n_ext, "external input")(v))),
+        feedback=ab.get("feedback", lambda v: None if v == "none" else (
+            v if v == "auto" else tuple(vector(n_ext, "external input")(v)))),
         relation=relation,
     )
     ab.finish()

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..abstraction.memory import check_memory
 from ..abstraction.sizing import Budget, GridChoice, choose_grid
+from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
 from ..models.system import LinearSystem, System
@@ -302,6 +303,14 @@ def _sets(problem: Problem, theta) -> tuple[dict, dict]:
     return {"known": model}, {}
 
 
+def _growing_applies(model, share) -> bool:
+    try:
+        growing_form(model, None if share == "auto" else share)
+    except ModelError:
+        return False
+    return True
+
+
 def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions) -> tuple[int, int, int]:
     """Syntheses and stationary relations (with a per-cell δ) a run performs, design searches included.
 
@@ -318,9 +327,14 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     n_compared : int
         Stationary constructions run for comparison per set.
     coupling_regions : sequence of int or None
-        The problem's coupling regions (counted for a nonlinear model's stationary relation
-        only: with ``kind="auto"`` the stationary design is tried only where its whole cost
-        fits the budget, so the grid is sized without it).
+        The problem's coupling regions (counted for a nonlinear model's stationary relation).
+
+    Notes
+    -----
+    With ``kind="auto"`` and a model a growing relation applies to, only the growing
+    search and the stationary syntheses are counted: the stationary relations are built only
+    where their whole cost fits the budget (:func:`~subsim.solve` decides, and says so), so
+    the grid is not sized down for them.
 
     Returns
     -------
@@ -328,16 +342,19 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
         ``(syntheses, coupling_builds, regions)`` for :func:`~subsim.abstraction.sizing.choose_grid`.
     """
     growing = (len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS
+    if kind == "auto" and not _growing_applies(model, share):
+        # the stationary relation is then the only candidate, and all of its cost is the run's
+        kind, growing = "stationary", 0
     searched = epsilon == "auto" or share == "auto"
     candidates = (len(FEEDBACK_SHARES) if share == "auto" else 1) * (len(EPSILON_FACTORS) if epsilon == "auto"
                                                                       else 1)
     # a surrogate runs over a fifth of the horizon; the winner gets one full synthesis and one more relation
     stationary = 1 + (int(np.ceil(0.2 * candidates)) if searched else 0)
-    builds = (candidates + 1 if searched else 1) if kind != "growing" else 0
+    # with "auto" the growing search always runs; the stationary one only where its cost fits (solve says)
+    builds = (candidates + 1 if searched else 1) if kind == "stationary" else 0
     one = {"growing": growing, "stationary": stationary, "auto": growing + stationary}[kind]
     linear = isinstance(model.nominal, LinearSystem)
     per_cell = isinstance(model, UncertainSystem) or not linear
-    # with "auto" the grid is sized without the region LMIs: the stationary design is tried only if it fits
     regions = 0 if linear or kind != "stationary" else int(np.prod(coupling_regions or (1,)))
     return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
 

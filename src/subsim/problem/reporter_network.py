@@ -115,7 +115,9 @@ def _local_row(loc, design) -> dict:
             "delta2": loc.delta2, "delta1_range": None if report.delta1 is None else list(report.delta1),
             "delta_joint_range": None if report.delta_joint is None else list(report.delta_joint),
             "choices": report.choices, "grid": list(design.grid), "n_cells": loc.n_cells, "n_inputs": loc.n_inputs,
-            "hold": loc.hold, "timings_s": dict(loc.seconds)}
+            "hold": loc.hold, "timings_s": dict(loc.seconds),
+            "feedback": None if loc.feedback is None else list(loc.feedback),
+            **({"feedback_search": loc.feedback_search} if loc.feedback_search is not None else {})}
 
 
 def report_network(solution: Solution, out: str | Path) -> dict:

@@ -40,8 +40,12 @@ def solve_network(plan: NetworkPlan) -> Solution:
                                                                      if cname == "transitive" else {}))
                        for n, d in problem.designs.items()}
             nr = synthesize_network(net, designs, horizon=problem.horizon, progress=plan.progress,
-                                    client=plan.client)
+                                    client=plan.client, points=plan.points)
             for n, loc in nr.locals.items():
+                if loc.feedback_search is not None:
+                    plan.log(f"{key}/{n}: feedback auto chose {loc.feedback} (" + ", ".join(
+                        f"{row['feedback']}: {row['mean_bound']:.4f}" if "mean_bound" in row else
+                        f"{row['feedback']}: failed" for row in loc.feedback_search) + ")")
                 plan.log(f"{key}/{n}: {loc.n_cells} cells x {loc.n_inputs} inputs, {loc.report.construction} "
                          f"coupling, epsilon {loc.output_precision or loc.relation.epsilon}, delta max "
                          f"{loc.relation.delta_max:.4g} (delta2 {loc.delta2:.4g}, delta1 {loc.report.delta1}), "
