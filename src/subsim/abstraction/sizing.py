@@ -85,7 +85,7 @@ class GridChoice:
     cells_per_scale : float
         Cells across the scale on the coarsest axis of the chosen grid.
     memory : int
-        Estimated peak bytes of one abstraction and synthesis.
+        Estimated peak bytes of the abstractions and syntheses alive at once.
     seconds : float
         Estimated seconds of all ``syntheses`` and stationary relations.
     syntheses : int
@@ -190,7 +190,7 @@ def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: i
 
 def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: int,
                 subcells: int = 1, syntheses: int = 1, coupling_builds: int = 0, regions: int = 0,
-                budget: Budget | None = None) -> GridChoice:
+                copies: int = 1, budget: Budget | None = None) -> GridChoice:
     """The finest grid, in the problem's proportions, whose estimated cost fits the budget.
 
     Parameters
@@ -211,6 +211,8 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         How many stationary relations with a per-cell δ the run builds (:func:`coupling_seconds`).
     regions : int, default 0
         Coupling regions of each of those relations (a nonlinear model's).
+    copies : int, default 1
+        Abstractions alive at once (two when ``relation="auto"`` designs both kinds).
     budget : Budget, optional
 
     Returns
@@ -242,8 +244,8 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         return tuple(int(c) for c in np.maximum(np.ceil(lam * CELLS_PER_SCALE * ratio), 2))
 
     def cost(counts) -> tuple[int, float]:
-        memory = estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
-                                 horizon=horizon)
+        memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
+                                          horizon=horizon)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
                                    syntheses=syntheses, coupling_builds=coupling_builds)
 

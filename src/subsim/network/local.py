@@ -37,7 +37,8 @@ from ..synthesis.value_iteration import SynthesisResult, synthesize
 from .network import Network, compose_delta, compose_epsilon, global_lower_bound
 
 __all__ = ["LocalDesign", "LocalResult", "NetworkResult", "affine_parts", "internal_levels",
-           "internal_input_levels", "local_setup", "local_shares", "local_synthesis", "LOCAL_SHARES", "synthesize_network"]
+           "internal_input_levels", "local_setup", "local_shares", "local_synthesis", "LOCAL_SHARES",
+           "synthesize_network"]
 
 
 @dataclass(frozen=True)

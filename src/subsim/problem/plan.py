@@ -359,6 +359,20 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
 
 
+def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, subcells: int, horizon: int,
+               budget: Budget) -> GridChoice:
+    """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget."""
+    model = problem.system
+    n_sets = len(problem.parameter_sets) or 1
+    syntheses, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
+                                          problem.coupling_regions)
+    # "auto" holds the growing design's abstraction while it designs the stationary one
+    copies = 2 if kind == "auto" and _growing_applies(model, share) else 1
+    return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon, n_dfa_states=dfa.n_states,
+                       varying_dfa_states=dfa.n_varying_states, subcells=subcells, syntheses=syntheses,
+                       coupling_builds=builds, regions=regions, copies=copies, budget=budget)
+
+
 def _budget(budget, problem: Problem) -> Budget:
     if budget is not None and not isinstance(budget, Budget):
         raise ModelError(f"budget must be a subsim.Budget, got {type(budget).__name__}", argument="budget")
@@ -393,13 +407,8 @@ def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=
     n_inputs = int(np.prod(problem.input_levels))
     budget = _budget(budget, problem)
     grid = problem.grid if grid is None else grid
-    choice = None
-    if isinstance(grid, str) and grid == "auto":
-        syntheses, builds, regions = run_cost(kind, eps, share, model, len(sets), len(couplings) - 1,
-                                              problem.coupling_regions)
-        choice = choose_grid(base, n_inputs, horizon=T, n_dfa_states=dfa.n_states,
-                             varying_dfa_states=dfa.n_varying_states, subcells=s, syntheses=syntheses,
-                             coupling_builds=builds, regions=regions, budget=budget)
+    choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget) \
+        if isinstance(grid, str) and grid == "auto" else None
     counts = _grid(grid if choice is None else choice.counts, base.n_states)
     estimate = check_memory(base, counts, n_inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
     return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T, feedback=share,
