@@ -1,7 +1,7 @@
 """Choosing a grid: the finest one whose abstractions and syntheses fit a memory and time budget.
 
 A grid is fine enough when its cells are small against the two lengths the guarantee
-depends on (docs/method.md §4 and §5.5): the narrowest labelled region, which the relation
+depends on (docs/method.md §4.2): the narrowest labelled region, which the relation
 shrinks by the gridding error, and the noise, whose kernel the grid must resolve. The
 finest grid :func:`choose_grid` considers has :data:`CELLS_PER_SCALE` cells across that
 length on every axis; where the budget does not allow it, every axis is coarsened by the
@@ -226,7 +226,7 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
 
     Notes
     -----
-    Cells per axis are ``ceil(λ · CELLS_PER_SCALE · width / scale)`` (at least 2), with λ ≤ 1
+    docs/method.md §4.2. Cells per axis are ``ceil(λ · CELLS_PER_SCALE · width / scale)`` (at least 2), with λ ≤ 1
     the largest factor, found by bisection, whose memory estimate
     (:func:`~subsim.abstraction.memory.estimate_memory`) and time estimate
     (:func:`run_seconds`) fit the budget. The choice changes only how fine the abstraction
