@@ -154,6 +154,58 @@ def test_a_state_jacobian_that_depends_on_the_input_enters_as_a_spread():
     assert bound <= est.ci95[1]
 
 
+def _check_boxes_against_sampled_errors(model, grid, inputs, rel, rng, samples=300):
+    """``|f(x̂ + e, û) − snap(f(x̂, û))| ≤ h_{t+1}`` for sampled cells, inputs and corners e of the box h_t."""
+    centers = grid.centers()
+    n = model.n_states
+    for t in range(rel.horizon):
+        h, h_next = rel.halfwidths[t], rel.halfwidths[t + 1]
+        for _ in range(samples):
+            xh, uh = centers[rng.integers(len(centers))], inputs[rng.integers(len(inputs))]
+            e = rng.choice([-1.0, 1.0], size=n) * h * rng.uniform(0.5, 1.0)
+            mean, mean_hat = model.mean((xh + e)[None], uh[None])[0], model.mean(xh[None], uh[None])[0]
+            if np.all((mean_hat >= grid.box.lower) & (mean_hat <= grid.box.upper)):
+                snapped = centers[grid.locate(mean_hat[None])[0]]
+                assert np.all(np.abs(mean - snapped) <= h_next), (t, mean - snapped, h_next)
+
+
+def test_a_state_dependent_jacobian_is_enclosed_over_x_grown_by_the_boxes():
+    from subsim import GaussianMixture, System
+    from subsim.coupling.growing import growing_form
+
+    noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.01])
+    # the sine is in the row the input does not reach: no interface cancels it
+    model = System(SymbolicDynamics(["x1 + 0.2*sin(x2)", "0.9*x2 + 0.3*u1"], ["x1", "x2"], ["u1"]), noise,
+                   Box([-2, -2], [2, 2]), Box([-1], [1]), regions={"goal": Box([0.6, -2], [2, 2])})
+    assert "state-dependent Jacobian" in growing_form(model)
+    grid = Grid(model.state_space, (80, 80))
+    inputs = abstract_inputs(model, (5,), None)
+    rel = growing_relation(model, grid, inputs, 1, 8)
+    _check_boxes_against_sampled_errors(model, grid, inputs, rel, np.random.default_rng(5))
+    # the boxes grow by the residual and by ∂f1/∂x2 = 0.2 cos(x2) times the x2 box, at most 0.2
+    steps = np.diff(rel.halfwidths, axis=0)
+    assert np.all(steps[:, 0] <= grid.widths[0] + 0.2 * rel.halfwidths[:-1, 1] + 1e-9)
+    ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
+    res = synthesize(ab, to_dfa("F goal", model.atoms), rel, horizon=rel.horizon, progress=False)
+    x0 = np.array([0.0, 1.5])
+    bound = float(res.lower_bound(x0))
+    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=600, horizon=rel.horizon,
+                      rng=np.random.default_rng(6))
+    assert bound > 0.5 and bound <= est.ci95[1]
+
+
+def test_an_enclosure_whose_boxes_do_not_settle_is_refused():
+    from subsim import GaussianMixture, System
+
+    noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.01])
+    # |∂f/∂x| up to 3 over X: the boxes, and with them the enclosure's domain, explode
+    model = System(SymbolicDynamics(["3*sin(x1) + x2", "x2 + 0.3*u1"], ["x1", "x2"], ["u1"]), noise,
+                   Box([-2, -2], [2, 2]), Box([-1], [1]))
+    grid = Grid(model.state_space, (40, 40))
+    with pytest.raises(ModelError, match="grow without bound"):
+        growing_relation(model, grid, abstract_inputs(model, (5,), None), 1, 30)
+
+
 def test_an_input_nonlinear_model_needs_a_state_jacobian_free_of_the_state_and_no_feedback():
     from subsim import GaussianMixture, System
 
@@ -164,12 +216,13 @@ def test_an_input_nonlinear_model_needs_a_state_jacobian_free_of_the_state_and_n
     inputs = abstract_inputs(robot, (3, 3), None)
     rel = growing_relation(robot, grid, inputs, 1, 3)
     assert np.allclose(np.diff(rel.halfwidths, axis=0), grid.widths)  # A = I: the boxes grow by one residual
-    with pytest.raises(ModelError, match="free of x"):
+    with pytest.raises(ModelError, match="without feedback"):
         growing_relation(robot, grid, abstract_inputs(robot, (3, 3), (0.1, 0.1)), 1, 3, feedback=(0.1, 0.1))
+    # a state-dependent Jacobian without feedback: enclosed over X grown by the boxes
     pendulum = System(SymbolicDynamics(["x1 + 0.1*x2", "x2 - 0.1*sin(x1) + u1*cos(u2)"], ["x1", "x2"],
                                        ["u1", "u2"]), noise, robot.state_space, robot.input_space)
-    with pytest.raises(ModelError, match="free of x"):
-        growing_relation(pendulum, grid, inputs, 1, 3)
+    rel = growing_relation(pendulum, grid, inputs, 1, 3)
+    _check_boxes_against_sampled_errors(pendulum, grid, inputs, rel, np.random.default_rng(4))
 
 
 def _valid_parts(setting):

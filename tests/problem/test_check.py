@@ -234,6 +234,7 @@ def test_the_report_says_whether_and_how_a_growing_relation_applies():
 
     vdp = load_problem(Path(__file__).resolve().parents[2] / "benchmarks" / "arch" / "van-der-pol.toml")
     assert "applies: the cancelling interface" in line(check_problem(vdp), "growing relation")
+    # without a share no interface cancels: the Jacobian is enclosed, and the boxes must settle
     no_share = dataclasses.replace(vdp, feedback=None)
-    assert "does not apply" in line(check_problem(no_share), "growing relation")
+    assert "state-dependent Jacobian over X grown by the boxes" in line(check_problem(no_share), "growing relation")
     assert "applies: dynamics affine" in line(check_problem(CASES["package-delivery-lti"]), "growing relation")

@@ -323,13 +323,8 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     cancel = _cancelling_interface(model, nominal, form, interface, kmax, ext, internal)
     cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
     if cancel is None:
-        A, B, input_spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m)
-        b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
-        dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
-                                                  input_spread)
-        K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
-        found = [_Boxes(K, None, h, h, sup),
-                 *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax, widths)]
+        found, b, dev_const = _enclosed_boxes(model, uncertain, nominal, form, grid, subcells, pts, m, n, ext,
+                                              internal, h_int, h0, H, kmax, widths)
     else:
         found, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
                                                internal, h_int, h0, H, kmax, widths)
@@ -353,6 +348,45 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
             h, np.full(H, delta_step), K_rel, None, info, transform=boxes.transform,
             zwidths=None if boxes.transform is None else boxes.inner, interface=cancel)))
     return out
+
+
+#: Rounds of growing the enclosure's margin to the boxes it gives before a state-dependent
+#: Jacobian is refused as growing without bound.
+_MARGIN_ROUNDS = 8
+
+
+def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells: int, pts, m: int, n: int,
+                    ext: list, internal: list, h_int, h0, H: int, kmax, widths):
+    """Candidate boxes without the cancelling interface: ``(found, residual, deviation)``.
+
+    For a state-dependent Jacobian (:func:`_linear_part`) the enclosure must cover X grown by
+    every box it leads to: start from the initial box, and grow the margin to the largest box
+    until the boxes fit inside it; refuse when they do not within :data:`_MARGIN_ROUNDS`.
+    """
+    state_dependent = _enclosed_form(form, nominal, uncertain, kmax, internal) and \
+        not nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1])
+    margin = np.asarray(h0, dtype=float) if state_dependent else None
+    for _ in range(_MARGIN_ROUNDS):
+        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin)
+        b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
+        dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
+                                                  spread)
+        K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
+        found = [_Boxes(K, None, h, h, sup),
+                 *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax, widths)]
+        if margin is None:
+            return found, b, dev_const
+        # every candidate's boxes must lie within the margin the enclosure was taken over
+        found = [c for c in found if np.all(np.isfinite(c.outer))]
+        reach = np.max([c.outer.max(axis=0) for c in found], axis=0) if found else None
+        if reach is None or not np.all(reach <= nominal.state_space.widths * 10):
+            break
+        if np.all(reach <= margin):
+            return [c for c in found if np.all(c.outer.max(axis=0) <= margin)], b, dev_const
+        margin = np.maximum(margin, 1.25 * reach)
+    raise ModelError(f"the boxes of the Jacobian enclosure grow without bound within the horizon of {H} steps: "
+                     "over X grown by the boxes, ∂f/∂x spreads too far for them to settle; use a shorter horizon, "
+                     "a finer grid or a stationary relation", argument="horizon")
 
 
 @dataclass(frozen=True, eq=False)
@@ -516,9 +550,14 @@ def growing_form(model, feedback=None) -> str:
         if uncertain:
             vertex_model(model, need_gain=True)
         return "the cancelling interface of docs/method.md §5.7 (f = f0(x) + G u)"
-    if not uncertain and nominal.symbolic is not None and kmax is None and \
-            nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]):
-        return "a state Jacobian free of x, without feedback (f = A(u) x + g(u))"
+    if _enclosed_form(None, nominal, uncertain, kmax, []):
+        if nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]):
+            return "a state Jacobian free of x, without feedback (f = A(u) x + g(u))"
+        X, U = nominal.state_space, nominal.input_space
+        lo, hi = nominal.symbolic[0].jacobian_enclosure(X.lower, X.upper, U.lower, U.upper, nominal.symbolic[1])
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            return ("an interval enclosure of a state-dependent Jacobian over X grown by the boxes, without "
+                    "feedback (the boxes must settle within the horizon)")
     _linear_part(None, nominal, uncertain, kmax, [], nominal.n_states, nominal.n_inputs)  # raises with the reason
     raise AssertionError("unreachable")
 
@@ -692,29 +731,43 @@ def _nominal_affine_form(model, uncertain: bool, nominal):
     return nominal.affine_form()
 
 
-def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int):
-    """``(A, B, input spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` over U.
+def _enclosed_form(form, nominal, uncertain: bool, kmax, internal: list) -> bool:
+    """Whether the error dynamics are ``J e`` with J in an interval enclosure of ``∂f/∂x``.
 
-    The spread is zero except for known dynamics ``f = A(u) x + g(u)`` without feedback or
-    internal inputs: with u = û, e⁺ = A(û) e exactly, and A(û) lies in the interval
-    enclosure of ∂f/∂x over X × U; its midpoint is the linear part, the half-width enters
-    the recursion like a parametric deviation.
+    For known symbolic dynamics without feedback or internal inputs that are not affine in
+    (x, u): with u = û the error is ``e⁺ = f(x, û) − f(x̂, û)``, row by row ``∇f_i(ξ_i, û)·e``
+    with ξ_i on the segment from x̂ to x (the mean value theorem).
     """
-    input_spread = np.zeros((n, n))
-    if form is None and not uncertain and nominal.symbolic is not None and not np.any(kmax) and not len(internal):
+    return form is None and not uncertain and nominal.symbolic is not None and not np.any(kmax) \
+        and not len(internal)
+
+
+def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int, margin=None):
+    """``(A, B, spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` around it.
+
+    The spread is zero except for the enclosed form (:func:`_enclosed_form`): ``J`` lies in
+    the interval enclosure of ∂f/∂x over the points the segments can reach, times U; its
+    midpoint is the linear part, the half-width enters the recursion like a parametric
+    deviation. Where ∂f/∂x is free of x (``f = A(u) x + g(u)``) that enclosure is over X × U
+    whatever the boxes; otherwise it is over X grown by ``margin`` (at least the largest
+    box of the horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates.
+    """
+    spread = np.zeros((n, n))
+    if _enclosed_form(form, nominal, uncertain, kmax, internal):
         sym, theta = nominal.symbolic
-        if sym.free_of_state_in_jacobian(theta):
-            X, U = nominal.state_space, nominal.input_space
-            lo, hi = sym.jacobian_enclosure(X.lower, X.upper, U.lower, U.upper, theta)
+        X, U = nominal.state_space, nominal.input_space
+        pad = 0.0 if margin is None else np.asarray(margin, dtype=float)
+        lo, hi = sym.jacobian_enclosure(X.lower - pad, X.upper + pad, U.lower, U.upper, theta)
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid = 0.5 * (lo + hi)
-            input_spread = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
+            spread = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
             form = (mid, np.zeros((n, m)), None)
     if form is None:
         raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters; or, with "
                          "feedback, dynamics affine in the input with a constant input matrix, f = f0(x) + G u (the "
-                         "cancelling interface); or, without feedback, dynamics f = A(u) x + g(u) whose state "
-                         "Jacobian is free of x", argument="model")
-    return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), input_spread
+                         "cancelling interface); or, without feedback, known symbolic dynamics whose state "
+                         "Jacobian has a finite interval enclosure over X and U", argument="model")
+    return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), spread
 
 
 def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
