@@ -25,7 +25,7 @@ RICH_EXPR = [
     "x1*x2 + sin(x1)*u1 + a*x2**2",
     "exp(-x2**2/2) + a*x1/(1 + x2**2) + cos(x1)*u1**2",
     "sqrt(x1) + log(x1 + 2) + tanh(x2)*x3 + cosh(0.5*x3) - sinh(0.2*x1)",
-    "tan(0.3*x2) + Abs(x1 - 3)**3 + x1**(3/2) + pi*x3 - E*x2**3",
+    "tan(0.3*x2) + atan(2*x1 - x4) + Abs(x1 - 3)**3 + x1**(3/2) + pi*x3 - E*x2**3",
 ]
 
 
@@ -157,7 +157,7 @@ def test_enclosure_of_a_pole_is_unbounded_and_domain_errors_raise():
     assert lo[0, 0] == -np.inf and hi[0, 0] <= 0  # -1/x1**2
     with pytest.raises(ModelError, match="not real on the whole box"):
         f.enclosure([1, -1], [2, 1], None, None)
-    g = SymbolicDynamics(["x1*atan(x1)"], ["x1"], [])
+    g = SymbolicDynamics(["x1*acosh(x1 + 2)"], ["x1"], [])
     with pytest.raises(ModelError, match="does not support"):
         g.jacobian_enclosure([0], [1], None, None)
     h = SymbolicDynamics(["Abs(x1)"], ["x1"], [])

@@ -13,7 +13,8 @@ import mpmath
 import numpy as np
 import sympy
 from mpmath import iv
-from mpmath.libmp import ComplexResult, fzero, mpf_cmp, mpf_neg, mpf_sign, round_ceiling, round_floor, to_float
+from mpmath.libmp import (ComplexResult, fzero, mpf_atan, mpf_cmp, mpf_neg, mpf_sign, round_ceiling, round_floor,
+                          to_float)
 
 from ..errors import ModelError
 
@@ -84,10 +85,17 @@ def _exact(number) -> mpmath.ctx_iv.ivmpf:
     return iv.mpf(int(q.p)) / iv.mpf(int(q.q))
 
 
+def _atan(x):
+    """atan of an interval: increasing, so its endpoints' values rounded outward (mpmath.iv has none)."""
+    a, b = x._mpi_
+    return iv.make_mpf((mpf_atan(a, iv.prec, round_floor), mpf_atan(b, iv.prec, round_ceiling)))
+
+
 _UNARY = {
     sympy.sin: iv.sin,
     sympy.cos: iv.cos,
     sympy.tan: iv.tan,
+    sympy.atan: _atan,
     sympy.exp: iv.exp,
     sympy.log: iv.log,
 }

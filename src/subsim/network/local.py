@@ -27,7 +27,7 @@ from ..coupling.growing import GrowingRelation
 from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
-from ..errors import ModelError
+from ..errors import InfeasibleCouplingError, ModelError
 from ..parallel import as_client, run_tasks
 from ..geometry import Box
 from ..models.system import System
@@ -402,7 +402,7 @@ def _feedback_search(network: Network, name: str, design: LocalDesign, *, horizo
         try:
             result = local_synthesis(network, name, replace(design, feedback=share), horizon=horizon,
                                      source_epsilon=source_epsilon, progress=progress)
-        except ModelError as exc:  # a share the interface or the ε does not fit: the others may
+        except (ModelError, InfeasibleCouplingError) as exc:  # a share the interface or ε does not fit: others may
             failure = exc
             rows.append({"fraction": fraction, "feedback": list(share), "error": str(exc),
                          "seconds": time.perf_counter() - t})

@@ -21,7 +21,7 @@ from ..abstraction.sizing import run_seconds
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
-from ..errors import ModelError
+from ..errors import InfeasibleCouplingError, ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, search_growing
 from ..synthesis.value_iteration import synthesize
 from .plan import NetworkPlan, Plan, make_plan, run_cost
@@ -143,7 +143,7 @@ def _auto_design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _De
         try:
             design = build(plan, name, model, timings) if kind == "growing" else build(plan, grid, name, model,
                                                                                         timings, searched=True)
-        except ModelError as exc:
+        except (ModelError, InfeasibleCouplingError) as exc:
             # a kind that does not apply (or admits no feasible design) is said, and the other decides
             tried.append({"relation": kind, "applies": False, "why": str(exc), "seconds": time.perf_counter() - t})
             plan.log(f"{name}: {kind} relation does not apply: {exc}")
