@@ -48,6 +48,8 @@ PUBLISHED = {
     "room-temperature-3d": "AMYTISS: 'max prob 0.9599' in 154 s on an i9, cells 0.1, input step 0.2, 6 steps "
                            "(pFaces-AMYTISS examples/arch20_artifact/roomtemp3/roomtemp3.cfg, header); IMPaCT: "
                            "times only (paper Tables 1-2)",
+    "autonomous-vehicle": "IMPaCT (examples/ARCH-COMP/2025/AV_minimal/AV_minimal.cpp): unbounded horizon on "
+                          "20 x 20 x 17 cells, no probability stated in the example",
     "patrol-robot": "IMPaCT: times only (paper Table 1, a different gain and regions in its code); "
                     "IntervalMDP.jl / IntervalMDPAbstractions.jl: no figure published",
 }
