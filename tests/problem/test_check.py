@@ -238,3 +238,21 @@ def test_the_report_says_whether_and_how_a_growing_relation_applies():
     no_share = dataclasses.replace(vdp, feedback=None)
     assert "state-dependent Jacobian over X grown by the boxes" in line(check_problem(no_share), "growing relation")
     assert "applies: dynamics affine" in line(check_problem(CASES["package-delivery-lti"]), "growing relation")
+
+
+def test_a_true_value_outside_a_set_and_a_grid_run_would_refuse_are_said():
+    case = dataclasses.replace(CASES["package-delivery"], true_theta={"theta": 1.2})
+    warning = line(check_problem(case), "WARNING")
+    # 1.2 lies outside both sets
+    assert "lie outside Theta, Theta_tight" in warning and "no soundness checks" in warning
+    assert "WARNING" not in check_problem(CASES["package-delivery"])
+    huge = dataclasses.replace(CASES["package-delivery-lti"], grid=(100000, 100000))
+    assert "`subsim run` refuses this grid" in line(check_problem(huge), "memory estimate")
+    assert "refuses" not in line(check_problem(CASES["package-delivery-lti"]), "memory estimate")
+
+
+def test_an_automatic_grid_and_relation_are_described():
+    case = dataclasses.replace(CASES["package-delivery-lti"], grid="auto", relation="auto")
+    report = check_problem(case)
+    assert line(report, "grid [").startswith("grid [") and "chosen" in line(report, "grid [")
+    assert "relation auto:" in report

@@ -129,6 +129,10 @@ BAD = [
     (('grid = [50, 40]', 'grid = [50, 40, 3]'), "abstraction.grid", "grid =", "2 positive integers"),
     (('w = "w - 0.1*sin(a) + 0.1*k*u"', ''), "dynamics", "[dynamics]", "missing an expression for state 'w'"),
     (('grid = [50, 40]', 'grid = "fine"'), "abstraction.grid", "grid =", "2 positive integers"),
+    # a misspelt table is named as unknown, with the one it was meant to be (not as that one missing)
+    (('[[noise]]', '[[nosie]]'), "nosie", "[[nosie]]", "unknown key \\(did you mean 'noise'\\?\\)"),
+    (('k = { range = [0.9, 1.1], nominal = 1.0 }', 'k = { range = [0.9, 1.1], nominal = 1.0 }\nc = { range = [0, 1], '
+      'nominal = 0.5 }'), "parameters.c", "c = {", "declared but neither the dynamics nor the noise uses it"),
     (('grid = [50, 40]', 'grid = [50, 40]\nrelation = "best"'), "abstraction.relation", "relation =",
      "'stationary', 'growing', 'auto'"),
     (('grid = [50, 40]', 'grid = "auto"\nbudget_seconds = 0'), "abstraction.budget_seconds", "budget_seconds",

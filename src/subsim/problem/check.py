@@ -38,6 +38,19 @@ def _epsilon_floor(model, grid: Grid, case: Problem, coupling: str) -> tuple[flo
         return found, f"{how}; the joint coupling does not apply ({exc}), the run uses the transitive one"
 
 
+def _truth_outside(case: Problem) -> list[str]:
+    """A warning line when the true parameters the Monte Carlo checks simulate lie outside a set."""
+    model = case.system
+    if not isinstance(model, UncertainSystem) or case.true_system is not None:
+        return []
+    truth = model.parameters.complete(case.true_theta)
+    outside = [k for k, box in case.parameter_sets.items() if not box.contains(truth)]
+    if not outside:
+        return []
+    return [f"  WARNING: the true parameters {truth} lie outside {', '.join(outside)}: those bounds do not cover "
+            "the true system, and their Monte Carlo checks are no soundness checks"]
+
+
 def _growing_note(model, case: Problem) -> str:
     """Whether a growing relation applies to the file's model and share, and in which form (docs/method.md §5.5, §5.7)."""
     try:
@@ -98,6 +111,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
              f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
     if choice is not None:
         lines.append(f"  {choice.describe()}")
+    lines += _truth_outside(case)
     if case.relation == "auto":
         lines.append("  relation auto: the growing relation where it applies, then the stationary one where its "
                      "estimated cost fits the budget; the better mean bound at the initial states is kept")
@@ -114,8 +128,11 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
         lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")
     lines.append(f"  growing relation (relation = \"growing\"): {_growing_note(model, case)}")
     need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
+    available = available_memory()
     lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis "
-                 f"(available now: {available_memory() / 2**20:.0f} MiB)")
+                 f"(available now: {available / 2**20:.0f} MiB)"
+                 + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
+                    else ""))
     sets = max(len(case.parameter_sets), 1) * (2 if case.compare_couplings else 1)
     seconds = sets * one
     lines.append(f"  time estimate: about {seconds:.0f} s for abstraction and synthesis ({sets} run(s); the coupling "

@@ -9,6 +9,8 @@ The schema of a problem file is :mod:`subsim.problem.file`'s.
 
 from __future__ import annotations
 
+import difflib
+
 import re
 from dataclasses import dataclass
 
@@ -77,6 +79,8 @@ class KeyLines:
         """
         if key is not None and (path, key) in self.keys:
             return self.keys[(path, key)]
+        if key is not None and path + ((key, 0),) in self.headers:  # a sub-table's header
+            return self.headers[path + ((key, 0),)]
         while path:
             if path in self.headers:
                 return self.headers[path]
@@ -188,9 +192,23 @@ class Table:
     def finish(self):
         """Refuse the first key left unread (sorted), naming the known keys if the table lists them."""
         if self.unread:
-            key = sorted(self.unread)[0]
-            known = getattr(self, "known", None)
-            self.fail(key, "unknown key" + (f"; known keys: {', '.join(known)}" if known else ""))
+            self._unknown(sorted(self.unread)[0])
+
+    def refuse_unknown(self):
+        """Refuse, before any key is read, the first key that is not in ``known`` (sorted).
+
+        A misspelt table (``[[nosie]]``) is then named as what it is, not reported as the
+        table it was meant to be missing.
+        """
+        unknown = sorted(set(self.data) - set(getattr(self, "known", self.data)))
+        if unknown:
+            self._unknown(unknown[0])
+
+    def _unknown(self, key: str):
+        known = getattr(self, "known", None)
+        close = difflib.get_close_matches(key, known or [], n=1)
+        self.fail(key, "unknown key" + (f" (did you mean {close[0]!r}?)" if close else "")
+                  + (f"; known keys: {', '.join(known)}" if known else ""))
 
 
 @dataclass

@@ -120,6 +120,7 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
     if "subsystem" in data:
         return _network(top, path)
     top.known = ["name", "description", *_MODEL_KEYS, "initial", "abstraction", "validation"]
+    top.refuse_unknown()
     name = top.get("name", string, required=True)
     description = top.get("description", string, default=f"problem file {path}")
     model = _model(top, name, path)
@@ -239,6 +240,7 @@ def _model(top: Table, name: str, path: str) -> _Model:
         params, theta_box = _parameters(top.table("parameters"))
         dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
         noise = _noise(top.tables("noise", required=True), n, params)
+        _refuse_unused(top.table("parameters"), params, dynamics, top.data.get("noise", []))
     spaces = top.table("spaces", required=True)
     X = spaces.get("state", box_of(n, "state"), required=True)
     U = spaces.get("input", box_of(m, "input"), required=True)
@@ -480,6 +482,19 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
     )
     ab.finish()
     return design
+
+
+def _refuse_unused(table: Table, params: dict, dynamics: SymbolicDynamics, noise: list) -> None:
+    """Refuse a declared parameter that neither the dynamics nor the noise uses: Θ would hold a
+    direction nothing depends on, and the true value given for it would be checked against nothing."""
+    used = {str(sym) for sym in dynamics.expressions.free_symbols}
+    for component in noise:
+        for value in (component.get("weight"), *(component.get("mean") or [])):
+            if isinstance(value, str):
+                used.add(value)
+    unused = [k for k in params if k not in used]
+    if unused:
+        table.fail(unused[0], f"parameter {unused[0]!r} is declared but neither the dynamics nor the noise uses it")
 
 
 def _parameters(table: Table) -> tuple[dict, ParameterBox | None]:
