@@ -17,6 +17,7 @@ from ..abstraction.grid import Grid
 from ..controller.simulate import monte_carlo, simulate
 from ..errors import ModelError
 from ..parallel import run_tasks
+from .diagnosis import diagnose
 from .plan import NetworkPlan, Plan
 from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
 from .reporter_network import report_network, summary_of_network
@@ -58,6 +59,12 @@ def report(solution: Solution, out: str | Path) -> dict:
         return report_network(solution, out)
     out, plan = Path(out), solution.plan
     summary = summary_of(solution)
+    for row in summary["points"]:
+        if "diagnosis" in row:
+            why = row["diagnosis"]
+            plan.log(f"{row.get('set', 'known')}/{row.get('coupling', plan.coupling)}: x0={row['x0']}: bound "
+                     f"{row['lower_bound']:.4f} is low" + (" (0: the controller is arbitrary there)"
+                                                           if why["arbitrary"] else "") + f": {why['advice']}")
     for key, run in solution.runs.items():
         suffix = (f"_{run.set}" if plan.uncertain else "") + ("" if "/" not in key else f"_{run.coupling}")
         run.result.save(out / f"synthesis{suffix}")
@@ -90,8 +97,9 @@ def summary_of(solution: Solution) -> dict:
     point_rows, set_rows = [], {}
     for key, run in solution.runs.items():
         covered = holds_for(run.result.covers)
-        for p, b in zip(plan.points, run.bounds):
-            row = {"x0": p.tolist(), "lower_bound": float(b), "holds_for": covered}
+        for p, b, why in zip(plan.points, run.bounds, diagnose(run, plan.points, plan.horizon)):
+            row = {"x0": p.tolist(), "lower_bound": float(b), "holds_for": covered,
+                   **({} if why is None else {"diagnosis": {k: v for k, v in why.items() if k not in ("x0", "bound")}})}
             point_rows.append({"set": run.set, "coupling": run.coupling, **row} if plan.uncertain else row)
         set_rows[key] = _set_row(run, plan.horizon)
     first = next(iter(set_rows.values()))
