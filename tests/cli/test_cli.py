@@ -193,7 +193,7 @@ def test_a_flag_is_named_only_where_it_was_given(tmp_path, capsys):
     from subsim.cases import problem_text
 
     path = tmp_path / "fb.toml"
-    text = problem_text("package-delivery-lti").replace("subcells = 1\n", "subcells = 1\nfeedback = [2.0, 2.0]\n")
+    text = problem_text("package-delivery-lti").replace('feedback = "none"\n', "feedback = [2.0, 2.0]\n")
     path.write_text(text)
     assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err

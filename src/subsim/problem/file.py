@@ -198,7 +198,7 @@ def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
         epsilon=ab.get("epsilon", number_or("auto"), default="auto"),
         subcells=ab.get("subcells", positive_int, default=1),
         feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
-                                                                     tuple(vector(m, "input")(v)))),
+                                                                     tuple(vector(m, "input")(v))), default="auto"),
         coupling_regions=ab.get("coupling_regions", lambda v: tuple(int_vector(n, "state")(v))),
         relation=ab.get("relation", choice(*RELATIONS), default="auto"),
         compare_couplings=ab.get("compare", boolean, default=False),

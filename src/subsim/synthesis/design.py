@@ -437,7 +437,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     subcells : int, default 1
     feedbacks : sequence, optional
         Candidate feedback shares (default :data:`GROWING_SHARES` of each input's
-        half-range); a share the interface does not fit in is skipped, and said in the rows.
+        half-range, and no feedback if none of them fits); a share the interface does not
+        fit in is skipped, and said in the rows.
     region_widths : array_like of shape (n,), optional
     finalists : int, default :data:`GROWING_FINALISTS`
         Candidates synthesised per share, one per distinct gain.
@@ -458,7 +459,9 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     half = 0.5 * nominal.input_space.widths
     shares = [tuple((f * half).tolist()) for f in GROWING_SHARES] if feedbacks is None else feedbacks
     refused = None
-    for share in shares:
+
+    def attempt(share):
+        nonlocal best, refused
         share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
         inputs = abstract_inputs(nominal, input_levels, share)
         try:
@@ -470,7 +473,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             # a share the interface does not fit in: the others may; said in the rows
             refused = exc
             rows.append({"feedback": None if share is None else list(share), "error": str(exc)})
-            continue
+            return
         ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon)
         for rel in candidates:
             res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
@@ -483,7 +486,12 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
                     f"{bound:.4f}")
             if best is None or bound > best[0] + 1e-12:
                 best = (bound, share, rel, ab, res)
-        del ab
+
+    for share in shares:
+        attempt(share)
+    if best is None and feedbacks is None:
+        # no share fits any form (an input-nonlinear model's relation takes no feedback): try without one
+        attempt(None)
     if best is None:
         raise refused
     _, share, rel, ab, res = best
