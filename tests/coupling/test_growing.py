@@ -194,6 +194,22 @@ def test_a_state_dependent_jacobian_is_enclosed_over_x_grown_by_the_boxes():
     assert bound > 0.5 and bound <= est.ci95[1]
 
 
+def test_the_enclosure_covers_a_larger_grid_and_refuses_inputs_outside_u():
+    from subsim import GaussianMixture, System
+
+    noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.01])
+    # ∂f1/∂x2 = x2: small over X, up to 3 over the grid's box
+    model = System(SymbolicDynamics(["x1 + 0.5*x2**2", "0.5*x2 + 0.3*u1"], ["x1", "x2"], ["u1"]), noise,
+                   Box([-0.1, -0.1], [0.1, 0.1]), Box([-1], [1]))
+    inputs = abstract_inputs(model, (5,), None)
+    with pytest.raises(ModelError, match="input space"):
+        growing_relation(model, Grid(model.state_space, (20, 20)), 8 * inputs, 1, 4)
+    # a grid over a larger box than X: the cells there are enclosed too (the sampled check would fail otherwise)
+    wide = Grid(Box([-3, -3], [3, 3]), (60, 60))
+    rel = growing_relation(model, wide, inputs, 1, 3)
+    _check_boxes_against_sampled_errors(model, wide, inputs, rel, np.random.default_rng(8), samples=600)
+
+
 def test_an_enclosure_whose_boxes_do_not_settle_is_refused():
     from subsim import GaussianMixture, System
 

@@ -308,3 +308,23 @@ def test_affine_form_is_exact_or_none():
     np.testing.assert_allclose(lin(x, u, {"m": 4.0}), x @ A.T + u @ B.T + c)
     nonlin = SD(["x1 + 0.6*sin(0.1*x2)", "x2*u1"], ["x1", "x2"], ["u1"])
     assert nonlin.affine_form() is None
+
+
+def test_the_interval_arctangent_encloses_at_every_magnitude():
+    import mpmath
+    from mpmath import iv
+
+    from subsim.models.intervals import interval_value
+
+    x = sympy.Symbol("x")
+    rng = np.random.default_rng(11)
+    mpmath.mp.prec = 200
+    try:
+        for exponent in range(-80, 5, 4):
+            for _ in range(20):
+                ends = np.sort(rng.choice([-1.0, 1.0], size=2) * rng.uniform(1, 2, size=2) * 2.0**exponent)
+                value = interval_value(sympy.atan(x), {x: iv.mpf([float(ends[0]), float(ends[1])])}, {}, "atan")
+                lo, hi = (mpmath.mpf(v) for v in (value.a, value.b))
+                assert lo <= mpmath.atan(mpmath.mpf(float(ends[0]))) and mpmath.atan(mpmath.mpf(float(ends[1]))) <= hi
+    finally:
+        mpmath.mp.prec = 53

@@ -367,7 +367,7 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
         not nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1])
     margin = np.asarray(h0, dtype=float) if state_dependent else None
     for _ in range(_MARGIN_ROUNDS):
-        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin)
+        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin, grid, pts)
         b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
                                                   spread)
@@ -742,7 +742,8 @@ def _enclosed_form(form, nominal, uncertain: bool, kmax, internal: list) -> bool
         and not len(internal)
 
 
-def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int, margin=None):
+def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int, margin=None, grid=None,
+                 pts=None):
     """``(A, B, spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` around it.
 
     The spread is zero except for the enclosed form (:func:`_enclosed_form`): ``J`` lies in
@@ -750,14 +751,22 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
     midpoint is the linear part, the half-width enters the recursion like a parametric
     deviation. Where ∂f/∂x is free of x (``f = A(u) x + g(u)``) that enclosure is over X × U
     whatever the boxes; otherwise it is over X grown by ``margin`` (at least the largest
-    box of the horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates.
+    box of the horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates. The
+    enclosure holds only for abstract inputs inside U and cell centres inside X: a grid
+    over a larger box widens the domain to it, and inputs outside U are refused.
     """
     spread = np.zeros((n, n))
     if _enclosed_form(form, nominal, uncertain, kmax, internal):
         sym, theta = nominal.symbolic
         X, U = nominal.state_space, nominal.input_space
+        if pts is not None and not np.all(U.contains(np.asarray(pts, dtype=float))):
+            raise ModelError("the abstract inputs must lie in the input space: the Jacobian is enclosed over U",
+                             argument="inputs")
         pad = 0.0 if margin is None else np.asarray(margin, dtype=float)
-        lo, hi = sym.jacobian_enclosure(X.lower - pad, X.upper + pad, U.lower, U.upper, theta)
+        lower, upper = X.lower, X.upper
+        if grid is not None:  # the cell centres lie in the grid's box
+            lower, upper = np.minimum(lower, grid.box.lower), np.maximum(upper, grid.box.upper)
+        lo, hi = sym.jacobian_enclosure(lower - pad, upper + pad, U.lower, U.upper, theta)
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid = 0.5 * (lo + hi)
             spread = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)

@@ -86,9 +86,17 @@ def _exact(number) -> mpmath.ctx_iv.ivmpf:
 
 
 def _atan(x):
-    """atan of an interval: increasing, so its endpoints' values rounded outward (mpmath.iv has none)."""
+    """atan of an interval: increasing, so its endpoints' values rounded outward (mpmath.iv has none).
+
+    mpmath's ``mpf_atan`` returns its argument where atan(x) lies within an ulp of x (|x| below
+    about 2⁻⁴¹), whatever rounding is asked for; each end is therefore widened by a relative
+    2⁻⁽ᵖʳᵉᶜ⁻⁴⁾, which covers that error (at most |x|³/3) and costs nothing elsewhere.
+    """
     a, b = x._mpi_
-    return iv.make_mpf((mpf_atan(a, iv.prec, round_floor), mpf_atan(b, iv.prec, round_ceiling)))
+    lo = iv.make_mpf((mpf_atan(a, iv.prec, round_floor),) * 2)
+    hi = iv.make_mpf((mpf_atan(b, iv.prec, round_ceiling),) * 2)
+    slack = iv.mpf(2) ** (4 - iv.prec)
+    return iv.make_mpf(((lo - abs(lo) * slack)._mpi_[0], (hi + abs(hi) * slack)._mpi_[1]))
 
 
 _UNARY = {
