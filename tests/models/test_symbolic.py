@@ -328,3 +328,12 @@ def test_the_interval_arctangent_encloses_at_every_magnitude():
                 assert lo <= mpmath.atan(mpmath.mpf(float(ends[0]))) and mpmath.atan(mpmath.mpf(float(ends[1]))) <= hi
     finally:
         mpmath.mp.prec = 53
+
+
+def test_parameters_multiplying_terms_nonlinear_in_the_state_are_found():
+    f = SymbolicDynamics(["x1 + a*x2 + b*u1", "x2 - c*sin(x1) + a*x1*u1", "x3 + d*x1**2 + c"],
+                         ["x1", "x2", "x3"], ["u1"], ["a", "b", "c", "d"])
+    # a·x2, b·u1, a·x1·u1 and c alone are affine in x; c·sin(x1) and d·x1² are not
+    assert f.state_nonlinear_parameters() == [(1, "c"), (2, "d")]
+    assert f.offset_structure() == "general"
+    assert SymbolicDynamics(["x1 + a*x1"], ["x1"], [], ["a"]).state_nonlinear_parameters() == []

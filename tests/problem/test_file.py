@@ -129,6 +129,9 @@ BAD = [
     (('grid = [50, 40]', 'grid = [50, 40, 3]'), "abstraction.grid", "grid =", "2 positive integers"),
     (('w = "w - 0.1*sin(a) + 0.1*k*u"', ''), "dynamics", "[dynamics]", "missing an expression for state 'w'"),
     (('grid = [50, 40]', 'grid = "fine"'), "abstraction.grid", "grid =", "2 positive integers"),
+    # a parameter multiplying a term nonlinear in the state is refused where it is written
+    (('w = "w - 0.1*sin(a) + 0.1*k*u"', 'w = "w - 0.1*k*sin(a) + 0.1*u"'), "dynamics.w", 'w = "w',
+     "parameter 'k' multiplies a term that is not affine in the state"),
     # a misspelt table is named as unknown, with the one it was meant to be (not as that one missing)
     (('[[noise]]', '[[nosie]]'), "nosie", "[[nosie]]", "unknown key \\(did you mean 'noise'\\?\\)"),
     (('k = { range = [0.9, 1.1], nominal = 1.0 }', 'k = { range = [0.9, 1.1], nominal = 1.0 }\nc = { range = [0, 1], '

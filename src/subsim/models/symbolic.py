@@ -541,6 +541,25 @@ class SymbolicDynamics:
                     out.append((pi.name, pj.name))
         return out
 
+    def state_nonlinear_parameters(self) -> list[tuple[int, str]]:
+        r"""``(row, θ)`` where a parameter multiplies a term that is not affine in the state.
+
+        The rows and parameters for which sympy cannot prove every ``∂³f_i/∂θ∂x_j∂x_k``
+        zero: there the parameter offset ``γ = f(θ) − f(θ̂)`` is not affine in x
+        (:meth:`offset_structure` is ``"general"``), which no coupling of subsim bounds.
+
+        Returns
+        -------
+        list of (int, str)
+            The expression's index and the parameter's name, in declaration order.
+        """
+        out = []
+        for i, e in enumerate(self.expressions):
+            second = [sympy.diff(e, xj, xk) for j, xj in enumerate(self._x) for xk in self._x[j:]]
+            out += [(i, p.name) for p in self._p
+                    if not all(_is_zero(sympy.diff(d, p)) for d in second if d.has(p))]
+        return out
+
     def _free_of_parameters(self, exprs) -> bool:
         return all(_is_zero(sympy.diff(e, p)) for e in exprs for p in self._p if e.has(p))
 

@@ -241,6 +241,7 @@ def _model(top: Table, name: str, path: str) -> _Model:
         dynamics = _dynamics(top.table("dynamics", required=True), states, inputs, list(params))
         noise = _noise(top.tables("noise", required=True), n, params)
         _refuse_unused(top.table("parameters"), params, dynamics, top.data.get("noise", []))
+        _refuse_state_nonlinear(top.table("dynamics"), dynamics, states)
     spaces = top.table("spaces", required=True)
     X = spaces.get("state", box_of(n, "state"), required=True)
     U = spaces.get("input", box_of(m, "input"), required=True)
@@ -495,6 +496,16 @@ def _refuse_unused(table: Table, params: dict, dynamics: SymbolicDynamics, noise
     unused = [k for k in params if k not in used]
     if unused:
         table.fail(unused[0], f"parameter {unused[0]!r} is declared but neither the dynamics nor the noise uses it")
+
+
+def _refuse_state_nonlinear(table: Table, dynamics: SymbolicDynamics, states) -> None:
+    """Refuse a parameter that multiplies a term not affine in the state (c·sin x, c·x²): no coupling bounds it."""
+    bad = dynamics.state_nonlinear_parameters()
+    if bad:
+        row, name = bad[0]
+        table.fail(states[row], f"parameter {name!r} multiplies a term that is not affine in the state; subsim bounds "
+                                "an uncertain parameter only where it enters affinely in x (c·x, c·u or c "
+                                f"alone, docs/problem-files.md): give {name} a known value, or move it to such a term")
 
 
 def _parameters(table: Table) -> tuple[dict, ParameterBox | None]:
