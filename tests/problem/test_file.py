@@ -335,6 +335,9 @@ NETWORK_BAD = [
     (('input = "ahead"', 'input = "u2"'), "wire[1].input", 'input = "u2"', "not one of the 'follow' inputs"),
     (('output = "x"', "output = 3"), "wire[1].output", "output = 3", "index 0..0"),
     (("bound = [-1, 1]", "bound = [-0.5, 0.5]"), "wire[1]", "[[wire]]", "not enforced"),
+    # a bound the target's input space does not hold is refused where it is written, not at run
+    (("bound = [-1, 1]", "bound = [-1, 1.5]"), "wire[1].bound", "bound = [-1, 1.5]",
+     "leaves the range \\[-1.2, 1.2\\] of follow's input 'ahead'"),
     (("horizon = 6", ""), "specification", "[specification]", "missing key 'horizon'"),
     (('name = "follow"', 'name = "lead"'), "subsystem[2].name", 'name = "lead"', "a second subsystem"),
     (("std = [0.05]\n\n[[wire]]", "std = [0.05]\ncovariance = [[1.0]]\n\n[[wire]]"), "subsystem[2].noise[1].std",

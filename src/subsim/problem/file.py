@@ -350,6 +350,12 @@ def _wires(top: Table, models: dict[str, _Model]) -> tuple[list[Wire], dict, dic
         bound = w.get("bound", vector(2, "end"), required=True)
         if not bound[0] < bound[1]:
             w.fail("bound", f"needs lo < hi, got {bound}")
+        space = models[target].system.nominal.input_space
+        lo, hi = float(space.lower[inp]), float(space.upper[inp])
+        if bound[0] < lo or bound[1] > hi:
+            # the run would refuse it (and widen it by the source's precision first): say so where it is written
+            w.fail("bound", f"{list(bound)} leaves the range [{lo:g}, {hi:g}] of {target}'s input "
+                            f"{models[target].inputs[inp]!r}: the wired values must lie in its input space")
         key = (source, output)
         if key in bounds and bounds[key] != tuple(bound):
             w.fail("bound", f"{source} output {output} already has the bound {list(bounds[key])} on another wire")
