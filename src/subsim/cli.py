@@ -28,24 +28,16 @@ def _assignment(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--theta expects NAME=VALUE, got {text!r}") from None
 
 
-def _auto_or_float(flag: str):
+def _auto_or(flag: str, convert=float, what: str = "a number"):
+    """A flag's parser: "auto", or the value ``convert`` reads (its error names the flag and ``what``)."""
     def parse(text: str):
         if text.strip().lower() == "auto":
             return "auto"
         try:
-            return float(text)
+            return convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} expects a number or 'auto', got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"{flag} expects {what} or 'auto', got {text!r}") from None
     return parse
-
-
-def _auto_or_int(text: str):
-    if text.strip().lower() == "auto":
-        return "auto"
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--grid expects cell counts or 'auto', got {text!r}") from None
 
 
 def _grid(values):
@@ -82,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a built-in case or a problem file end to end")
     run.add_argument("name", metavar="NAME|FILE", help="case name (see `subsim list`) or problem file (.toml)")
     run.add_argument("--out", default=None, help="output folder (default: runs/NAME)")
-    run.add_argument("--grid", type=_auto_or_int, nargs="+", metavar="N",
+    run.add_argument("--grid", type=_auto_or("--grid", int, "cell counts"), nargs="+", metavar="N",
                      help="cells per state axis, or 'auto': the finest grid the budget allows")
     run.add_argument("--budget-seconds", type=float, metavar="S",
                      help="estimated seconds the abstractions and syntheses may take, for --grid auto (default 120)")
@@ -92,10 +84,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--mc-runs", type=int, help="Monte Carlo runs per initial state (0: none)")
     run.add_argument("--x0", type=_point, action="append", default=[], metavar="X1,X2,...",
                      help="extra initial state (repeatable)")
-    run.add_argument("--epsilon", type=_auto_or_float("--epsilon"),
+    run.add_argument("--epsilon", type=_auto_or("--epsilon"),
                      help="precision of the relation, or 'auto' (default: the case's)")
     run.add_argument("--subcells", type=int, help="sub-cell snapping factor s")
-    run.add_argument("--feedback", type=_auto_or_float("--feedback"), metavar="SHARE",
+    run.add_argument("--feedback", type=_auto_or("--feedback"), metavar="SHARE",
                      help="input share reserved for the interface feedback u = û + K(x − x̂) "
                           "(per input; 0 turns it off; 'auto' searches; default: the case's)")
     run.add_argument("--coupling", choices=("joint", "transitive"), default=None,

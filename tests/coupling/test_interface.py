@@ -56,14 +56,19 @@ def _coupled_step(f, grid, centers, x, xh, u, uh, w, theta, theta_nominal, shift
     return x_next, centers[grid.locate(raw[None])[0]]
 
 
+def _vdp(cells: int, share: tuple, horizon: int):
+    """Van der Pol on cells² with its cancelling growing relation over ``horizon`` steps."""
+    model = van_der_pol()
+    grid = Grid(model.state_space, (cells, cells))
+    inputs = abstract_inputs(model, (3,), share)
+    rel = growing_relation(model, grid, inputs, 1, horizon, feedback=share,
+                           region_widths=model.narrowest_region_widths())
+    return model, grid, inputs, share, rel
+
+
 @pytest.fixture(scope="module")
 def vdp_relation():
-    model = van_der_pol()
-    grid = Grid(model.state_space, (600, 600))
-    share = (0.4,)
-    inputs = abstract_inputs(model, (3,), share)
-    rel = growing_relation(model, grid, inputs, 1, 30, feedback=share, region_widths=model.narrowest_region_widths())
-    return model, grid, inputs, share, rel
+    return _vdp(600, (0.4,), 30)
 
 
 def test_the_cancelled_error_stays_in_the_parallelotopes(vdp_relation):
@@ -133,11 +138,7 @@ def test_an_uncertain_input_gain_and_noise_means_enter_as_a_deviation():
 
 
 def test_a_saved_controller_acts_identically_and_its_bound_holds():
-    model = van_der_pol()
-    grid = Grid(model.state_space, (300, 300))
-    share = (0.6,)
-    inputs = abstract_inputs(model, (3,), share)
-    rel = growing_relation(model, grid, inputs, 1, 8, feedback=share, region_widths=model.narrowest_region_widths())
+    model, grid, inputs, share, rel = _vdp(300, (0.6,), 8)
     ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
     res = synthesize(ab, to_dfa("F target", model.atoms), rel, horizon=rel.horizon, progress=False)
     ctl = RefinedController.from_result(res)

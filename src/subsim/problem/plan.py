@@ -331,10 +331,10 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
 
     Notes
     -----
-    With ``kind="auto"`` and a model a growing relation applies to, only the growing
-    search and the stationary syntheses are counted: the stationary relations are built only
-    where their whole cost fits the budget (:func:`~subsim.solve` decides, and says so), so
-    the grid is not sized down for them.
+    With ``kind="auto"`` (for a model a growing relation applies to; otherwise the caller
+    passes "stationary") only the growing search and the stationary syntheses are counted:
+    the stationary relations are built only where their whole cost fits the budget
+    (:func:`~subsim.solve` decides, and says so), so the grid is not sized down for them.
 
     Returns
     -------
@@ -342,9 +342,6 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
         ``(syntheses, coupling_builds, regions)`` for :func:`~subsim.abstraction.sizing.choose_grid`.
     """
     growing = (len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS
-    if kind == "auto" and not _growing_applies(model, share):
-        # the stationary relation is then the only candidate, and all of its cost is the run's
-        kind, growing = "stationary", 0
     searched = epsilon == "auto" or share == "auto"
     candidates = (len(FEEDBACK_SHARES) if share == "auto" else 1) * (len(EPSILON_FACTORS) if epsilon == "auto"
                                                                       else 1)
@@ -364,10 +361,13 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget."""
     model = problem.system
     n_sets = len(problem.parameter_sets) or 1
+    if kind == "auto" and not _growing_applies(model, share):
+        # the stationary relation is then the only candidate, and all of its cost is the run's
+        kind = "stationary"
     syntheses, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
                                           problem.coupling_regions)
     # "auto" holds the growing design's abstraction while it designs the stationary one
-    copies = 2 if kind == "auto" and _growing_applies(model, share) else 1
+    copies = 2 if kind == "auto" else 1
     return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon, n_dfa_states=dfa.n_states,
                        varying_dfa_states=dfa.n_varying_states, subcells=subcells, syntheses=syntheses,
                        coupling_builds=builds, regions=regions, copies=copies, budget=budget)
