@@ -244,6 +244,13 @@ def test_an_unreadable_csv_names_the_column(tmp_path):
     with pytest.raises(ProblemFileError, match="no column 'next_x2'") as err:
         load_problem(tmp_path / "p.toml")
     assert err.value.key == "data.csv"
+    # a bad entry or a short row is named by its row and column
+    (tmp_path / "transitions.csv").write_text("x1,x2,u1,next_x1,next_x2\n0,0,0,0,0\n0,zero,0,0,0\n")
+    with pytest.raises(ProblemFileError, match="row 3, column 'x2': 'zero' is not a number"):
+        load_problem(tmp_path / "p.toml")
+    (tmp_path / "transitions.csv").write_text("x1,x2,u1,next_x1,next_x2\n0,0,0,0,0\n0,0,0\n")
+    with pytest.raises(ProblemFileError, match="row 3, has 3 entries; the header has 5"):
+        load_problem(tmp_path / "p.toml")
 
 
 @pytest.mark.slow

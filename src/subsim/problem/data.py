@@ -53,10 +53,20 @@ def read_transitions(path: Path, states, inputs) -> tuple[np.ndarray, np.ndarray
     if missing:
         raise ValueError(f"the CSV {str(path)!r} has no column {missing[0]!r} (header: {header})")
     cols = [header.index(c) for c in wanted]
-    try:
-        data = np.array([[float(r[i]) for i in cols] for r in rows[1:] if r], dtype=float)
-    except (ValueError, IndexError):
-        raise ValueError(f"the CSV {str(path)!r} has an entry that is not a number") from None
+    values = []
+    for line, r in enumerate(rows[1:], start=2):
+        if not r:
+            continue
+        try:
+            values.append([float(r[i]) for i in cols])
+        except IndexError:
+            raise ValueError(f"the CSV {str(path)!r}, row {line}, has {len(r)} entries; the header has "
+                             f"{len(header)}") from None
+        except ValueError:
+            k, i = next((k, i) for k, i in enumerate(cols) if not _is_number(r[i]))
+            raise ValueError(f"the CSV {str(path)!r}, row {line}, column {wanted[k]!r}: {r[i]!r} is not a "
+                             "number") from None
+    data = np.array(values, dtype=float)
     if not np.all(np.isfinite(data)):
         raise ValueError(f"the CSV {str(path)!r} has a NaN or infinite entry")
     n, m = len(states), len(inputs)
@@ -166,3 +176,11 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
     info["confidence_parts"] = parts
     box = mix.box if not names else merge_boxes(lin.box, mix.box)
     return box, mix.parametric, info
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
