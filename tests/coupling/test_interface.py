@@ -1,5 +1,8 @@
 """Cancelling interfaces (docs/method.md §5.7): the cancellation, the boxes of the cancelled error, the controller."""
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -137,24 +140,28 @@ def test_an_uncertain_input_gain_and_noise_means_enter_as_a_deviation():
         assert worst <= 1.0 + 1e-9, (t, worst)
 
 
-def test_a_saved_controller_acts_identically_and_its_bound_holds():
-    model, grid, inputs, share, rel = _vdp(300, (0.6,), 8)
-    ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
-    res = synthesize(ab, to_dfa("F target", model.atoms), rel, horizon=rel.horizon, progress=False)
+def controller_with_interface(model, grid, inputs, rel, horizon: int, times) -> tuple:
+    """The synthesis over ``rel`` and its controller, checked to carry the interface and to act, after a
+    save and a load, exactly as before at the steps ``times``."""
+    ab = abstract(model, grid.counts, InputSet(inputs), horizon=horizon)
+    res = synthesize(ab, to_dfa("F target", model.atoms), rel, horizon=horizon, progress=False)
     ctl = RefinedController.from_result(res)
     assert ctl.interface == rel.interface
-    import tempfile
-    from pathlib import Path
-
     with tempfile.TemporaryDirectory() as tmp:
         ctl.save(Path(tmp) / "c")
         loaded = RefinedController.load(Path(tmp) / "c")
     rng = np.random.default_rng(2)
-    x = rng.uniform(-3, 3, (200, 2))
-    q = np.full(200, ctl.initial)
-    for t in (0, 3, 8):
+    x, q = rng.uniform(-3, 3, (200, 2)), np.full(200, ctl.initial)
+    for t in times:
         a, b = ctl.act(x, q, t), loaded.act(x, q, t)
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    return res, ctl
+
+
+def test_a_saved_controller_acts_identically_and_its_bound_holds():
+    model, grid, inputs, share, rel = _vdp(300, (0.6,), 8)
+    res, ctl = controller_with_interface(model, grid, inputs, rel, rel.horizon, (0, 3, 8))
+    rng = np.random.default_rng(2)
     x0 = np.array([-1.2, -1.5])
     bound = float(res.lower_bound(x0))
     assert bound > 0.3

@@ -84,9 +84,11 @@ def test_joint_and_transitive_reports_differ():
     transitive_floor, _ = case_floor(case, "transitive")
     assert reported_floor(j) == float(f"{joint_floor:.4g}")
     assert reported_floor(t) == float(f"{transitive_floor:.4g}")
-    # the transitive floor is the nominal model's own gridding floor; Θ costs the joint one more
+    # the transitive floor is the nominal model's own piecewise gridding floor; Θ costs the joint one
+    # more; the nominal model alone, known, gets the cancelling interface (its G is invertible)
     nominal_case = dataclasses.replace(case, system=case.system.nominal, parameter_sets={})
-    assert case_floor(nominal_case)[0] == transitive_floor
+    nominal_floor, how = case_floor(nominal_case)
+    assert "cancelling interface" in how and nominal_floor <= transitive_floor
     assert transitive_floor < joint_floor
     # epsilon = "auto": no verdict on a file value
     assert "feasible)" not in j

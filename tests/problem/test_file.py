@@ -10,6 +10,7 @@ from subsim.cases import CASES, PROBLEM_FILES, problem_text
 from subsim.problem import NetworkProblem
 from subsim.errors import ProblemFileError
 from subsim.problem import load_problem, parse_problem
+from subsim.problem.plan import make_plan
 from subsim.network import Wire
 
 GOOD = """
@@ -65,6 +66,12 @@ def test_a_good_file_builds_the_objects():
     x = np.array([[0.3, -0.2]])
     assert np.allclose(system.at({"k": 1.1}).mean(x, np.array([[0.5]])),
                        [[0.3 - 0.02, -0.2 - 0.1 * np.sin(0.3) + 0.055]])
+
+
+def test_epsilon_may_be_given_per_state():
+    p = parse_problem(GOOD.replace("grid = [50, 40]", "grid = [50, 40]\nepsilon = [0.02, 0.08]"))
+    assert p.epsilon == (0.02, 0.08)
+    assert make_plan(p, progress=False).epsilon == (0.02, 0.08)
 
 
 def test_what_a_file_leaves_out_is_chosen_automatically_within_its_budget():
@@ -142,6 +149,10 @@ BAD = [
      "positive number"),
     (('grid = [50, 40]', 'grid = "auto"\nbudget_mib = -1'), "abstraction.budget_mib", "budget_mib",
      "positive number"),
+    # a per-axis epsilon has one entry per state, each positive
+    (('grid = [50, 40]', 'grid = [50, 40]\nepsilon = [0.1]'), "abstraction.epsilon", "epsilon =", "2 entries"),
+    (('grid = [50, 40]', 'grid = [50, 40]\nepsilon = [0.1, 0]'), "abstraction.epsilon", "epsilon =",
+     "one per state"),
 ]
 
 

@@ -49,6 +49,7 @@ def test_an_uncertain_problem_gets_its_sets_its_truth_and_the_comparison():
     ({"grid": (10, 0)}, "grid"),
     ({"epsilon": -1.0}, "epsilon"),
     ({"epsilon": "tight"}, "epsilon"),
+    ({"epsilon": (0.1, -0.1)}, "epsilon"),
     ({"subcells": 0}, "subcells"),
     ({"horizon": 0}, "horizon"),
     ({"horizon": 2.5}, "horizon"),

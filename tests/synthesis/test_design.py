@@ -104,7 +104,11 @@ def test_uncertain_joint_and_transitive_floors():
     joint, how_joint = epsilon_floor(model, grid, inputs, 1, (1, 4), share)
     transitive, how_transitive = epsilon_floor(model, grid, inputs, 1, (1, 4), share, coupling="transitive")
     assert "joint" in how_joint and "piecewise-linear gridding" in how_transitive
-    assert (transitive, how_transitive) == epsilon_floor(model.nominal, grid, inputs, 1, (1, 4), share)
+    # the nominal model alone is known: the cancelling interface applies to it (G is invertible) and
+    # removes the sine's remainder, so its floor is the residual's norm alone
+    nominal, how_nominal = epsilon_floor(model.nominal, grid, inputs, 1, (1, 4), share)
+    assert "cancelling interface" in how_nominal
+    assert nominal == pytest.approx(np.linalg.norm(residual_halfwidths(grid.widths, 1)), rel=1e-9)
     # the nonlinear remainder lifts the floor above the plain residual's norm, and Θ lifts the joint one further
     assert np.linalg.norm(residual_halfwidths(grid.widths, 1)) < transitive < joint < np.inf
     with pytest.raises(InfeasibleCouplingError):

@@ -286,8 +286,32 @@ def feasible_epsilon_range(A, B, residual, noise_cholesky, *, C=None, feedback=N
     return prob.eps_min(), float("inf")
 
 
+def _solved_info(prob, solver: str, n_solves: int, seconds: float, cert: dict, sol: dict, precision) -> dict:
+    """The diagnostics of a certified coupling, and what it was solved for (so that
+    ``to_relation`` can refuse another system)."""
+    info = {
+        "solver": solver,
+        "n_solves": n_solves,
+        "solve_time_s": seconds,
+        "solver_r": np.sqrt(np.maximum(np.asarray(sol["s"], dtype=float), 0.0)).tolist(),
+        "invariance_level": cert["invariance_level"],
+        "output_level": cert["output_level"],
+        "feedback_level": cert["feedback_level"],
+        "residual": prob.residual.tolist(),
+        "center": prob.center.tolist(),
+        "feedback": None if prob.kmax is None else prob.kmax.tolist(),
+        "share_offsets": None if prob.share_offsets is None else prob.share_offsets.tolist(),
+        "output_precision": precision,
+        "noise_cholesky": prob.chol.tolist(),
+        "C": prob.C.tolist(),
+    }
+    if prob.p == 1:
+        info["A"], info["B"] = prob.A[0].tolist(), prob.B[0].tolist()
+    return info
+
+
 def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedback=None,
-                      lambdas=None, solver="CLARABEL", center=None) -> GriddingCoupling:
+                      lambdas=None, solver="CLARABEL", center=None, share_offsets=None) -> GriddingCoupling:
     r"""Synthesise and certify the gridding coupling of docs/method.md §5.2.
 
     For the error ``e = x − x̂``, interface ``u = û + K e`` and noise coupling
@@ -330,6 +354,10 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
         Centre of each piece's residual box (default 0): the box is
         ``center ± residual`` and all 2ⁿ vertices enter the invariance condition
         (a parametric deviation carried in the residual, docs/method.md §5.4, is not symmetric).
+    share_offsets : array_like of shape (v, m, n), optional
+        With a cancelling interface (docs/method.md §5.7), the vertices O_v of the box that
+        the interface's own use of the input, ``−O e``, comes from: the feedback bounds then
+        hold for ``(K − O_v) e`` at every vertex (needs ``feedback``).
 
     Returns
     -------
@@ -384,7 +412,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
     True
     """
     epsilon, weights, precision = split_precision(epsilon)
-    prob = validated_problem(A, B, residual, noise_cholesky, C, feedback, center, weights)
+    prob = validated_problem(A, B, residual, noise_cholesky, C, feedback, center, weights, share_offsets)
     if not isinstance(solver, str) or solver.upper() not in SOLVERS:
         raise ModelError(f"solver must be one of {SOLVERS}, got {solver!r}", argument="solver")
     solver = solver.upper()
@@ -423,24 +451,7 @@ def gridding_coupling(A, B, residual, noise_cholesky, epsilon, *, C=None, feedba
             f"solver's accuracy); {ADVICE}", epsilon=epsilon, feasible_range=frange)
     solver = name
 
+    info = _solved_info(prob, solver, n_solves, time.perf_counter() - start, cert, sol, precision)
     r = cert["r"]
-    info = {
-        "solver": solver,
-        "n_solves": n_solves,
-        "solve_time_s": time.perf_counter() - start,
-        "solver_r": np.sqrt(np.maximum(np.asarray(sol["s"], dtype=float), 0.0)).tolist(),
-        "invariance_level": cert["invariance_level"],
-        "output_level": cert["output_level"],
-        "feedback_level": cert["feedback_level"],
-        "residual": prob.residual.tolist(),
-        "center": prob.center.tolist(),
-        "feedback": None if prob.kmax is None else prob.kmax.tolist(),
-        "output_precision": precision,
-        # what the coupling was solved for, so that to_relation can refuse another system
-        "noise_cholesky": prob.chol.tolist(),
-        "C": prob.C.tolist(),
-    }
-    if prob.p == 1:
-        info["A"], info["B"] = prob.A[0].tolist(), prob.B[0].tolist()
     return GriddingCoupling(epsilon=epsilon, D=cert["D"], F=cert["F"], K=cert["K"], r=r,
                             delta=1.0 - 2.0 * ndtr(-r / 2.0), lam=lam, info=info)

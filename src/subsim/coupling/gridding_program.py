@@ -63,6 +63,10 @@ class GriddingProblem:
         Centre of each residual box (zero: symmetric).
     weights : ndarray of shape (q,)
         Output precision per axis relative to ε (all ones: a scalar ε).
+    share_offsets : ndarray of shape (v, m, n) or None
+        With a cancelling interface (docs/method.md §5.7) the input it uses is ``(K − O) e``
+        for some O in a box of which these are the vertices; the feedback bounds hold
+        for ``(K − O_v) e`` at every vertex. None: the input used is ``K e``.
     """
 
     A: np.ndarray
@@ -73,6 +77,7 @@ class GriddingProblem:
     kmax: np.ndarray | None
     center: np.ndarray
     weights: np.ndarray
+    share_offsets: np.ndarray | None = None
 
     @property
     def n(self):
@@ -116,7 +121,8 @@ def _stacked(value, name: str, base_ndim: int, shape_hint: str):
                      argument=name)
 
 
-def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None) -> GriddingProblem:
+def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, weights=None,
+                      share_offsets=None) -> GriddingProblem:
     """The arguments of the gridding coupling, checked and brought to one shape per piece.
 
     Parameters
@@ -135,6 +141,8 @@ def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, 
         Centre of each piece's residual box (default 0), broadcast to (p, n).
     weights : array_like of shape (q,), optional
         Per-output precisions relative to ε (default 1).
+    share_offsets : array_like of shape (v, m, n), optional
+        The vertices O_v of the feedback's offsets (:class:`GriddingProblem`); needs feedback.
 
     Returns
     -------
@@ -162,8 +170,16 @@ def validated_problem(A, B, residual, noise_cholesky, C, feedback, center=None, 
     w = np.ones(q) if weights is None else as_float_array(weights, "epsilon", shape=(q,))
     if np.any(w <= 0):
         raise ModelError("every output precision must be positive", argument="epsilon")
+    offsets = None
+    if share_offsets is not None:
+        if kmax is None:
+            raise ModelError("share_offsets bound the input an interface uses: they need feedback bounds",
+                             argument="share_offsets")
+        offsets = np.array(as_float_array(share_offsets, "share_offsets", shape=(None, m, n)))
+        if offsets.shape[0] == 0:
+            raise ModelError("share_offsets needs at least one vertex", argument="share_offsets")
     return GriddingProblem(A=np.array(A), B=np.array(B), residual=np.array(res), chol=L,
-                    C=np.array(C), kmax=kmax, center=center, weights=np.array(w))
+                           C=np.array(C), kmax=kmax, center=center, weights=np.array(w), share_offsets=offsets)
 
 
 def _checked_pieces(A, B, residual):
@@ -251,8 +267,10 @@ class _Program:
         cons = [Z >> self.floor * np.eye(n), self.s <= t]
         cons.append(psd([[Z, Z @ prob.C.T], [prob.C @ Z, (1 - MARGIN) * np.diag(prob.weights**2)]]))
         if self.Q is not None:
-            for j, k in enumerate(prob.kmax):
-                row = self.Q[j : j + 1, :]
+            offsets = np.zeros((1, m, n)) if prob.share_offsets is None else prob.share_offsets
+            for O, (j, k) in itertools.product(offsets, enumerate(prob.kmax)):
+                # (K − O) e with Q = K Z: the row (Q − O Z)_j, linear in the variables
+                row = self.Q[j : j + 1, :] - O[j : j + 1, :] @ Z
                 if k == 0:
                     cons.append(row == 0)
                 else:
@@ -480,9 +498,12 @@ def check_certificate(prob: GriddingProblem, epsilon: float, lam: float, D, F, K
     output = float(np.linalg.norm((prob.C / prob.weights[:, None]) @ Rit, 2) ** 2)
     feedback = 0.0
     if prob.kmax is not None:
-        sup = epsilon * np.linalg.norm(K @ Rit, axis=1)
+        offsets = np.zeros((1,) + K.shape) if prob.share_offsets is None else prob.share_offsets
+        sup = np.max([epsilon * np.linalg.norm((K - O) @ Rit, axis=1) for O in offsets], axis=0)
         pos = prob.kmax > 0
         feedback = float(np.max(sup[pos] / prob.kmax[pos], initial=0.0))
+        if np.any(sup[~pos] > 0):
+            feedback = np.inf
     Linv = [solve_triangular(Lk, np.eye(n), lower=True) for Lk in prob.chol]
     r = np.array([max(epsilon * np.linalg.norm(Li @ F[i] @ Rit, 2) for Li in Linv)
                   for i in range(prob.p)])

@@ -638,8 +638,8 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
         mid = 0.5 * (lo + hi)
         rad = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
         A = P @ mid
-        spread = np.abs(P) @ rad + dJ_par + _projection_rounding(P, Bext, pinv, lo, hi)
-        b_round = b + _correction_rounding(sym, theta, X, U, margin, Bext, pinv)
+        spread = np.abs(P) @ rad + dJ_par + cancel.projection_rounding(lo, hi)
+        b_round = b + cancel.correction_rounding(X.lower - margin, X.upper + margin, U.lower, U.upper)
         shares = (-pinv @ mid, np.abs(pinv) @ rad)
         found = [c for c in [_searched_candidate(A, Bext, b_round, dev_const, spread, dB, shares, h0, H, kmax, widths),
                              *_transformed_candidates(A, Bext, b_round, dev_const, spread, dB, shares, h0, H, kmax,
@@ -659,33 +659,6 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
     raise ModelError(f"the enclosure of ∂f0/∂x over the states the boxes reach grows with the boxes within the "
                      f"horizon of {H} steps (they blow up): shorten the horizon, refine the grid or use a "
                      "stationary relation", argument="horizon")
-
-
-def _projection_rounding(P, Bext, pinv, lo, hi) -> np.ndarray:
-    """A bound on what the computed ``P = I − G G⁺`` misses of the exact one, times ``|J|`` (per |e|).
-
-    The controller's G⁺ is the computed matrix, so ``I − G G⁺`` with it is exact algebra; its
-    floating-point evaluation errs by at most ``n u (1 + |G||G⁺|)`` per entry.
-    """
-    n = P.shape[0]
-    err = n * np.finfo(float).eps * (1.0 + np.abs(Bext) @ np.abs(pinv))
-    return err @ np.maximum(np.abs(lo), np.abs(hi))
-
-
-def _correction_rounding(sym, theta, X, U, margin, Bext, pinv) -> np.ndarray:
-    """An absolute bound on the rounding of ``G k_c = G G⁺ (f₀(x̂) − f₀(x))`` as the controller computes it.
-
-    ``k_c`` is computed from values of the size of ``f₀``, not of e: its rounding, about
-    ``u |f₀|`` per evaluation and per product, is an absolute error on e⁺, bounded with the
-    enclosure of f over the widened state space (generously: 8 (n + 2) u).
-    """
-    n = Bext.shape[0]
-    f_lo, f_hi = sym.enclosure(X.lower - margin, X.upper + margin, U.lower, U.upper, theta)
-    size = np.maximum(np.abs(f_lo), np.abs(f_hi))
-    if not np.all(np.isfinite(size)):
-        raise ModelError("f cannot be bounded over the states the relation reaches: the cancelling interface "
-                         "does not apply", argument="model")
-    return 8 * (n + 2) * np.finfo(float).eps * (np.abs(Bext) @ np.abs(pinv) @ size + size)
 
 
 def _searched_candidate(A, Bext, b, dev_const, dJ, dB, shares, h0, H: int, kmax, widths) -> _Boxes | None:

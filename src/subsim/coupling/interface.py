@@ -99,6 +99,48 @@ class CancellingInterface:
         """
         return (self.drift(x_hat) - self.drift(x)) @ self.pinv.T
 
+    def projection_rounding(self, jac_lower, jac_upper) -> np.ndarray:
+        """Per unit of ``|e|``, a bound on what the computed ``I − G G⁺`` misses of the exact projection, times ``|J|``.
+
+        The controller's G⁺ is the computed matrix, so ``I − G G⁺`` with it is exact
+        algebra; its floating-point evaluation errs by at most ``n u (1 + |G||G⁺|)`` per entry.
+
+        Parameters
+        ----------
+        jac_lower, jac_upper : ndarray of shape (n, n)
+            An enclosure of ``∂f₀/∂x`` over the states the relation reaches.
+        """
+        Gext = self.gain[:, list(self.external)]
+        err = self.n * np.finfo(float).eps * (1.0 + np.abs(Gext) @ np.abs(self.pinv))
+        return err @ np.maximum(np.abs(jac_lower), np.abs(jac_upper))
+
+    def correction_rounding(self, x_lower, x_upper, u_lower, u_upper) -> np.ndarray:
+        """An absolute bound, per state, on the rounding of ``G k_c = G G⁺ (f₀(x̂) − f₀(x))`` as computed.
+
+        ``k_c`` is computed from values of the size of ``f₀``, not of e: its rounding, about
+        ``u |f₀|`` per evaluation and per product, is an absolute error on e⁺, bounded with
+        the enclosure of f over the states and inputs given (generously: 8 (n + 2) u).
+
+        Parameters
+        ----------
+        x_lower, x_upper : array_like of shape (n,)
+            The states the relation reaches.
+        u_lower, u_upper : array_like of shape (m,)
+            The input space.
+
+        Raises
+        ------
+        ModelError
+            If f cannot be bounded there.
+        """
+        f_lo, f_hi = self.dynamics.enclosure(x_lower, x_upper, u_lower, u_upper, self.theta)
+        size = np.maximum(np.abs(f_lo), np.abs(f_hi))
+        if not np.all(np.isfinite(size)):
+            raise ModelError("f cannot be bounded over the states the relation reaches: the cancelling interface "
+                             "does not apply", argument="model")
+        Gext = self.gain[:, list(self.external)]
+        return 8 * (self.n + 2) * np.finfo(float).eps * (np.abs(Gext) @ np.abs(self.pinv) @ size + size)
+
     def to_dict(self) -> dict:
         """JSON-ready: the dynamics' expressions, θ̂ and the external inputs (``from_dict`` rebuilds it)."""
         return {"dynamics": self.dynamics.to_dict(), "theta": self.theta, "external": list(self.external)}

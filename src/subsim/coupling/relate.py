@@ -28,9 +28,11 @@ from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
+from .cancelled import cancelled_epsilon_min, cancelled_gridding_coupling, cancelled_piece, exactly_cancelled
 from .certificate import Certification
 from .gridding import feasible_epsilon_range, gridding_coupling
 from .growing import growing_relation
+from .interface import CancellingInterface
 from .joint import joint_epsilon_min, joint_relation
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
@@ -217,32 +219,54 @@ def floor(setup: CouplingSetup, coupling: str) -> tuple[float, str]:
 class Gridding:
     """The gridding coupling alone (docs/method.md §5.2), for a known system.
 
-    Affine dynamics get the linear LMI (with the internal inputs' ``|B| h`` in the residual);
-    other symbolic dynamics the piecewise linearisation with its rigorous remainder (no
-    internal inputs).
+    Affine dynamics get the linear LMI (with the internal inputs' ``|B| h`` in the residual).
+    Other symbolic dynamics with a feedback share whose input enters as ``G u`` and whose
+    rows G does not reach have a constant Jacobian get the cancelling interface (§5.7): one
+    exact linear piece, no coupling regions. The rest get the piecewise linearisation with
+    its rigorous remainder (no internal inputs).
     """
 
     name = "gridding"
     covers_uncertainty = False
 
-    def coupling(self, setup: CouplingSetup, epsilon):
-        """``(coupling, δ2 per cell or scalar, residual)`` of the nominal model."""
+    def coupling(self, setup: CouplingSetup, epsilon, cancel: bool = True):
+        """``(coupling, δ2 per cell or scalar, residual, interface or None)`` of the nominal model."""
         nominal, parts = setup.nominal, self._linear(setup)
         if parts is not None:
             A, B = parts
             residual = setup.linear_residual(B)
             c = gridding_coupling(A, B[:, setup.external], residual, setup.distinct_cholesky(), epsilon,
                                   C=nominal.output_matrix, feedback=setup.feedback)
-            return c, np.array(c.delta_max), residual
+            return c, np.array(c.delta_max), residual, None
+        interface = self._interface(setup) if cancel else None
+        if interface is not None:
+            c = cancelled_gridding_coupling(interface, nominal.state_space, nominal.input_space, setup.grid,
+                                            setup.subcells, setup.distinct_cholesky(), epsilon,
+                                            feedback=setup.feedback, C=nominal.output_matrix)
+            return c, np.array(c.delta_max), c.info["residual"], interface
         if np.ndim(epsilon) > 0:
-            raise ModelError("a per-axis epsilon needs the joint coupling, or dynamics affine in (x, u)",
-                             argument="epsilon")
+            raise ModelError("a per-axis epsilon needs the joint coupling, dynamics affine in (x, u), or the "
+                             "cancelling interface", argument="epsilon")
         dynamics, theta = nominal.symbolic
         c, piece = nonlinear_gridding_coupling(
             dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower, nominal.input_space.upper,
             setup.distinct_cholesky(), epsilon, regions=tuple(setup.regions or (1,) * setup.grid.dim),
             C=nominal.output_matrix, feedback=setup.feedback)
-        return c, np.asarray(c.delta)[piece][:, None], c.info["residual"]
+        return c, np.asarray(c.delta)[piece][:, None], c.info["residual"], None
+
+    @staticmethod
+    def _interface(setup: CouplingSetup) -> CancellingInterface | None:
+        """The cancelling interface where it makes the error dynamics exactly linear, else None."""
+        if setup.uncertain or setup.feedback is None or not all(k > 0 for k in setup.feedback):
+            return None
+        nominal = setup.nominal
+        try:
+            interface = CancellingInterface(*nominal.symbolic, setup.external)
+            piece = cancelled_piece(interface, nominal.state_space, nominal.input_space, setup.grid, setup.subcells,
+                                    setup.feedback, np.zeros(nominal.n_states))
+        except ModelError:
+            return None
+        return interface if exactly_cancelled(piece) else None
 
     @staticmethod
     def _linear(setup: CouplingSetup):
@@ -269,22 +293,31 @@ class Gridding:
             return feasible_epsilon_range(A, B[:, setup.external], setup.linear_residual(B),
                                           setup.distinct_cholesky(), C=nominal.output_matrix)[0], \
                 "gridding coupling" + (" with the internal inputs' residual" if np.any(setup.half) else "")
+        interface = self._interface(setup)
+        if interface is not None:
+            return cancelled_epsilon_min(interface, nominal.state_space, nominal.input_space, setup.grid,
+                                         setup.subcells, setup.feedback, C=nominal.output_matrix), \
+                "gridding coupling with the cancelling interface of docs/method.md §5.7 (exactly linear error " \
+                "dynamics: no coupling regions)"
         dynamics, theta = nominal.symbolic
         return nonlinear_epsilon_min(dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower,
                                      nominal.input_space.upper, regions=setup.regions), \
             "piecewise-linear gridding coupling over the coupling regions"
 
     def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, CouplingReport]:
-        c, delta2, residual = self.coupling(setup, epsilon)
-        return self._relation(setup, c, delta2, delta2, residual, self.name, why)
+        c, delta2, residual, interface = self.coupling(setup, epsilon)
+        if interface is not None:
+            why = (why + "; " if why else "") + "the cancelling interface of docs/method.md §5.7 makes the error " \
+                "dynamics exactly linear: no coupling regions"
+        return self._relation(setup, c, delta2, delta2, residual, self.name, why, interface=interface)
 
     @staticmethod
     def _relation(setup, c, delta, delta2, residual, name: str, why: str,
-                  delta1=None) -> tuple[Relation, CouplingReport]:
+                  delta1=None, interface=None) -> tuple[Relation, CouplingReport]:
         """The sealed relation of coupling ``c`` with δ ``delta`` (δ2 alone: ``delta2``), and its report."""
         relation = setup.certification().with_gain(c.K, setup.nominal.n_states).seal(
             Relation(c.epsilon, c.D, delta, K=c.K, output_precision=c.info.get("output_precision"),
-                     info={"coupling": name, "why": why}))
+                     info={"coupling": name, "why": why}, interface=interface))
         return relation, CouplingReport(name, why, delta=relation.delta, delta1=delta1, delta2=delta2,
                                         residual=residual, gridding=c)
 
@@ -299,7 +332,7 @@ class Transitive(Gridding):
         if not setup.uncertain:
             raise ModelError("the transitive construction relates an uncertain model; a known one has the "
                              "'gridding' construction", argument="coupling")
-        c, delta2, residual = self.coupling(setup, epsilon)
+        c, delta2, residual, _ = self.coupling(setup, epsilon, cancel=False)
         nominal = setup.nominal
         # δ1 sees the feedback on every input component (zero rows for the internal ones)
         K_full = np.zeros((nominal.n_inputs, nominal.n_states))
@@ -439,8 +472,6 @@ def relation_for(
         raise ModelError(f"coupling must be one of {sorted(set(CONSTRUCTIONS) - {'growing'})}, got {coupling!r} "
                          "(a growing relation comes from growing_relation, which takes the horizon)",
                          argument="coupling")
-    if not isinstance(model, UncertainSystem) and np.ndim(epsilon) > 0:
-        raise ModelError("a per-axis epsilon needs the joint coupling of an uncertain system", argument="epsilon")
     inputs = inputs if isinstance(inputs, InputSet) else InputSet(np.atleast_2d(np.asarray(inputs, dtype=float)))
     setup = CouplingSetup(model, grid, inputs, subcells, regions=None if regions is None else tuple(regions),
                           feedback=None if feedback is None else tuple(feedback))

@@ -13,6 +13,7 @@ from .._validation import as_float_array
 from ..io import check_header, header, write_npz
 from ..errors import ModelError
 from .certificate import Certification
+from .interface import CancellingInterface
 
 __all__ = ["Relation"]
 
@@ -48,6 +49,9 @@ class Relation:
         Per output axis, a bound ε_i on ``|(C e)_i|`` over R (docs/method.md §5.6); the robust
         labels then shrink or grow each axis by its own ε_i. None: the Euclidean ball of
         radius ε (``‖C e‖₂ ≤ ε``).
+    interface : CancellingInterface, optional
+        The interface ``u = û + k_c(x, x̂) + K e`` of docs/method.md §5.7 the coupling was
+        certified with; the refined controller applies it. None: ``u = û + K e``.
 
     Attributes
     ----------
@@ -58,6 +62,7 @@ class Relation:
     info : dict
     certified_for : Certification or None
     output_precision : ndarray of shape (q,) or None
+    interface : CancellingInterface or None
 
     Raises
     ------
@@ -73,7 +78,7 @@ class Relation:
     """
 
     def __init__(self, epsilon, D, delta, *, K=None, info=None, certified_for=None,
-                 output_precision=None):
+                 output_precision=None, interface=None):
         eps = float(epsilon)
         if not (np.isfinite(eps) and eps >= 0):
             raise ModelError(f"epsilon must be a finite number >= 0, got {epsilon!r}",
@@ -112,6 +117,9 @@ class Relation:
                 raise ModelError("output_precision must hold finite values >= 0",
                                  argument="output_precision")
             output_precision.setflags(write=False)
+        if interface is not None and not isinstance(interface, CancellingInterface):
+            raise ModelError(f"interface must be a CancellingInterface, got {type(interface).__name__}",
+                             argument="interface")
         self.epsilon = eps
         self.D = D
         self.delta = delta
@@ -119,6 +127,7 @@ class Relation:
         self.info = dict(info)
         self.certified_for = certified_for
         self.output_precision = output_precision
+        self.interface = interface
 
     @property
     def label_precision(self):
@@ -216,7 +225,7 @@ class Relation:
                 argument="other") from exc
         info = {"composed": [self.info, other.info]}
         out = Relation(self.epsilon + other.epsilon, self.D, delta, K=self.K, info=info,
-                       output_precision=self.output_precision)
+                       output_precision=self.output_precision, interface=self.interface)
         if self.certified_for is None:
             return out
         # δ only grows (ε, D, K are this relation's): what this certification covers, the
@@ -241,6 +250,7 @@ class Relation:
             "info": jsonable(self.info),
             "certified_for": None if self.certified_for is None else self.certified_for.to_dict(),
             "output_precision": None if self.output_precision is None else self.output_precision.tolist(),
+            "interface": None if self.interface is None else self.interface.to_dict(),
         }
 
     @classmethod
@@ -269,7 +279,7 @@ class Relation:
             cert = data.get("certified_for")
             return cls(data["epsilon"], data["D"], delta, K=data.get("K"), info=data.get("info"),
                        certified_for=None if cert is None else Certification.from_dict(cert),
-                       output_precision=data.get("output_precision"))
+                       output_precision=data.get("output_precision"), interface=_interface(data.get("interface")))
         except KeyError as exc:
             raise ModelError(f"relation dictionary lacks the key {exc}", argument="data") from exc
 
@@ -296,6 +306,7 @@ class Relation:
             info=np.array(json.dumps(meta["info"])),
             certified_for=np.array(json.dumps(meta["certified_for"])),
             output_precision=np.array(json.dumps(meta["output_precision"])),
+            interface=np.array(json.dumps(meta["interface"])),
         )
 
     @classmethod
@@ -315,16 +326,22 @@ class Relation:
             K = f["K"] if bool(f["has_K"]) else None
             cert = json.loads(str(f["certified_for"])) if "certified_for" in f.files else None
             prec = json.loads(str(f["output_precision"])) if "output_precision" in f.files else None
+            interface = json.loads(str(f["interface"])) if "interface" in f.files else None
             return cls(float(f["epsilon"]), f["D"], f["delta"], K=K,
                        info=json.loads(str(f["info"])),
                        certified_for=None if cert is None else Certification.from_dict(cert),
-                       output_precision=prec)
+                       output_precision=prec, interface=_interface(interface))
 
     def __repr__(self) -> str:
         shape = "scalar" if self.delta.ndim == 0 else "x".join(map(str, self.delta.shape))
         feedback = "" if self.K is None else f", K {self.K.shape[0]}x{self.K.shape[1]}"
         return (f"Relation(n={self.n}, epsilon={self.epsilon:.6g}, delta {shape}, "
                 f"delta_max={self.delta_max:.6g}{feedback})")
+
+
+def _interface(data):
+    """The interface of a saved relation's dictionary, or None."""
+    return None if data is None else CancellingInterface.from_dict(data)
 
 
 def jsonable(value):

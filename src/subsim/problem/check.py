@@ -121,7 +121,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
         lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
                      "the run reports the boxes' half-widths")
     elif np.isfinite(floor):
-        verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if chosen > floor else
+        # a per-axis epsilon: its largest entry against the floor of the one-number precision
+        verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if np.max(chosen) > floor else
                                                f" (the file's epsilon = {chosen} is NOT feasible)")
         lines.append(f"  feasible epsilon: > {floor:.4g} ({how}){verdict}")
     else:

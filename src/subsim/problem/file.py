@@ -195,7 +195,8 @@ def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
     settings = dict(
         grid=ab.get("grid", lambda v: v if v == "auto" else tuple(cells(v)), default="auto"),
         input_levels=tuple(ab.get("inputs", int_vector(m, "input"), default=[3] * m)),
-        epsilon=ab.get("epsilon", number_or("auto"), default="auto"),
+        epsilon=ab.get("epsilon", lambda v: tuple(vector(n, "state")(v)) if isinstance(v, list) else number_or("auto")(v),
+                       default="auto"),
         subcells=ab.get("subcells", positive_int, default=1),
         feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
                                                                      tuple(vector(m, "input")(v))), default="auto"),
@@ -209,8 +210,8 @@ def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
     if budget_seconds is not None or budget_mib is not None:
         settings["budget"] = Budget(DEFAULT_SECONDS if budget_seconds is None else budget_seconds,
                                     None if budget_mib is None else int(budget_mib * 2**20))
-    if isinstance(settings["epsilon"], float) and settings["epsilon"] <= 0:
-        ab.fail("epsilon", f"must be positive or \"auto\", got {settings['epsilon']}")
+    if settings["epsilon"] != "auto" and np.any(np.asarray(settings["epsilon"]) <= 0):
+        ab.fail("epsilon", f"must be positive (one number, or one per state) or \"auto\", got {settings['epsilon']}")
     return settings
 
 def _model(top: Table, name: str, path: str) -> _Model:

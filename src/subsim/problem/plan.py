@@ -55,8 +55,8 @@ class Plan(_Progress):
     problem : Problem
     grid : tuple of int
         Cells per state axis.
-    epsilon : float or "auto"
-        The relation's precision ("auto": chosen by the design search).
+    epsilon : float, tuple of float or "auto"
+        The relation's precision, or one per state ("auto": chosen by the design search).
     subcells : int
         Sub-cell snapping factor s.
     horizon : int
@@ -98,7 +98,7 @@ class Plan(_Progress):
 
     problem: Problem
     grid: tuple[int, ...]
-    epsilon: float | str
+    epsilon: float | tuple | str
     subcells: int
     horizon: int
     feedback: tuple[float, ...] | str | None
@@ -172,7 +172,7 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
     ----------
     problem : Problem or NetworkProblem
     **options
-        For a monolithic problem: ``grid``, ``epsilon`` (a number or "auto"), ``subcells``,
+        For a monolithic problem: ``grid``, ``epsilon`` (a number, one per state, or "auto"), ``subcells``,
         ``horizon``, ``feedback`` (a share, one per input, 0, or "auto"), ``coupling``
         ("joint" or "transitive"), ``compare`` (also run the other coupling), ``relation``
         ("stationary", "growing" or "auto"), ``budget`` (a :class:`~subsim.abstraction.sizing.Budget`
@@ -223,16 +223,18 @@ def _couplings(coupling: str, compare: bool) -> tuple[str, ...]:
     return (coupling,) + (tuple(c for c in COUPLINGS if c != coupling) if compare else ())
 
 
-def _epsilon(value) -> float | str:
+def _epsilon(value) -> float | tuple | str:
+    """A positive ε, a tuple of them (one per state), or "auto"."""
     if isinstance(value, str) and value == "auto":
         return value
     try:
-        eps = float(value)
+        eps = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        eps = float("nan")
-    if not (np.isfinite(eps) and eps > 0):
-        raise ModelError(f"epsilon must be a positive number or 'auto', got {value!r}", argument="epsilon")
-    return eps
+        eps = np.array(np.nan)
+    if eps.ndim > 1 or eps.size == 0 or not (np.all(np.isfinite(eps)) and np.all(eps > 0)):
+        raise ModelError(f"epsilon must be a positive number, a list of them (one per state) or 'auto', got "
+                         f"{value!r}", argument="epsilon")
+    return float(eps) if eps.ndim == 0 else tuple(eps.tolist())
 
 
 def feedback_share(value, n_inputs: int):

@@ -42,9 +42,10 @@ class Problem:
         pick the finest grid that fits ``budget``.
     input_levels : tuple of int
         Input levels per axis.
-    epsilon : float or "auto"
-        Output precision ε of the relation; "auto" lets
-        :func:`~subsim.synthesis.design.choose_design` pick it.
+    epsilon : float, tuple of float or "auto"
+        Output precision ε of the relation, or one per state (docs/method.md §5.6: the
+        labels shrink each axis by its own); "auto" lets
+        :func:`~subsim.synthesis.design.choose_design` pick one ε.
     subcells : int
         Sub-cell snapping factor s.
     x0 : list of tuple of float
@@ -90,7 +91,7 @@ class Problem:
     spec: str
     grid: tuple[int, ...] | str
     input_levels: tuple[int, ...]
-    epsilon: float | str
+    epsilon: float | tuple | str
     subcells: int = 1
     x0: list[tuple[float, ...]] = field(default_factory=list)
     horizon: int = 100

@@ -22,7 +22,7 @@ from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
 from ..errors import InfeasibleCouplingError, ModelError
-from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, search_growing
+from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, epsilon_text, search_growing
 from ..synthesis.value_iteration import synthesize
 from .plan import NetworkPlan, Plan, make_plan, run_cost
 from .problem import NetworkProblem, Problem
@@ -194,7 +194,7 @@ def _stationary_design(plan: Plan, grid: Grid, name: str, model, timings: dict, 
             epsilons=None if plan.epsilon == "auto" else [plan.epsilon],
             feedbacks=None if share == "auto" else [share], log=plan.log, client=plan.client)
         timings["design_search"] += search.seconds["total"]
-        plan.log(f"{name}: chose epsilon={search.best.epsilon:.4g}, feedback={search.best.feedback} in "
+        plan.log(f"{name}: chose epsilon={epsilon_text(search.best.epsilon)}, feedback={search.best.feedback} in "
                  f"{search.seconds['total']:.1f} s")
         return _Design(search.best.epsilon, search.best.feedback, search.relation, search.report, search,
                        abstraction=search.abstraction, result=search.result, construction=plan.coupling)

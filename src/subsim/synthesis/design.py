@@ -43,6 +43,18 @@ GROWING_SHARES = (0.1, 0.2, 0.35)
 GROWING_FINALISTS = 5
 
 
+def epsilon_text(epsilon) -> str:
+    """ε for a message: one number, or one per axis.
+
+    Parameters
+    ----------
+    epsilon : float or sequence of float
+    """
+    if np.ndim(epsilon) == 0:
+        return f"{float(epsilon):.4g}"
+    return "(" + ", ".join(f"{float(e):.4g}" for e in epsilon) + ")"
+
+
 def abstract_inputs(system: System, levels, feedback: Sequence[float] | None = None) -> np.ndarray:
     """The abstract input set: levels per axis of U, shrunk by the feedback share if any.
 
@@ -75,8 +87,8 @@ class Design:
 
     Parameters
     ----------
-    epsilon : float
-        The precision ε.
+    epsilon : float or tuple of float
+        The precision ε (or one per output axis).
     feedback : tuple of float or None
         The feedback share.
     surrogate : float, optional
@@ -284,7 +296,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             floor = _epsilon_floor(model, grid_obj, inputs, subcells, regions, share, coupling)
             eps_list = [float(f * floor) for f in EPSILON_FACTORS] if np.isfinite(floor) else []
         else:
-            eps_list = [float(e) for e in epsilons]
+            eps_list = [float(e) if np.ndim(e) == 0 else tuple(float(v) for v in e) for e in epsilons]
         if eps_list:
             abstractions[share] = (inputs, abstract(nominal, grid, inputs, subcells=subcells,
                                                     n_dfa_states=dfa.n_states, horizon=horizon))
@@ -303,12 +315,12 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
         inputs, ab = abstractions[cand.feedback]
         kept.append((cand, inputs, ab))
         if log:
-            log(f"  design eps={cand.epsilon:.4g} feedback={cand.feedback}: delta_max {cand.delta_max:.3g}, "
+            log(f"  design eps={epsilon_text(cand.epsilon)} feedback={cand.feedback}: delta_max {cand.delta_max:.3g}, "
                 f"{short}-step surrogate {cand.surrogate:.4f}")
     t_surrogate = time.perf_counter() - start
     if not kept:
         raise ModelError("no design candidate is feasible: " + "; ".join(
-            f"eps={c.epsilon:.4g}, feedback={c.feedback}: {c.error}" for c in candidates), argument="epsilon")
+            f"eps={epsilon_text(c.epsilon)}, feedback={c.feedback}: {c.error}" for c in candidates), argument="epsilon")
     kept.sort(key=lambda item: -item[0].surrogate)
     best = None
     for cand, inputs, ab in kept[:max(1, finalists)]:
@@ -318,7 +330,7 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
         res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
         cand.bound = float(np.mean(res.lower_bound(pts)))
         if log:
-            log(f"  finalist eps={cand.epsilon:.4g} feedback={cand.feedback}: mean bound {cand.bound:.4f}")
+            log(f"  finalist eps={epsilon_text(cand.epsilon)} feedback={cand.feedback}: mean bound {cand.bound:.4f}")
         if best is None or cand.bound > best[0].bound:
             best = (cand, rel, report, ab, res)
     seconds = {"surrogates": t_surrogate, "finalists": time.perf_counter() - start - t_surrogate,

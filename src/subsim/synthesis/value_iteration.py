@@ -487,7 +487,7 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         covers=None if relation.certified_for is None else relation.certified_for.covers,
         transform=relation.transform if growing else None,
         zwidths=relation.zwidths if growing else None,
-        interface=relation.interface if growing else None,
+        interface=relation.interface,
     )
 
 
