@@ -11,7 +11,7 @@ from subsim.controller.refined import RefinedController
 from subsim.coupling import Relation
 from subsim.coupling.relate import relation_for
 from subsim.errors import ModelError
-from subsim.io import FORMAT_VERSION, check_header, header
+from subsim.io import FORMAT_VERSION, SHUFFLE_BYTES, check_header, header, read_npz, write_npz
 from subsim.synthesis.design import abstract_inputs
 from subsim.synthesis.value_iteration import SynthesisResult
 
@@ -28,6 +28,7 @@ def saved(tmp_path_factory):
     relation.save(out / "rel")
     result.save(out / "syn")
     RefinedController.from_result(result).save(out / "ctl")
+    result.save(out / "syn_by_reference", arrays_in=out / "ctl")
     return out
 
 
@@ -37,6 +38,38 @@ def test_each_artefact_round_trips_with_its_header(saved):
     assert Relation.load(saved / "rel").certified_for is not None
     assert SynthesisResult.load(saved / "syn").horizon == 3
     assert RefinedController.load(saved / "ctl").horizon == 3
+
+
+def test_a_result_saved_with_its_controllers_arrays_loads_the_same(saved, tmp_path):
+    assert not (saved / "syn_by_reference.npz").exists()
+    own, shared = SynthesisResult.load(saved / "syn"), SynthesisResult.load(saved / "syn_by_reference")
+    for name in ("inputs", "D", "value", "policy", "output_matrix"):
+        assert np.array_equal(np.asarray(getattr(own, name)), np.asarray(getattr(shared, name))), name
+    assert np.array_equal(own.K, shared.K) and shared.horizon == own.horizon
+    x0 = np.array([[0.5, 0.0], [1.2, 0.1]])
+    assert np.array_equal(own.lower_bound(x0), shared.lower_bound(x0))
+    # another controller file in its place is refused, as is a missing one
+    meta = json.loads((saved / "syn_by_reference.json").read_text())
+    (tmp_path / "syn.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelError, match="missing"):
+        SynthesisResult.load(tmp_path / "syn")
+    (tmp_path / "ctl.npz").write_bytes((saved / "ctl.npz").read_bytes() + b"\0")
+    with pytest.raises(ModelError, match="bytes differ"):
+        SynthesisResult.load(tmp_path / "syn")
+
+
+def test_large_float_arrays_are_stored_shuffled_and_read_back_exactly(tmp_path):
+    rng = np.random.default_rng(0)
+    big = rng.random((3, SHUFFLE_BYTES // 8)).astype(np.float32)
+    arrays = {"big": big, "wide": rng.random(SHUFFLE_BYTES // 4), "ints": np.arange(7), "scalar": np.float64(2.5),
+              "text": np.array("x")}
+    write_npz(tmp_path / "a.npz", **arrays)
+    with np.load(tmp_path / "a.npz") as raw:
+        assert "big" not in raw.files and "ints" in raw.files
+    back = read_npz(tmp_path / "a.npz")
+    assert set(back) == set(arrays)
+    for k, v in arrays.items():
+        assert back[k].dtype == np.asarray(v).dtype and back[k].shape == np.shape(v) and np.array_equal(back[k], v)
 
 
 @pytest.mark.parametrize("change, match", [

@@ -1,4 +1,5 @@
-"""Command line: ``subsim list``, ``subsim show NAME``, ``subsim check FILE`` and ``subsim run NAME|FILE``."""
+"""Command line: ``subsim list``, ``subsim show NAME``, ``subsim check FILE``, ``subsim run NAME|FILE`` and
+``subsim simulate NAME|FILE --controller PATH``."""
 
 from __future__ import annotations
 
@@ -59,6 +60,49 @@ def _budget(args):
                   None if args.budget_mib is None else int(args.budget_mib * 2**20))
 
 
+def _theta(case, assignments) -> dict:
+    """The --theta flags: by name, or for a network by subsystem (SUBSYSTEM.NAME=VALUE)."""
+    from .problem import NetworkProblem
+
+    if not isinstance(case, NetworkProblem):
+        return dict(assignments)
+    theta: dict[str, dict[str, float]] = {}
+    for key, value in assignments:
+        sub, dot, par = key.partition(".")
+        if not dot:
+            raise SubsimError(f"--theta for a network needs SUBSYSTEM.NAME=VALUE, got {key!r}")
+        theta.setdefault(sub, {})[par] = value
+    return theta
+
+
+def _simulate(case, args) -> int:
+    """``subsim simulate``: the saved controller's Monte Carlo estimates, printed (and written with --out)."""
+    from .io import write_json
+    from .problem.simulate import simulate_saved
+
+    try:
+        found = simulate_saved(case, args.controller, x0=args.x0, runs=args.runs, horizon=args.horizon,
+                               theta=_theta(case, args.theta), seed=args.seed)
+        if args.out:
+            write_json(args.out, found)
+    except (SubsimError, ValueError) as exc:
+        flags = {"x0": "--x0", "runs": "--runs", "horizon": "--horizon", "theta": "--theta", "seed": "--seed",
+                 "controller": "--controller"}
+        flag = flags.get(getattr(exc, "argument", None))
+        print(f"subsim: error: {exc}" + ("" if flag is None else f" (option {flag})"), file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"subsim: error: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 2
+    print(f"{found['controller']} (set {found['set']}) on the true system, {found['horizon']} steps"
+          + (f", theta {found['theta']}" if found["theta"] else ""))
+    for row in found["points"]:
+        mc = row["mc"]
+        print(f"  x0={row['x0']}: {mc['estimate']:.4f} [{mc['ci95'][0]:.4f}, {mc['ci95'][1]:.4f}] over {mc['runs']} "
+              "runs")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="subsim", description="Controller synthesis with formal guarantees "
                                 "for stochastic systems with partly known models.")
@@ -106,7 +150,23 @@ def _parser() -> argparse.ArgumentParser:
                      help="true parameter value for the Monte Carlo check (repeatable; names in the case's docs)")
     run.add_argument("--vertex-runs", type=int, help="Monte Carlo runs per vertex of Θ (default mc-runs/10, min 100)")
     run.add_argument("--seed", type=int, default=None, help="random seed of the Monte Carlo runs (default 0)")
+    run.add_argument("--arrays", choices=("chosen", "all"), default="chosen",
+                     help="write the controller and value function of each set's guarantee only (default), or "
+                          "also of the constructions run for comparison")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    sim = sub.add_parser("simulate", help="run a saved controller on a problem's true system (Monte Carlo)")
+    sim.add_argument("name", metavar="NAME|FILE", help="case name or problem file the controller was synthesised for")
+    sim.add_argument("--controller", required=True, metavar="PATH",
+                     help="a saved controller (runs/NAME/controller_SET) or a network's folder "
+                          "(runs/NAME/controllers)")
+    sim.add_argument("--x0", type=_point, action="append", default=[], metavar="X1,X2,...",
+                     help="extra initial state (repeatable; a network's: the subsystems' states in order)")
+    sim.add_argument("--runs", type=int, default=1000, help="runs per initial state (default 1000)")
+    sim.add_argument("--horizon", type=int, help="steps per run (default the problem's)")
+    sim.add_argument("--theta", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
+                     help="true parameter value (repeatable; SUBSYSTEM.NAME=VALUE for a network)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--out", metavar="FILE", help="also write the estimates to this JSON file")
     return p
 
 
@@ -193,7 +253,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {exc}", file=sys.stderr)
         return 2
-    from .problem import NetworkProblem, make_plan, report, solve
+    if args.command == "simulate":
+        return _simulate(case, args)
+    from .problem import make_plan, report, solve
 
     out = args.out or f"runs/{case.name}"
     try:
@@ -202,23 +264,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                        seed=0 if args.seed is None else args.seed, progress=not args.quiet,
                        grid=_grid(args.grid), epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
                        feedback=args.feedback, relation=args.relation)
-        if isinstance(case, NetworkProblem):
-            theta: dict[str, dict[str, float]] = {}
-            for key, value in args.theta:
-                sub, dot, par = key.partition(".")
-                if not dot:
-                    raise SubsimError(f"--theta for a network needs SUBSYSTEM.NAME=VALUE, got {key!r}")
-                theta.setdefault(sub, {})[par] = value
-            options["theta"] = theta
-        else:
-            options["theta"] = dict(args.theta)
+        options["theta"] = _theta(case, args.theta)
         given = {k for k, v in options.items() if v not in (None, (), [], {})} - {"progress", "coupling", "seed"}
         given |= {k for k in ("budget_seconds", "budget_mib") if getattr(args, k) is not None}
         options["budget"] = _budget(args)
         given |= {k for k, v in (("coupling", args.coupling), ("seed", args.seed)) if v is not None}
         # every option is checked before the long steps; the results are written once they are done
         _writable(out)
-        summary = report(solve(make_plan(case, **options)), out)
+        summary = report(solve(make_plan(case, **options)), out, arrays=args.arrays)
     except (SubsimError, ValueError) as exc:
         print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
         return 2

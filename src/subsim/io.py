@@ -3,9 +3,12 @@ header, a type and a format version, that every reader checks."""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -14,7 +17,8 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["FORMAT_VERSION", "header", "check_header", "atomic_path", "write_json", "write_npz"]
+__all__ = ["FORMAT_VERSION", "header", "check_header", "atomic_path", "write_json", "write_npz", "read_npz",
+           "file_digest"]
 
 #: Version of the layout of every artefact subsim saves (synthesis results, controllers,
 #: relations, DFAs); a reader refuses any other.
@@ -98,8 +102,19 @@ def write_json(path, data) -> None:
         Path(tmp).write_text(json.dumps(data, indent=2) + "\n")
 
 
+#: Floating-point arrays at least this large are stored with their bytes regrouped by position
+#: (all first bytes, then all second bytes, ...): values in [0, 1] share their sign and exponent
+#: bytes, which then compress to little (a value function's file shrinks about 2.5 times).
+SHUFFLE_BYTES = 1 << 20
+#: zlib level of the archive: 1 compresses regrouped values almost as well as 6, twice as fast.
+COMPRESSION_LEVEL = 1
+_SHUFFLED = "__shuffled_"
+
+
 def write_npz(path, **arrays) -> None:
-    """Write arrays to a compressed ``.npz`` file, atomically.
+    """Write arrays to a compressed ``.npz`` file, atomically; :func:`read_npz` reads it back.
+
+    Large floating-point arrays are stored byte-shuffled (:data:`SHUFFLE_BYTES`), losslessly.
 
     Parameters
     ----------
@@ -108,5 +123,56 @@ def write_npz(path, **arrays) -> None:
     **arrays : array_like
         The arrays to store, by field name.
     """
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED,
+                                                   compresslevel=COMPRESSION_LEVEL) as zf:
+        for name, value in arrays.items():
+            arr = np.asarray(value)
+            if np.issubdtype(arr.dtype, np.floating) and arr.nbytes >= SHUFFLE_BYTES:
+                planes = np.ascontiguousarray(arr.reshape(-1).view(np.uint8).reshape(-1, arr.itemsize).T)
+                _write_member(zf, _SHUFFLED + name, planes)
+                _write_member(zf, _SHUFFLED + name + "__layout", np.array(json.dumps(
+                    {"dtype": arr.dtype.str, "shape": list(arr.shape)})))
+            else:
+                _write_member(zf, name, arr)
+
+
+def _write_member(zf: zipfile.ZipFile, name: str, arr: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, arr, allow_pickle=False)
+    zf.writestr(name + ".npy", buf.getvalue())
+
+
+def read_npz(path) -> dict[str, np.ndarray]:
+    """The arrays of a file written by :func:`write_npz` (or by ``numpy.savez``), by field name.
+
+    Parameters
+    ----------
+    path : str or Path
+    """
+    with np.load(path, allow_pickle=False) as data:
+        raw = {k: data[k] for k in data.files}
+    out = {}
+    for name, arr in raw.items():
+        if name.endswith("__layout") and name.startswith(_SHUFFLED):
+            continue
+        if name.startswith(_SHUFFLED):
+            layout = json.loads(str(raw[name + "__layout"]))
+            flat = np.ascontiguousarray(arr.T).reshape(-1).view(np.dtype(layout["dtype"]))
+            out[name[len(_SHUFFLED):]] = flat.reshape(layout["shape"])
+        else:
+            out[name] = arr
+    return out
+
+
+def file_digest(path) -> str:
+    """SHA-256 of a file's bytes.
+
+    Parameters
+    ----------
+    path : str or Path
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

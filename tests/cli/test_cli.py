@@ -34,7 +34,7 @@ def test_small_run_writes_summary_and_figures(tmp_path):
     for p in s["points"]:
         assert set(p["mc"]) >= {"theta", "runs", "horizon", "estimate", "ci95"}
         assert p["lower_bound"] <= p["mc"]["ci95"][1]
-    for f in ("value.png", "trajectories.png", "synthesis.npz", "controller.npz"):
+    for f in ("value.png", "trajectories.png", "synthesis.json", "controller.npz"):
         assert (out / f).stat().st_size > 0
     res = SynthesisResult.load(out / "synthesis")
     assert res.lower_bound(np.array([5.5, 0.5])) == pytest.approx(s["points"][-1]["lower_bound"])

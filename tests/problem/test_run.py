@@ -45,5 +45,5 @@ def test_a_failing_validation_keeps_the_synthesis_summary(tmp_path, monkeypatch)
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["validation"]["status"] == "failed" and "simulated failure" in summary["validation"]["error"]
     assert summary["points"][0]["lower_bound"] >= 0 and "mc" not in summary["points"][0]
-    assert (tmp_path / "r" / "synthesis.npz").exists()
+    assert (tmp_path / "r" / "controller.npz").exists() and (tmp_path / "r" / "synthesis.json").exists()
     assert not list((tmp_path / "r").glob(".*.tmp"))

@@ -51,7 +51,7 @@ def test_report_writes_what_solve_computed_and_run_is_plan_solve_report(tmp_path
     for p, b in zip(written["points"], solution.runs["known"].bounds):
         # the bound written is the one computed, and the estimate's interval is above it up to chance
         assert p["lower_bound"] == float(b) and 0 <= p["mc"]["estimate"] <= 1
-    for name in ("synthesis.npz", "controller.npz", "value.png", "bounds.png", "trajectories.png"):
+    for name in ("synthesis.json", "controller.npz", "value.png", "bounds.png", "trajectories.png"):
         assert (tmp_path / "r" / name).stat().st_size > 0
     # the same numbers from one call (timings and memory aside)
     again = run(lti(), tmp_path / "again", **SETTINGS)
@@ -104,3 +104,27 @@ def test_an_automatic_grid_is_the_plan_grid_and_in_the_summary(tmp_path):
     summary = report(solution, tmp_path / "out")
     assert summary["grid_choice"]["counts"] == list(solution.plan.grid)
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["grid"] == list(choice.counts)
+
+
+def test_report_writes_the_arrays_of_each_sets_guarantee_once_and_the_comparisons_on_request(tmp_path):
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0)])
+    solution = solve(case, grid=(30, 30), epsilon=1.0, feedback=0.1, horizon=3, relation="stationary",
+                     compare=True, mc_runs=0, progress=False)
+    compared = [k for k in solution.runs if "/" in k]
+    assert compared
+    report(solution, tmp_path / "chosen")
+    names = {p.name for p in (tmp_path / "chosen").iterdir()}
+    assert {f"controller_{s}.npz" for s in solution.sets} | {f"synthesis_{s}.json" for s in solution.sets} <= names
+    assert not any(n.startswith("synthesis") and n.endswith(".npz") for n in names)
+    assert not any(n.endswith("_transitive.npz") or n.endswith("_joint.npz") for n in names)
+    for s in solution.sets:
+        back = SynthesisResult.load(tmp_path / "chosen" / f"synthesis_{s}")
+        assert np.array_equal(back.lower_bound(solution.plan.points), solution.runs[s].bounds)
+    report(solution, tmp_path / "all", arrays="all")
+    everything = {p.name for p in (tmp_path / "all").iterdir()}
+    for key in compared:
+        s, coupling = key.split("/")
+        assert f"controller_{s}_{coupling}.npz" in everything
+    with pytest.raises(ModelError) as err:
+        report(solution, tmp_path / "bad", arrays="some")
+    assert err.value.argument == "arrays" and not (tmp_path / "bad").exists()

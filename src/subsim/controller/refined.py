@@ -13,7 +13,7 @@ from ..coupling.certificate import check_covers
 from ..coupling.interface import CancellingInterface
 from ..errors import ModelError
 from ..geometry import Region, letters
-from ..io import check_header, header, write_json, write_npz
+from ..io import check_header, header, read_npz, write_json, write_npz
 from ..synthesis.staged import StagedArray, npz_fields
 
 __all__ = ["RefinedController"]
@@ -305,8 +305,7 @@ class RefinedController:
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
         check_header(meta, "RefinedController", path.with_suffix(".json"))
-        with np.load(path.with_suffix(".npz")) as data:
-            a = {k: data[k] for k in data.files}
+        a = read_npz(path.with_suffix(".npz"))
         regions = {k: Region.from_dict(r) for k, r in meta["regions"].items()}
         return cls(Grid.from_dict(meta["grid"]), a["inputs"], a["D"], meta["epsilon"],
                    StagedArray.from_arrays(a, "value"), StagedArray.from_arrays(a, "policy"), a["transitions"], meta["initial"], meta["accepting"], regions,

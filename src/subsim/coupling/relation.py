@@ -10,7 +10,7 @@ import numpy as np
 from scipy.linalg import LinAlgError, cholesky
 
 from .._validation import as_float_array
-from ..io import check_header, header, write_npz
+from ..io import check_header, header, read_npz, write_npz
 from ..errors import ModelError
 from .certificate import Certification
 from .interface import CancellingInterface
@@ -321,16 +321,15 @@ class Relation:
         path = os.fspath(path)
         if not os.path.exists(path) and os.path.exists(path + ".npz"):
             path += ".npz"
-        with np.load(path, allow_pickle=False) as f:
-            check_header(json.loads(str(f["format"])) if "format" in f.files else {}, "Relation", path)
-            K = f["K"] if bool(f["has_K"]) else None
-            cert = json.loads(str(f["certified_for"])) if "certified_for" in f.files else None
-            prec = json.loads(str(f["output_precision"])) if "output_precision" in f.files else None
-            interface = json.loads(str(f["interface"])) if "interface" in f.files else None
-            return cls(float(f["epsilon"]), f["D"], f["delta"], K=K,
-                       info=json.loads(str(f["info"])),
-                       certified_for=None if cert is None else Certification.from_dict(cert),
-                       output_precision=prec, interface=_interface(interface))
+        f = read_npz(path)
+        check_header(json.loads(str(f["format"])) if "format" in f else {}, "Relation", path)
+        K = f["K"] if bool(f["has_K"]) else None
+        cert = json.loads(str(f["certified_for"])) if "certified_for" in f else None
+        prec = json.loads(str(f["output_precision"])) if "output_precision" in f else None
+        interface = json.loads(str(f["interface"])) if "interface" in f else None
+        return cls(float(f["epsilon"]), f["D"], f["delta"], K=K, info=json.loads(str(f["info"])),
+                   certified_for=None if cert is None else Certification.from_dict(cert),
+                   output_precision=prec, interface=_interface(interface))
 
     def __repr__(self) -> str:
         shape = "scalar" if self.delta.ndim == 0 else "x".join(map(str, self.delta.shape))

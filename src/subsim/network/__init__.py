@@ -10,10 +10,12 @@ Local synthesis
     :class:`LocalDesign`, :func:`local_synthesis`, :func:`synthesize_network` and
     :class:`NetworkResult` (finite horizon, internal inputs as adversarial levels).
 Closed loop
-    :func:`simulate_network` and :func:`monte_carlo_network`.
+    :func:`simulate_network`, :func:`monte_carlo_network` and :class:`NetworkController`
+    (the subsystems' controllers, saved and loaded together).
 """
 
 from .closed_loop import NetworkTrajectories, monte_carlo_network, simulate_network
+from .controller import NetworkController
 from .local import LocalDesign, LocalResult, NetworkResult, internal_levels, local_synthesis, synthesize_network
 from .network import Network, Subsystem, Wire, compose_delta, compose_epsilon, global_lower_bound
 
@@ -37,4 +39,5 @@ __all__ = [
     "NetworkTrajectories",
     "simulate_network",
     "monte_carlo_network",
+    "NetworkController",
 ]

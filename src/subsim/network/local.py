@@ -34,6 +34,7 @@ from ..models.system import System
 from ..models.uncertain import UncertainSystem
 from ..spec.dfa import to_dfa
 from ..synthesis.value_iteration import SynthesisResult, synthesize
+from .controller import NetworkController
 from .network import Network, compose_delta, compose_epsilon, global_lower_bound
 
 __all__ = ["LocalDesign", "LocalResult", "NetworkResult", "affine_parts", "internal_levels",
@@ -462,8 +463,10 @@ class NetworkResult:
         return compose_delta([r.relation.delta_max for r in self.locals.values()])
 
     @property
-    def controllers(self) -> dict[str, RefinedController]:
-        return {n: r.controller for n, r in self.locals.items()}
+    def controllers(self) -> NetworkController:
+        """The local controllers, by subsystem, as one :class:`~subsim.network.NetworkController`."""
+        return NetworkController({n: r.controller for n, r in self.locals.items()}, horizon=self.horizon,
+                                 cyclic=self.network.is_cyclic)
 
     def local_bounds(self, x0: Mapping[str, Sequence[float]]) -> dict[str, float]:
         """Local bound ``p_i(x0_i)`` of each subsystem from its initial state.

@@ -27,7 +27,11 @@ from .summary import holds_for, peak_rss_mb, validated_summary
 __all__ = ["report", "summary_of"]
 
 
-def report(solution: Solution, out: str | Path) -> dict:
+#: What :func:`report` writes arrays for: each set's guarantee, or every construction run.
+ARRAYS = ("chosen", "all")
+
+
+def report(solution: Solution, out: str | Path, arrays: str = "chosen") -> dict:
     """Validate ``solution`` by Monte Carlo and write its results to the folder ``out``.
 
     Parameters
@@ -37,6 +41,10 @@ def report(solution: Solution, out: str | Path) -> dict:
         ``vertex_runs``, ``theta``, ``seed``, ``client``).
     out : str or Path
         The folder (created if needed).
+    arrays : {"chosen", "all"}, default "chosen"
+        Whose controller and value function to write: the construction each set's guarantee
+        comes from, or also those run only for comparison (their numbers are in the
+        summary either way).
 
     Returns
     -------
@@ -47,14 +55,17 @@ def report(solution: Solution, out: str | Path) -> dict:
     -----
     A monolithic problem writes ``summary.json`` (fields in docs/architecture.md; points carry
     ``"set"`` and ``"coupling"`` for an uncertain system, and ``"sets"`` holds ε, the
-    feedback, the δ ranges and the construction per set), the value function and policy
-    (``synthesis[_SET].npz/.json``), the refined controller (``controller[_SET].npz/.json``)
-    and PNG figures. A network writes ``summary.json`` and its figures
+    feedback, the δ ranges and the construction per set), the refined controller with the
+    value function and policy (``controller[_SET].npz/.json``), the synthesis metadata
+    (``synthesis[_SET].json``, which loads back with :meth:`SynthesisResult.load` from the
+    controller's arrays: they are stored once) and PNG figures. A network writes ``summary.json`` and its figures
     (:func:`~subsim.problem.reporter_network.report_network`).
     """
     if not isinstance(solution, Solution):
         raise ModelError(f"solution must be a Solution (from subsim.solve), got {type(solution).__name__}",
                          argument="solution")
+    if arrays not in ARRAYS:
+        raise ModelError(f"arrays must be one of {ARRAYS}, got {arrays!r}", argument="arrays")
     if isinstance(solution.plan, NetworkPlan):
         return report_network(solution, out)
     out, plan = Path(out), solution.plan
@@ -66,9 +77,11 @@ def report(solution: Solution, out: str | Path) -> dict:
                      f"{row['lower_bound']:.4f} is low" + (" (0: the controller is arbitrary there)"
                                                            if why["arbitrary"] else "") + f": {why['advice']}")
     for key, run in solution.runs.items():
+        if "/" in key and arrays == "chosen":
+            continue
         suffix = (f"_{run.set}" if plan.uncertain else "") + ("" if "/" not in key else f"_{run.coupling}")
-        run.result.save(out / f"synthesis{suffix}")
         run.controller.save(out / f"controller{suffix}")
+        run.result.save(out / f"synthesis{suffix}", arrays_in=out / f"controller{suffix}")
     rng = np.random.default_rng(plan.seed)
 
     def validate():

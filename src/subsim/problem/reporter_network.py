@@ -135,9 +135,18 @@ def report_network(solution: Solution, out: str | Path) -> dict:
         The summary; each point gains ``mc`` (the estimate of the global spec within the
         horizon at the true parameters) and ``mc_vertices`` (at corners and interior points
         of Θ).
+
+    Notes
+    -----
+    Before the Monte Carlo checks, each run's controllers are saved to the folder
+    ``controllers`` (``controllers_SET`` when there are several runs) with
+    :meth:`~subsim.network.NetworkController.save`; ``subsim simulate`` runs them again.
     """
     out, plan = Path(out), solution.plan
     summary = summary_of_network(solution)
+    for key, run in solution.runs.items():
+        run.result.controllers.save(out / ("controllers" + (f"_{key.replace('/', '_')}" if len(solution.runs) > 1
+                                                            else "")))
     rng = np.random.default_rng(plan.seed)
     # drawn in the order of the runs, before any simulation: the points do not depend on the runs' count
     thetas = [validation_thetas(run.network, rng) if plan.mc_runs > 0 and plan.vertex_runs > 0 else []

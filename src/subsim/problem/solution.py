@@ -178,8 +178,8 @@ class NetworkRun:
     seconds: float
 
     @property
-    def controller(self) -> dict:
-        """The local controllers, by subsystem."""
+    def controller(self):
+        """The local controllers, by subsystem (a :class:`~subsim.network.NetworkController`)."""
         return self.result.controllers
 
     @property

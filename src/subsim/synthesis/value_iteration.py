@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from ..coupling.interface import CancellingInterface
 from ..coupling.relation import Relation
 from ..errors import ModelError
 from ..geometry import Region, letters
-from ..io import check_header, header, write_json, write_npz
+from ..io import check_header, file_digest, header, read_npz, write_json, write_npz
 from ..spec.dfa import DFA
 from .bellman import robust_step, successor_worst
 from .staged import StagedArray, npz_fields
@@ -322,13 +323,18 @@ class SynthesisResult:
         """
         return labelling.worst_case(self.final_value, self.dfa.transitions, self.dfa.initial)
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, arrays_in: str | Path | None = None) -> None:
         """Write ``path`` (npz arrays) and ``path`` with suffix .json (metadata).
 
         Parameters
         ----------
         path : str or Path
             Destination of the npz file.
+        arrays_in : str or Path, optional
+            An npz file that already holds this result's arrays: the controller built from it
+            and saved by :meth:`RefinedController.save`. Then only the .json is written, naming
+            that file (relative to it) and its SHA-256, and :meth:`load` reads the arrays from
+            there: a run stores its value function and policy once.
         """
         path = Path(path)
         meta = {
@@ -340,20 +346,20 @@ class SynthesisResult:
             "regions": {k: r.to_dict() for k, r in self.regions.items()},
             "reports": [asdict(r) for r in self.reports],
             "covers": self.covers,
+            "output_precision": None if self.output_precision is None else np.asarray(self.output_precision).tolist(),
+            "has_K": self.K is not None,
             **({} if self.interface is None else {"interface": self.interface.to_dict()}),
         }
+        if arrays_in is not None:
+            arrays_in = Path(arrays_in).with_suffix(".npz")
+            meta["arrays"] = {"file": os.path.relpath(arrays_in, path.parent), "sha256": file_digest(arrays_in)}
+            write_json(path.with_suffix(".json"), meta)
+            return
         arrays = {"inputs": self.inputs, "D": self.D, **npz_fields("value", self.value),
                   **npz_fields("policy", self.policy)}
-        if self.output_matrix is not None:
-            arrays["output_matrix"] = self.output_matrix
-        if self.K is not None:
-            arrays["K"] = self.K
-        if self.output_precision is not None:
-            arrays["output_precision"] = self.output_precision
-        if self.halfwidths is not None:
-            arrays["halfwidths"] = self.halfwidths
-        if self.transform is not None:
-            arrays["transform"], arrays["zwidths"] = self.transform, self.zwidths
+        optional = {"output_matrix": self.output_matrix, "K": self.K, "halfwidths": self.halfwidths,
+                    "transform": self.transform, "zwidths": self.zwidths}
+        arrays.update({k: v for k, v in optional.items() if v is not None})
         write_npz(path.with_suffix(".npz"), **arrays)
         write_json(path.with_suffix(".json"), meta)
 
@@ -365,12 +371,19 @@ class SynthesisResult:
         ----------
         path : str or Path
             File written by :meth:`save`.
+
+        Raises
+        ------
+        ModelError
+            If the header is not a SynthesisResult's, or the arrays file it names is
+            missing or has other bytes than when it was saved.
         """
         path = Path(path)
         meta = json.loads(path.with_suffix(".json").read_text())
         check_header(meta, "SynthesisResult", path.with_suffix(".json"))
-        with np.load(path.with_suffix(".npz")) as data:
-            arrays = {k: data[k] for k in data.files}
+        arrays = read_npz(_arrays_file(path, meta))
+        has_K = meta.get("has_K", "K" in arrays)
+        precision = meta["output_precision"] if "output_precision" in meta else arrays.get("output_precision")
         return cls(
             grid=Grid.from_dict(meta["grid"]),
             inputs=arrays["inputs"],
@@ -382,9 +395,9 @@ class SynthesisResult:
             reports=[SCCReport(**r) for r in meta["reports"]],
             regions={k: Region.from_dict(r) for k, r in meta["regions"].items()},
             output_matrix=arrays.get("output_matrix"),
-            K=arrays.get("K"),
+            K=arrays.get("K") if has_K else None,
             horizon=meta.get("horizon"),
-            output_precision=arrays.get("output_precision"),
+            output_precision=None if precision is None else np.asarray(precision, dtype=float),
             halfwidths=arrays.get("halfwidths"),
             covers=meta.get("covers"),
             transform=arrays.get("transform"),
@@ -489,6 +502,19 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         zwidths=relation.zwidths if growing else None,
         interface=relation.interface,
     )
+
+
+def _arrays_file(path: Path, meta: dict) -> Path:
+    """The npz file that holds a saved result's arrays: its own, or the one its metadata names (checked)."""
+    if "arrays" not in meta:
+        return path.with_suffix(".npz")
+    target = path.parent / meta["arrays"]["file"]
+    if not target.exists():
+        raise ModelError(f"{path.with_suffix('.json')} keeps its arrays in {target}, which is missing", argument="path")
+    if file_digest(target) != meta["arrays"]["sha256"]:
+        raise ModelError(f"{target} is not the file {path.with_suffix('.json')} was saved with (its bytes differ)",
+                         argument="path")
+    return target
 
 
 class _Bellman:
