@@ -86,10 +86,8 @@ def _simulate(case, args) -> int:
         if args.out:
             write_json(args.out, found)
     except (SubsimError, ValueError) as exc:
-        flags = {"x0": "--x0", "runs": "--runs", "horizon": "--horizon", "theta": "--theta", "seed": "--seed",
-                 "controller": "--controller"}
-        flag = flags.get(getattr(exc, "argument", None))
-        print(f"subsim: error: {exc}" + ("" if flag is None else f" (option {flag})"), file=sys.stderr)
+        print(f"subsim: error: {_with_flag(exc, {'x0', 'runs', 'horizon', 'theta', 'seed', 'controller'})}",
+              file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"subsim: error: cannot write {args.out}: {exc}", file=sys.stderr)
@@ -175,7 +173,7 @@ _FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "h
           "feedback": "--feedback", "coupling": "--coupling", "relation": "--relation", "compare": "--compare",
           "mc_runs": "--mc-runs", "vertex_runs": "--vertex-runs", "x0": "--x0", "theta": "--theta",
           "seed": "--seed", "client": "--scheduler", "budget_seconds": "--budget-seconds",
-          "budget_mib": "--budget-mib"}
+          "budget_mib": "--budget-mib", "runs": "--runs", "controller": "--controller"}
 
 
 def _with_flag(exc: Exception, given=()) -> str:

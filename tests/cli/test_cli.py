@@ -1,6 +1,7 @@
 """Command line: list, a small run, and bad input that writes nothing."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -200,3 +201,52 @@ def test_a_flag_is_named_only_where_it_was_given(tmp_path, capsys):
     assert "feedback" in err and "(option --feedback)" not in err
     assert main(["run", str(path), "--out", str(tmp_path / "o"), "--feedback", "2.0", "--quiet"]) == 2
     assert "(option --feedback)" in capsys.readouterr().err
+
+
+TANK_CHAIN = Path(__file__).resolve().parents[1] / "problem" / "files" / "tank-chain.toml"
+
+
+def test_a_saved_network_controller_is_simulated_again_with_the_runs_estimate(tmp_path, capsys):
+    out = tmp_path / "chain"
+    assert main(["run", str(TANK_CHAIN), "--out", str(out), "--mc-runs", "400", "--quiet"]) == 0
+    ran = json.loads((out / "summary.json").read_text())["points"][0]
+    saved = out / "controllers"
+    assert sorted(p.name for p in saved.iterdir()) == ["a.json", "a.npz", "b.json", "b.npz", "c.json", "c.npz",
+                                                       "network_controller.json"]
+    capsys.readouterr()
+    assert main(["simulate", str(TANK_CHAIN), "--controller", str(saved), "--runs", "400",
+                 "--out", str(tmp_path / "sim.json")]) == 0
+    assert "set known" in capsys.readouterr().out
+    again = json.loads((tmp_path / "sim.json").read_text())["points"][0]["mc"]
+    lo, hi = ran["mc"]["ci95"]
+    assert lo <= again["estimate"] <= hi and again["runs"] == 400
+    # the global bound holds for the loaded controllers too
+    assert ran["lower_bound"] <= again["ci95"][1]
+
+
+def test_simulate_refuses_a_controller_of_the_other_kind_or_a_missing_one(tmp_path, capsys):
+    (tmp_path / "net").mkdir()
+    (tmp_path / "net" / "network_controller.json").write_text("{}")
+    for args, message in [(["package-delivery-lti", "--controller", str(tmp_path / "net")], "is a network"),
+                          (["package-delivery-lti", "--controller", str(tmp_path / "none")], "does not exist"),
+                          ([str(TANK_CHAIN), "--controller", str(tmp_path / "none")], "not a network"),
+                          (["package-delivery-lti", "--controller", str(tmp_path / "none"), "--runs", "0"],
+                           "--runs")]:
+        assert main(["simulate", *args]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "(option --" in err
+
+
+@pytest.mark.slow
+def test_a_saved_controller_is_simulated_on_the_true_system(tmp_path, capsys):
+    out = tmp_path / "lti"
+    assert main(["run", "package-delivery-lti", "--out", str(out), "--grid", "60", "60", "--mc-runs", "300",
+                 "--epsilon", "0.3", "--quiet"]) == 0
+    ran = json.loads((out / "summary.json").read_text())["points"]
+    assert main(["simulate", "package-delivery-lti", "--controller", str(out / "controller"), "--runs", "300",
+                 "--seed", "5", "--out", str(tmp_path / "sim.json")]) == 0
+    found = json.loads((tmp_path / "sim.json").read_text())
+    assert found["set"] == "known" and len(found["points"]) == len(ran)
+    for r, s in zip(ran, found["points"]):
+        assert r["x0"] == s["x0"] and r["mc"]["ci95"][0] - 0.05 <= s["mc"]["estimate"] <= r["mc"]["ci95"][1] + 0.05
+        assert r["lower_bound"] <= s["mc"]["ci95"][1]

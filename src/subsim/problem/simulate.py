@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._validation import check_positive_int
 from ..controller.refined import RefinedController
 from ..controller.simulate import monte_carlo
 from ..errors import ModelError
@@ -70,6 +71,7 @@ def simulate_saved(problem: Problem | NetworkProblem, controller: str | Path, *,
         If the controller is missing, of the other kind (a network's for a monolithic problem
         or the reverse), holds for none of the problem's sets, or an option is invalid.
     """
+    runs = check_positive_int(runs, "runs")
     path = Path(controller)
     is_network = (path / INDEX).exists()
     if isinstance(problem, NetworkProblem) != is_network:
