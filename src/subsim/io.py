@@ -4,7 +4,6 @@ header, a type and a format version, that every reader checks."""
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import tempfile
@@ -114,7 +113,8 @@ _SHUFFLED = "__shuffled_"
 def write_npz(path, **arrays) -> None:
     """Write arrays to a compressed ``.npz`` file, atomically; :func:`read_npz` reads it back.
 
-    Large floating-point arrays are stored byte-shuffled (:data:`SHUFFLE_BYTES`), losslessly.
+    Large floating-point arrays are stored byte-shuffled (:data:`SHUFFLE_BYTES`), losslessly,
+    one byte plane at a time (the extra memory is one plane, not a copy of the array).
 
     Parameters
     ----------
@@ -128,18 +128,21 @@ def write_npz(path, **arrays) -> None:
         for name, value in arrays.items():
             arr = np.asarray(value)
             if np.issubdtype(arr.dtype, np.floating) and arr.nbytes >= SHUFFLE_BYTES:
-                planes = np.ascontiguousarray(arr.reshape(-1).view(np.uint8).reshape(-1, arr.itemsize).T)
-                _write_member(zf, _SHUFFLED + name, planes)
-                _write_member(zf, _SHUFFLED + name + "__layout", np.array(json.dumps(
-                    {"dtype": arr.dtype.str, "shape": list(arr.shape)})))
+                with zf.open(_SHUFFLED + name + ".npy", "w", force_zip64=True) as fh:
+                    np.lib.format.write_array_header_2_0(fh, {"descr": "|u1", "fortran_order": False,
+                                                              "shape": (arr.itemsize, arr.size)})
+                    as_bytes = np.ascontiguousarray(arr).reshape(-1).view(np.uint8).reshape(-1, arr.itemsize)
+                    for k in range(arr.itemsize):
+                        fh.write(np.ascontiguousarray(as_bytes[:, k]).data)
+                layout = {"dtype": arr.dtype.str, "shape": list(arr.shape)}
+                _write_member(zf, _SHUFFLED + name + "__layout", np.array(json.dumps(layout)))
             else:
                 _write_member(zf, name, arr)
 
 
 def _write_member(zf: zipfile.ZipFile, name: str, arr: np.ndarray) -> None:
-    buf = io.BytesIO()
-    np.lib.format.write_array(buf, arr, allow_pickle=False)
-    zf.writestr(name + ".npy", buf.getvalue())
+    with zf.open(name + ".npy", "w", force_zip64=True) as fh:
+        np.lib.format.write_array(fh, arr, allow_pickle=False)
 
 
 def read_npz(path) -> dict[str, np.ndarray]:

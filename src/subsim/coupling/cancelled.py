@@ -34,7 +34,7 @@ from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_couplin
 from .interface import CancellingInterface
 
 __all__ = ["CancelledPiece", "cancelled_piece", "cancelled_gridding_coupling", "cancelled_epsilon_min",
-           "exactly_cancelled"]
+           "exactly_cancelled", "exact_interface"]
 
 #: Entries of the offset box that vary at most this many: one share LMI per vertex (2^k of them);
 #: beyond, the box's radius is paid from the share instead (``|G⁺| J_rad`` times the extent).
@@ -159,6 +159,39 @@ def exactly_cancelled(piece: CancelledPiece) -> bool:
     piece : CancelledPiece
     """
     return bool(np.all(piece.unmatched_spread <= 1e-9 * (1.0 + np.max(np.abs(piece.A)))))
+
+
+def exact_interface(model, grid: Grid, subcells: int, feedback, external) -> CancellingInterface | None:
+    """The cancelling interface a stationary relation of ``model`` takes, or None where it does not apply.
+
+    It applies to a known symbolic model with a positive share on every input the
+    controller sets, whose input enters as ``G u`` (G constant) and whose cancelled error
+    dynamics are exactly linear (:func:`exactly_cancelled`); then no coupling regions are
+    needed.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+    subcells : int
+    feedback : sequence of float or None
+        The share per external input.
+    external : sequence of int
+        The inputs the controller sets.
+    """
+    from ..models.uncertain import UncertainSystem
+
+    nominal = model.nominal
+    if isinstance(model, UncertainSystem) or feedback is None or not all(k > 0 for k in feedback) \
+            or getattr(nominal, "symbolic", None) is None:
+        return None
+    try:
+        interface = CancellingInterface(*nominal.symbolic, external)
+        piece = cancelled_piece(interface, nominal.state_space, nominal.input_space, grid, subcells, feedback,
+                                np.zeros(nominal.n_states))
+    except ModelError:
+        return None
+    return interface if exactly_cancelled(piece) else None
 
 
 def _extent(D: np.ndarray, epsilon: float) -> np.ndarray:

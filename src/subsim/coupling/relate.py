@@ -28,7 +28,7 @@ from ..abstraction.grid import Grid, InputSet, residual_halfwidths
 from ..errors import InfeasibleCouplingError, ModelError
 from ..models.system import LinearSystem, System
 from ..models.uncertain import UncertainSystem
-from .cancelled import cancelled_epsilon_min, cancelled_gridding_coupling, cancelled_piece, exactly_cancelled
+from .cancelled import cancelled_epsilon_min, cancelled_gridding_coupling, exact_interface
 from .certificate import Certification
 from .gridding import feasible_epsilon_range, gridding_coupling
 from .growing import growing_relation
@@ -257,16 +257,7 @@ class Gridding:
     @staticmethod
     def _interface(setup: CouplingSetup) -> CancellingInterface | None:
         """The cancelling interface where it makes the error dynamics exactly linear, else None."""
-        if setup.uncertain or setup.feedback is None or not all(k > 0 for k in setup.feedback):
-            return None
-        nominal = setup.nominal
-        try:
-            interface = CancellingInterface(*nominal.symbolic, setup.external)
-            piece = cancelled_piece(interface, nominal.state_space, nominal.input_space, setup.grid, setup.subcells,
-                                    setup.feedback, np.zeros(nominal.n_states))
-        except ModelError:
-            return None
-        return interface if exactly_cancelled(piece) else None
+        return exact_interface(setup.model, setup.grid, setup.subcells, setup.feedback, setup.external)
 
     @staticmethod
     def _linear(setup: CouplingSetup):

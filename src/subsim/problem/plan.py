@@ -13,8 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..abstraction.grid import Grid
 from ..abstraction.memory import check_memory
 from ..abstraction.sizing import Budget, GridChoice, choose_grid
+from ..coupling.cancelled import exact_interface
 from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
@@ -352,10 +354,20 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     # with "auto" the growing search always runs; the stationary one only where its cost fits (solve says)
     builds = (candidates + 1 if searched else 1) if kind == "stationary" else 0
     one = {"growing": growing, "stationary": stationary, "auto": growing + stationary}[kind]
-    linear = isinstance(model.nominal, LinearSystem)
+    # a known model the cancelling interface makes linear has one LMI and a scalar δ, like a linear one
+    linear = isinstance(model.nominal, LinearSystem) or _cancels(model, share)
     per_cell = isinstance(model, UncertainSystem) or not linear
     regions = 0 if linear or kind != "stationary" else int(np.prod(coupling_regions or (1,)))
     return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
+
+
+def _cancels(model, share) -> bool:
+    """Whether a stationary relation of ``model`` with the feedback ``share`` takes the cancelling interface."""
+    if not isinstance(share, tuple):  # none, or searched (the search tries no feedback too)
+        return False
+    nominal = model.nominal
+    grid = Grid(nominal.state_space, (2,) * nominal.n_states)  # exactness does not depend on the cells
+    return exact_interface(model, grid, 1, share, list(range(nominal.n_inputs))) is not None
 
 
 def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, subcells: int, horizon: int,
