@@ -90,7 +90,7 @@ def main() -> None:
         total["coupling"] += t1 - t0
         total["abstraction"] += t2 - t1
         total["synthesis"] += t3 - t2
-        ranges = ", ".join(f"{k} [{v[0]:.3g}, {v[1]:.3g}]" for k, v in info.items() if k.endswith("range"))
+        ranges = ", ".join(f"{k} [{v[0]:.3g}, {v[1]:.3g}]" for k, v in info.ranges().items())
         print(f"{case.name} / {name}: grid {grid} = {ab.n_cells} cells x {ab.n_inputs} inputs x "
               f"{dfa.n_states} DFA states; epsilon {rel.epsilon:g}, {ranges}")
         print(f"  coupling    {t1 - t0:7.2f} s")

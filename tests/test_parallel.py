@@ -22,3 +22,38 @@ def test_case_run_on_a_local_cluster_matches_the_serial_run(tmp_path):
         assert serial["sets"][name]["design_search"]["candidates"] == \
             parallel["sets"][name]["design_search"]["candidates"]
     assert any("mc_vertices" in p for p in serial["points"])
+
+
+def _draws(scale, seed, n):
+    import numpy as np
+
+    return (scale * np.random.default_rng(seed).random(n)).tolist()
+
+
+def test_forked_workers_give_the_serial_results_in_order():
+    from subsim.parallel import run_tasks
+
+    tasks = [(seed, n) for seed, n in ((3, 5), (1, 200), (4, 1), (1, 7), (5, 30))]
+    serial = run_tasks(None, _draws, tasks, shared=(2.0,))
+    assert run_tasks(None, _draws, tasks, shared=(2.0,), processes=2) == serial
+    assert run_tasks(None, _draws, tasks[:1], shared=(2.0,), processes=4) == serial[:1]
+
+
+def test_the_monte_carlo_checks_of_a_run_are_the_same_on_one_core_and_on_every_core(tmp_path, monkeypatch):
+    from subsim import threads
+
+    case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0)])
+    settings = dict(grid=(40, 40), mc_runs=300, vertex_runs=100, horizon=8, epsilon=1.0, feedback=0.1,
+                    relation="stationary", compare=False, n_trajectories=2, progress=False)
+    monkeypatch.setattr(threads, "MIN_PROCESS_WORK", 0)
+    monkeypatch.setattr(threads, "_free_cores", lambda: 2)
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    assert threads.processes_for(10) == 2
+    forked = run(case, tmp_path / "forked", **settings)
+    threads.set_threads(1)
+    try:
+        serial = run(case, tmp_path / "serial", **settings)
+    finally:
+        threads.set_threads("auto")
+    assert serial["points"] == forked["points"]
+    assert any("mc_vertices" in p for p in serial["points"])

@@ -4,6 +4,9 @@ The package follows the pipeline of docs/method.md §1; each stage is a function
 on its own, and each intermediate object can be saved and loaded back.
 """
 
+# Threads first: the OpenMP layer reads its wait policy when it loads (subsim/threads.py)
+from .threads import set_threads
+
 # Modelling: regions, noise, systems, parameters and uncertainty
 from .geometry import Box, Region
 from .models import (
@@ -80,6 +83,7 @@ from .errors import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "set_threads",
     "Box", "Region", "GaussianMixture", "System", "LinearSystem", "SymbolicDynamics", "ParameterBox",
     "ParametricMixture", "UncertainSystem",
     "DFA", "parse", "to_dfa",

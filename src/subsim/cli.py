@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from .errors import SubsimError
+from .threads import set_threads
 
 __all__ = ["main"]
 
@@ -152,6 +153,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="write the controller and value function of each set's guarantee only (default), or "
                           "also of the constructions run for comparison")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    _threads_flag(run)
     sim = sub.add_parser("simulate", help="run a saved controller on a problem's true system (Monte Carlo)")
     sim.add_argument("name", metavar="NAME|FILE", help="case name or problem file the controller was synthesised for")
     sim.add_argument("--controller", required=True, metavar="PATH",
@@ -165,7 +167,14 @@ def _parser() -> argparse.ArgumentParser:
                      help="true parameter value (repeatable; SUBSYSTEM.NAME=VALUE for a network)")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--out", metavar="FILE", help="also write the estimates to this JSON file")
+    _threads_flag(sim)
     return p
+
+
+def _threads_flag(parser) -> None:
+    parser.add_argument("--threads", type=_auto_or("--threads", int, "a number of threads"), default=None,
+                        help="threads of the parallel kernels and processes of the Monte Carlo checks: a number, or "
+                             "'auto' (the default, or SUBSIM_THREADS): chosen from the work and the free cores")
 
 
 #: The flag of each option of make_plan: errors name the argument, the command line shows its flag.
@@ -173,7 +182,7 @@ _FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "h
           "feedback": "--feedback", "coupling": "--coupling", "relation": "--relation", "compare": "--compare",
           "mc_runs": "--mc-runs", "vertex_runs": "--vertex-runs", "x0": "--x0", "theta": "--theta",
           "seed": "--seed", "client": "--scheduler", "budget_seconds": "--budget-seconds",
-          "budget_mib": "--budget-mib", "runs": "--runs", "controller": "--controller"}
+          "budget_mib": "--budget-mib", "runs": "--runs", "controller": "--controller", "threads": "--threads"}
 
 
 def _with_flag(exc: Exception, given=()) -> str:
@@ -242,6 +251,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     given: set = set()
     try:
+        if getattr(args, "threads", None) is not None:
+            given.add("threads")
+            set_threads(args.threads)
         case = _problem(args.name, CASES)
         if args.command == "check":
             from .problem.check import check_problem
@@ -249,7 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(check_problem(case, coupling=args.coupling))
             return 0
     except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {exc}", file=sys.stderr)
+        print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
         return 2
     if args.command == "simulate":
         return _simulate(case, args)

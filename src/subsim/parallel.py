@@ -1,16 +1,20 @@
-"""Independent work across a Dask cluster, or serially without one (docs/method.md §4.1, "Past one machine").
+"""Independent work across a Dask cluster, this machine's cores, or serially (docs/method.md §4.1, "Past one machine").
 
 Local syntheses of a network are independent once the bounds C are fixed, and so are the
 Monte Carlo checks at the vertices of Θ. :func:`run_tasks` runs a list of such tasks on
-a ``dask.distributed`` client when one is given, and in this process otherwise, with the
-same results either way (every task carries its own inputs and seed).
+a ``dask.distributed`` client when one is given, on forked worker processes of this one when
+``processes > 1``, and in this process otherwise, with the same results every way (every
+task carries its own inputs and seed, and the results come back in the tasks' order).
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 from collections.abc import Callable, Sequence
 
 from .errors import SubsimError
+from .threads import ENV, set_threads
 
 __all__ = ["as_client", "run_tasks"]
 
@@ -50,7 +54,7 @@ def as_client(client):
                       f"{type(client).__name__}")
 
 
-def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tuple = ()) -> list:
+def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tuple = (), processes: int = 1) -> list:
     """``[function(*shared, *args) for args in arguments]``, on the cluster's workers when a client is given.
 
     ``shared`` holds arguments common to every task (a controller, a model): on a cluster
@@ -66,12 +70,49 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
         The arguments of each task.
     shared : tuple, default ()
         Leading arguments common to every task.
+    processes : int, default 1
+        Without a client: worker processes forked from this one (they inherit ``shared``
+        without a copy; where ``fork`` is not available the tasks run here). For tasks that
+        use no threads of their own, such as the Monte Carlo checks.
+
+    Notes
+    -----
+    A cluster's tasks run with one numba thread each unless the worker's environment sets
+    ``SUBSIM_THREADS``: the workers of a machine share its cores already.
     """
     client = as_client(client)
     if client is None:
+        if processes > 1 and len(arguments) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            return _forked(function, list(arguments), tuple(shared), min(int(processes), len(arguments)))
         return [function(*shared, *args) for args in arguments]
     # hash=False: scattered values get keys of their own; keyed by content, a small value
     # (an int) shared by two calls could be released by the first while the second needs it
     common = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
-    futures = [client.submit(function, *common, *args, pure=False) for args in arguments]
+    futures = [client.submit(_on_worker, function, *common, *args, pure=False) for args in arguments]
     return client.gather(futures)
+
+
+def _on_worker(function: Callable, *args):
+    """Run a task on a cluster worker with its share of the cores: one thread, unless its environment says."""
+    if ENV not in os.environ:
+        set_threads(1)
+    return function(*args)
+
+
+#: The task list the forked workers read (set only while a pool runs).
+_FORKED: dict = {}
+
+
+def _forked_task(i: int):
+    function, shared, arguments = _FORKED["tasks"]
+    return function(*shared, *arguments[i])
+
+
+def _forked(function: Callable, arguments: list, shared: tuple, processes: int) -> list:
+    """The tasks on ``processes`` forked workers, one task at a time each (they differ in size), in order."""
+    _FORKED["tasks"] = (function, shared, arguments)
+    try:
+        with multiprocessing.get_context("fork").Pool(processes, initializer=set_threads, initargs=(1,)) as pool:
+            return pool.map(_forked_task, range(len(arguments)), chunksize=1)
+    finally:
+        _FORKED.clear()

@@ -26,6 +26,7 @@ import numpy as np
 from scipy import fft, sparse, special
 
 from ..errors import ModelError
+from ..threads import parallel_threads
 from ..models.noise import GaussianMixture
 from .grid import Grid
 
@@ -192,9 +193,10 @@ class TransitionOperator:
         grid = self.grid
         flat = np.ascontiguousarray(means, dtype=np.float64).reshape(-1, grid.dim)
         out = np.empty(flat.shape[0], dtype=np.int64)
-        _snap(flat, np.asarray(grid.box.lower, dtype=np.float64), np.asarray(grid.widths, dtype=np.float64),
-              np.asarray(grid.counts, dtype=np.int64), np.asarray(self.bandwidth, dtype=np.int64),
-              np.asarray(self.padded_shape, dtype=np.int64), self.subcells, block, self._sentinel, out)
+        with parallel_threads(flat.size):
+            _snap(flat, np.asarray(grid.box.lower, dtype=np.float64), np.asarray(grid.widths, dtype=np.float64),
+                  np.asarray(grid.counts, dtype=np.int64), np.asarray(self.bandwidth, dtype=np.int64),
+                  np.asarray(self.padded_shape, dtype=np.int64), self.subcells, block, self._sentinel, out)
         return out.reshape(means.shape[:-1])
 
     def _snapped_cells(self, input_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ from ..abstraction.grid import Grid
 from ..controller.simulate import monte_carlo, simulate
 from ..errors import ModelError
 from ..parallel import run_tasks
+from ..threads import processes_for
 from .diagnosis import diagnose
 from .plan import NetworkPlan, Plan
 from .plotting import plot_bound_comparison, plot_trajectories, plot_value_maps
@@ -206,7 +207,9 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
             systems = [(plan.true_system, plan.mc_runs)] + [(model.at(vtx), plan.vertex_runs) for vtx in valid]
             seeds = rng.integers(2**63, size=len(systems))
             tasks = [(sy, p, r, int(sd)) for (sy, r), sd in zip(systems, seeds)]
-            ests = run_tasks(plan.client, _monte_carlo_task, tasks, shared=(run.controller, plan.horizon))
+            work = sum(r for _, r in systems) * plan.horizon
+            ests = run_tasks(plan.client, _monte_carlo_task, tasks, shared=(run.controller, plan.horizon),
+                             processes=processes_for(work))
             row["mc"] = _mc_row(plan, set_model, ests[0])
             plan.log(f"{run.set}/{run.coupling}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC "
                      f"{ests[0].estimate:.4f} [{ests[0].ci95[0]:.4f}, {ests[0].ci95[1]:.4f}]")

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from ..errors import ModelError
+from ..threads import parallel_threads
 
 __all__ = ["robust_step", "successor_worst"]
 
@@ -98,7 +99,9 @@ def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int,
     value = np.empty(N)
     if choice is None:
         choice = np.empty(N, dtype=np.int64)
-    if _step(corr, gather, d, int(adversarial), value, choice):
+    with parallel_threads(gather.size):
+        bad = _step(corr, gather, d, int(adversarial), value, choice)
+    if bad:
         _raise_bad_score(corr, gather, d, int(adversarial), value)
     return value, choice
 
@@ -181,7 +184,9 @@ def successor_worst(values: np.ndarray, group: np.ndarray, table: np.ndarray, ro
         fill = np.zeros(values.shape[0])
     fill = np.asarray(fill, dtype=np.float64)
     out = np.empty(values.shape[1])
-    if _worst(values, row_of, fill, group, table, out):
+    with parallel_threads(out.shape[0] * table.shape[1]):
+        bad = _worst(values, row_of, fill, group, table, out)
+    if bad:
         i = int(np.flatnonzero(np.isnan(out))[0])
         for q in table[group[i]]:
             if q < 0:

@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 from ..errors import ModelError
+from ..threads import parallel_threads
 
 __all__ = ["StagedArray", "npz_fields", "round_down"]
 
@@ -35,7 +36,8 @@ def round_down(values: np.ndarray, dtype) -> np.ndarray:
     """
     values = np.ascontiguousarray(values, dtype=np.float64)
     out = np.empty(values.shape, dtype=dtype)
-    _round_down(values.ravel(), out.ravel())
+    with parallel_threads(values.size):
+        _round_down(values.ravel(), out.ravel())
     return out
 
 
