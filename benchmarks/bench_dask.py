@@ -27,7 +27,7 @@ def main() -> None:
     from distributed import Client, LocalCluster
 
     case = platoon_problem(args.cars)
-    leader = dataclasses.replace(case.designs["leader"], grid=(1000, 20))
+    leader = dataclasses.replace(case.designs["leader"], grid=(1000, 20), feedback=(0.2,))
     follower = dataclasses.replace(case.designs["follower1"], grid=(100, 20, 60), internal_levels=3,
                                    relation="stationary", epsilon=0.15)
     net = case.networks["Theta_tight"]
