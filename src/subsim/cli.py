@@ -102,6 +102,30 @@ def _simulate(case, args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    """``subsim export``: a saved controller's policy table."""
+    from pathlib import Path
+
+    from .controller import RefinedController
+    from .controller.export import MAX_ROWS, export_policy
+
+    try:
+        if not Path(args.controller).with_suffix(".npz").exists():
+            raise SubsimError(f"{Path(args.controller).with_suffix('.npz')} does not exist: give a controller saved "
+                              "by subsim run (e.g. runs/NAME/controller_SET) (option --controller)")
+        meta = export_policy(RefinedController.load(args.controller), args.out, stages=args.stages,
+                             max_rows=MAX_ROWS if args.max_rows is None else args.max_rows)
+    except (SubsimError, ValueError) as exc:
+        print(f"subsim: error: {_with_flag(exc, {'stages', 'controller'})}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"subsim: error: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}.csv ({len(meta['dfa_states'])} DFA states x {meta['grid']['counts']} cells per stage) "
+          f"and {args.out}.json")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="subsim", description="Controller synthesis with formal guarantees "
                                 "for stochastic systems with partly known models.")
@@ -168,6 +192,12 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--out", metavar="FILE", help="also write the estimates to this JSON file")
     _threads_flag(sim)
+    export = sub.add_parser("export", help="write a saved controller's policy as a CSV table with its metadata")
+    export.add_argument("--controller", required=True, metavar="PATH", help="a saved controller (runs/NAME/controller_SET)")
+    export.add_argument("--out", required=True, metavar="PATH", help="destination without suffix (PATH.csv, PATH.json)")
+    export.add_argument("--stages", type=int, nargs="+", metavar="K",
+                        help="steps to go to export (default all; the first decision is the horizon)")
+    export.add_argument("--max-rows", type=int, default=None, help="refuse a longer table (default 5 million)")
     return p
 
 
@@ -182,7 +212,8 @@ _FLAGS = {"grid": "--grid", "epsilon": "--epsilon", "subcells": "--subcells", "h
           "feedback": "--feedback", "coupling": "--coupling", "relation": "--relation", "compare": "--compare",
           "mc_runs": "--mc-runs", "vertex_runs": "--vertex-runs", "x0": "--x0", "theta": "--theta",
           "seed": "--seed", "client": "--scheduler", "budget_seconds": "--budget-seconds",
-          "budget_mib": "--budget-mib", "runs": "--runs", "controller": "--controller", "threads": "--threads"}
+          "budget_mib": "--budget-mib", "runs": "--runs", "controller": "--controller", "threads": "--threads",
+          "stages": "--stages"}
 
 
 def _with_flag(exc: Exception, given=()) -> str:
@@ -234,6 +265,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         Arguments argparse itself rejects exit through :class:`SystemExit` with status 2.
     """
     args = _parser().parse_args(argv)
+    if args.command == "export":
+        return _export(args)
     from .cases import CASES
 
     if args.command == "list":

@@ -222,6 +222,11 @@ def test_a_saved_network_controller_is_simulated_again_with_the_runs_estimate(tm
     assert lo <= again["estimate"] <= hi and again["runs"] == 400
     # the global bound holds for the loaded controllers too
     assert ran["lower_bound"] <= again["ci95"][1]
+    # each subsystem's policy exports as a table
+    assert main(["export", "--controller", str(saved / "c"), "--out", str(tmp_path / "c_policy")]) == 0
+    assert (tmp_path / "c_policy.csv").read_text().startswith("steps_to_go,dfa_state,cell,center_0,input_0,value")
+    assert main(["export", "--controller", str(saved / "c"), "--out", str(tmp_path / "x"), "--stages", "99"]) == 2
+    assert "(option --stages)" in capsys.readouterr().err
 
 
 def test_simulate_refuses_a_controller_of_the_other_kind_or_a_missing_one(tmp_path, capsys):
