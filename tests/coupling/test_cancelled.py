@@ -20,31 +20,30 @@ from subsim.synthesis.design import abstract_inputs, epsilon_floor
 from test_interface import controller_with_interface, van_der_pol
 
 
-def _sampled_invariance(model, grid, inputs, rel, rng, samples=3000):
+def _sampled_invariance(model, grid, inputs, D, epsilon, K, F, interface, rng, samples=3000):
     """Worst ``(level, share use)`` over sampled related pairs of one coupled step.
 
-    For x̂ a cell centre, x = x̂ + e with e on the boundary of R, and the residual β at a
-    vertex of its box, the error after one step is ``f(x, u) − f(x̂, û) − F e − β`` (the
-    noise shift F moves ŵ = w + F e; the same w cancels): its level ``e⁺ᵀ D e⁺ / ε²``
-    must stay at most 1, and ``|u − û|`` within the share.
+    For x̂ a cell centre, x = x̂ + e with e on the boundary of R, and the abstraction's residual
+    β (``(g/2)(1 + 1/s)``) at a vertex of its box, the error after one step is
+    ``f(x, u) − f(x̂, û) − F e − β`` (the noise shift F moves ŵ = w + F e; the same w cancels):
+    its level ``e⁺ᵀ D e⁺ / ε²`` must stay at most 1, and ``|u − û|`` within the share.
     """
     f, theta = model.nominal.symbolic
     centers = grid.centers()
-    L = np.linalg.cholesky(np.linalg.inv(rel.D))
-    F = rel.info_coupling.F[0]
-    b = np.asarray(rel.info_coupling.info["residual"])[0]
+    L = np.linalg.cholesky(np.linalg.inv(D))
+    b = residual_halfwidths(grid.widths, 1)
     worst, used = 0.0, 0.0
     for _ in range(samples):
         xh = centers[rng.integers(len(centers))]
         d = rng.normal(size=2)
-        e = rel.epsilon * L @ (d / np.linalg.norm(d)) * (1 - 1e-12)
+        e = epsilon * L @ (d / np.linalg.norm(d)) * (1 - 1e-12)
         x = xh + e
         uh = inputs[rng.integers(len(inputs))]
-        du = rel.K @ e + rel.interface.correction(x[None], xh[None])[0]
+        du = K @ e + interface.correction(x[None], xh[None])[0]
         used = max(used, float(np.max(np.abs(du))))
         beta = b * rng.choice([-1.0, 1.0], size=2)
         e_next = f(x[None], (uh + du)[None], theta)[0] - f(xh[None], uh[None], theta)[0] - F @ e - beta
-        worst = max(worst, float(e_next @ rel.D @ e_next) / rel.epsilon**2)
+        worst = max(worst, float(e_next @ D @ e_next) / epsilon**2)
     return worst, used
 
 
@@ -55,8 +54,6 @@ def vdp():
     share = (0.3,)
     inputs = abstract_inputs(model, (3,), share)
     rel, report = relation_for(model, grid, inputs, 1, (0.05, 0.25), feedback=share)
-    # the coupling itself, for the sampled check (the relation keeps only its numbers)
-    rel.info_coupling = report.gridding
     return model, grid, inputs, share, rel, report
 
 
@@ -76,8 +73,9 @@ def test_van_der_pol_gets_one_exact_piece_and_a_small_delta(vdp):
 
 
 def test_the_certified_relation_holds_on_sampled_states_of_the_nonlinear_model(vdp):
-    model, grid, inputs, share, rel, _ = vdp
-    worst, used = _sampled_invariance(model, grid, inputs, rel, np.random.default_rng(0))
+    model, grid, inputs, share, rel, report = vdp
+    worst, used = _sampled_invariance(model, grid, inputs, rel.D, rel.epsilon, rel.K, report.gridding.F[0],
+                                      rel.interface, np.random.default_rng(0))
     assert worst <= 1.0 + 1e-9
     assert used <= share[0] * (1 + 1e-12)
     # the check is not vacuous: the boundary of R is reached (up to the LMI's margin)
@@ -129,10 +127,41 @@ def test_where_the_interface_does_not_make_the_error_linear_the_regions_are_used
     assert not exactly_cancelled(piece)
     rel, report = relation_for(model, grid, inputs, 1, 0.3, regions=(4, 4), feedback=(0.3,))
     assert rel.interface is None and report.gridding.n_pieces == 16
-    # forced, the construction still certifies it, paying the unmatched spread in the residual
+    # forced, the construction still certifies it, paying the unmatched spread in the residual, and the
+    # relation holds on sampled states of the nonlinear model
     c = cancelled_gridding_coupling(iface, model.state_space, model.input_space, grid, 1,
                                     np.linalg.cholesky(0.2 * np.eye(2))[None], 0.3, feedback=[0.3])
     assert not c.info["exact"] and c.info["residual"][0][1] > residual_halfwidths(grid.widths, 1)[1]
+    worst, used = _sampled_invariance(model, grid, inputs, c.D, c.epsilon, c.K, c.F[0], iface,
+                                      np.random.default_rng(1))
+    assert worst <= 1.0 + 1e-9 and used <= 0.3 * (1 + 1e-12)
+    # a coupling with the interface does not become a relation without it
+    with pytest.raises(ModelError, match="cancelling interface"):
+        c.to_relation()
+
+
+def test_where_the_interface_cannot_serve_this_epsilon_the_regions_do_and_the_report_says_why(monkeypatch):
+    import subsim.coupling.relate as relate
+
+    model = CASES["package-delivery"].system.nominal  # known here; its G is invertible, so the interface applies
+    grid = Grid(model.state_space, (30, 30))
+    inputs = abstract_inputs(model, (3, 3), (0.1, 0.1))
+    assert relation_for(model, grid, inputs, 1, 1.0, regions=(1, 4), feedback=(0.1, 0.1))[0].interface is not None
+
+    def refuse(*args, **kwargs):
+        raise ModelError("the share does not cover it", argument="feedback")
+
+    monkeypatch.setattr(relate, "cancelled_gridding_coupling", refuse)
+    rel, report = relation_for(model, grid, inputs, 1, 1.0, regions=(1, 4), feedback=(0.1, 0.1))
+    assert rel.interface is None and report.gridding.n_pieces == 4
+    assert "does not fit this epsilon (the share does not cover it): coupling regions used" in report.why
+
+
+def test_an_identity_relation_with_an_interface_is_not_composed():
+    model = van_der_pol()
+    iface = CancellingInterface(*model.nominal.symbolic, [0])
+    with pytest.raises(NotImplementedError, match="no interface"):
+        Relation(0.1, np.eye(2), 0.0).compose(Relation(0.0, np.eye(2), 0.0, interface=iface))
 
 
 def test_what_the_construction_does_not_cover_is_refused_or_left_to_the_others():

@@ -152,7 +152,7 @@ BAD = [
     # a per-axis epsilon has one entry per state, each positive
     (('grid = [50, 40]', 'grid = [50, 40]\nepsilon = [0.1]'), "abstraction.epsilon", "epsilon =", "2 entries"),
     (('grid = [50, 40]', 'grid = [50, 40]\nepsilon = [0.1, 0]'), "abstraction.epsilon", "epsilon =",
-     "one per state"),
+     "one per output"),
 ]
 
 

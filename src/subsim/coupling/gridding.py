@@ -130,8 +130,12 @@ class GriddingCoupling:
         ------
         ModelError
             If the coupling was solved for a smaller residual or other dynamics than the
-            abstraction has.
+            abstraction has, or with a cancelling interface (a relation without it would
+            let the controller act without the correction its numbers assume).
         """
+        if self.info.get("interface") == "cancelling":
+            raise ModelError("this coupling was certified with a cancelling interface, which a relation built here "
+                             "would not carry: build the relation with subsim.relation_for", argument="coupling")
         if pieces is None:
             delta = self.delta_max
         else:

@@ -119,7 +119,9 @@ class CancellingInterface:
 
         ``k_c`` is computed from values of the size of ``f₀``, not of e: its rounding, about
         ``u |f₀|`` per evaluation and per product, is an absolute error on e⁺, bounded with
-        the enclosure of f over the states and inputs given (generously: 8 (n + 2) u).
+        the enclosure of f over the states given and the inputs given and 0 (``drift``
+        evaluates f at u = 0), generously: 8 (n + 2) u. It assumes f's expression does not
+        cancel terms much larger than f itself (docs/soundness.md says so).
 
         Parameters
         ----------
@@ -133,6 +135,7 @@ class CancellingInterface:
         ModelError
             If f cannot be bounded there.
         """
+        u_lower, u_upper = np.minimum(u_lower, 0.0), np.maximum(u_upper, 0.0)
         f_lo, f_hi = self.dynamics.enclosure(x_lower, x_upper, u_lower, u_upper, self.theta)
         size = np.maximum(np.abs(f_lo), np.abs(f_hi))
         if not np.all(np.isfinite(size)):

@@ -238,12 +238,15 @@ class Gridding:
             c = gridding_coupling(A, B[:, setup.external], residual, setup.distinct_cholesky(), epsilon,
                                   C=nominal.output_matrix, feedback=setup.feedback)
             return c, np.array(c.delta_max), residual, None
-        interface = self._interface(setup) if cancel else None
+        interface, refused = (self._interface(setup) if cancel else None), None
         if interface is not None:
-            c = cancelled_gridding_coupling(interface, nominal.state_space, nominal.input_space, setup.grid,
-                                            setup.subcells, setup.distinct_cholesky(), epsilon,
-                                            feedback=setup.feedback, C=nominal.output_matrix)
-            return c, np.array(c.delta_max), c.info["residual"], interface
+            try:
+                c = cancelled_gridding_coupling(interface, nominal.state_space, nominal.input_space, setup.grid,
+                                                setup.subcells, setup.distinct_cholesky(), epsilon,
+                                                feedback=setup.feedback, C=nominal.output_matrix)
+                return c, np.array(c.delta_max), c.info["residual"], interface
+            except ModelError as exc:  # the share does not cover the relation's extent, or it does not settle
+                refused = str(exc)
         if np.ndim(epsilon) > 0:
             raise ModelError("a per-axis epsilon needs the joint coupling, dynamics affine in (x, u), or the "
                              "cancelling interface", argument="epsilon")
@@ -252,6 +255,8 @@ class Gridding:
             dynamics, theta, setup.grid, setup.subcells, nominal.input_space.lower, nominal.input_space.upper,
             setup.distinct_cholesky(), epsilon, regions=tuple(setup.regions or (1,) * setup.grid.dim),
             C=nominal.output_matrix, feedback=setup.feedback)
+        if refused is not None:
+            c.info["cancelling_refused"] = refused
         return c, np.asarray(c.delta)[piece][:, None], c.info["residual"], None
 
     @staticmethod
@@ -297,6 +302,9 @@ class Gridding:
 
     def relate(self, setup: CouplingSetup, epsilon, why: str = "", **options) -> tuple[Relation, CouplingReport]:
         c, delta2, residual, interface = self.coupling(setup, epsilon)
+        if "cancelling_refused" in c.info:
+            why = (why + "; " if why else "") + "the cancelling interface does not fit this epsilon (" \
+                + c.info["cancelling_refused"] + "): coupling regions used"
         if interface is not None:
             why = (why + "; " if why else "") + "the cancelling interface of docs/method.md §5.7 makes the error " \
                 "dynamics exactly linear: no coupling regions"

@@ -213,10 +213,10 @@ class Relation:
         if other.n != self.n:
             raise ModelError(f"cannot compose relations of dimensions {self.n} and {other.n}",
                              argument="other")
-        if other.epsilon != 0 or (other.K is not None and np.any(other.K)):
+        if other.epsilon != 0 or (other.K is not None and np.any(other.K)) or other.interface is not None:
             raise NotImplementedError(
                 "compose needs the second relation to be an identity relation "
-                "(epsilon = 0, no feedback)")
+                "(epsilon = 0, no feedback, no interface)")
         try:
             delta = np.minimum(np.add(self.delta, other.delta), 1.0)
         except ValueError as exc:

@@ -121,9 +121,13 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
         lines.append("  relation: boxes growing over the horizon (docs/method.md §5.5); epsilon is not used, "
                      "the run reports the boxes' half-widths")
     elif np.isfinite(floor):
-        # a per-axis epsilon: its largest entry against the floor of the one-number precision
-        verdict = "" if chosen == "auto" else (" (the file's epsilon is feasible)" if np.max(chosen) > floor else
-                                               f" (the file's epsilon = {chosen} is NOT feasible)")
+        if chosen == "auto":
+            verdict = ""
+        elif np.ndim(chosen) > 0:  # the floor is the one-number precision's: it says nothing of a per-output one
+            verdict = " (the file gives one epsilon per output: the run's coupling checks it)"
+        else:
+            verdict = (" (the file's epsilon is feasible)" if chosen > floor else
+                       f" (the file's epsilon = {chosen} is NOT feasible)")
         lines.append(f"  feasible epsilon: > {floor:.4g} ({how}){verdict}")
     else:
         lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")

@@ -137,7 +137,8 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
         if not X.contains(np.array(x)):
             initial.fail("states", f"initial state {i + 1} = {list(x)} lies outside the state space {X!r}")
 
-    settings = _abstraction_settings(top.table("abstraction"), n, m)
+    q = model.system.nominal.output_matrix.shape[0]
+    settings = _abstraction_settings(top.table("abstraction"), n, m, q)
 
     val = top.table("validation")
     runs = val.get("runs", non_negative_int, default=2000)
@@ -189,13 +190,16 @@ class _Model:
 
 
 
-def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
-    """A monolithic problem's [abstraction] table: the Problem's settings (what it leaves out is "auto")."""
+def _abstraction_settings(ab: Table, n: int, m: int, q: int) -> dict:
+    """A monolithic problem's [abstraction] table: the Problem's settings (what it leaves out is "auto").
+
+    A list ``epsilon`` gives one precision per output (q of them; the state when there is no output map).
+    """
     cells = int_vector(n, "state")
     settings = dict(
         grid=ab.get("grid", lambda v: v if v == "auto" else tuple(cells(v)), default="auto"),
         input_levels=tuple(ab.get("inputs", int_vector(m, "input"), default=[3] * m)),
-        epsilon=ab.get("epsilon", lambda v: tuple(vector(n, "state")(v)) if isinstance(v, list) else number_or("auto")(v),
+        epsilon=ab.get("epsilon", lambda v: tuple(vector(q, "output")(v)) if isinstance(v, list) else number_or("auto")(v),
                        default="auto"),
         subcells=ab.get("subcells", positive_int, default=1),
         feedback=ab.get("feedback", lambda v: v if v == "auto" else (None if v == "none" else
@@ -211,7 +215,7 @@ def _abstraction_settings(ab: Table, n: int, m: int) -> dict:
         settings["budget"] = Budget(DEFAULT_SECONDS if budget_seconds is None else budget_seconds,
                                     None if budget_mib is None else int(budget_mib * 2**20))
     if settings["epsilon"] != "auto" and np.any(np.asarray(settings["epsilon"]) <= 0):
-        ab.fail("epsilon", f"must be positive (one number, or one per state) or \"auto\", got {settings['epsilon']}")
+        ab.fail("epsilon", f"must be positive (one number, or one per output) or \"auto\", got {settings['epsilon']}")
     return settings
 
 def _model(top: Table, name: str, path: str) -> _Model:

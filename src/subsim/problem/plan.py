@@ -58,7 +58,7 @@ class Plan(_Progress):
     grid : tuple of int
         Cells per state axis.
     epsilon : float, tuple of float or "auto"
-        The relation's precision, or one per state ("auto": chosen by the design search).
+        The relation's precision, or one per output ("auto": chosen by the design search).
     subcells : int
         Sub-cell snapping factor s.
     horizon : int
@@ -174,7 +174,7 @@ def make_plan(problem: Problem | NetworkProblem, **options) -> Plan | NetworkPla
     ----------
     problem : Problem or NetworkProblem
     **options
-        For a monolithic problem: ``grid``, ``epsilon`` (a number, one per state, or "auto"), ``subcells``,
+        For a monolithic problem: ``grid``, ``epsilon`` (a number, one per output, or "auto"), ``subcells``,
         ``horizon``, ``feedback`` (a share, one per input, 0, or "auto"), ``coupling``
         ("joint" or "transitive"), ``compare`` (also run the other coupling), ``relation``
         ("stationary", "growing" or "auto"), ``budget`` (a :class:`~subsim.abstraction.sizing.Budget`
@@ -226,7 +226,7 @@ def _couplings(coupling: str, compare: bool) -> tuple[str, ...]:
 
 
 def _epsilon(value) -> float | tuple | str:
-    """A positive ε, a tuple of them (one per state), or "auto"."""
+    """A positive ε, a tuple of them (one per output), or "auto"."""
     if isinstance(value, str) and value == "auto":
         return value
     try:
@@ -234,7 +234,7 @@ def _epsilon(value) -> float | tuple | str:
     except (TypeError, ValueError):
         eps = np.array(np.nan)
     if eps.ndim > 1 or eps.size == 0 or not (np.all(np.isfinite(eps)) and np.all(eps > 0)):
-        raise ModelError(f"epsilon must be a positive number, a list of them (one per state) or 'auto', got "
+        raise ModelError(f"epsilon must be a positive number, a list of them (one per output) or 'auto', got "
                          f"{value!r}", argument="epsilon")
     return float(eps) if eps.ndim == 0 else tuple(eps.tolist())
 

@@ -43,7 +43,7 @@ class Problem:
     input_levels : tuple of int
         Input levels per axis.
     epsilon : float, tuple of float or "auto"
-        Output precision ε of the relation, or one per state (docs/method.md §5.6: the
+        Output precision ε of the relation, or one per output (docs/method.md §5.6: the
         labels shrink each axis by its own); "auto" lets
         :func:`~subsim.synthesis.design.choose_design` pick one ε.
     subcells : int
