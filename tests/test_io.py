@@ -1,5 +1,6 @@
 """Saved artefacts carry one header, a type and a format version, checked on load."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -56,6 +57,15 @@ def test_a_result_saved_with_its_controllers_arrays_loads_the_same(saved, tmp_pa
     (tmp_path / "ctl.npz").write_bytes((saved / "ctl.npz").read_bytes() + b"\0")
     with pytest.raises(ModelError, match="bytes differ"):
         SynthesisResult.load(tmp_path / "syn")
+
+
+def test_a_result_is_not_saved_with_another_results_arrays(saved, tmp_path):
+    other = SynthesisResult.load(saved / "syn")
+    shorter = dataclasses.replace(other, value=np.asarray(other.value)[:2], policy=np.asarray(other.policy)[:2],
+                                  horizon=1)
+    with pytest.raises(ModelError) as err:
+        shorter.save(tmp_path / "r", arrays_in=saved / "ctl")
+    assert err.value.argument == "arrays_in" and not (tmp_path / "r.json").exists()
 
 
 def test_large_float_arrays_are_stored_shuffled_and_read_back_exactly(tmp_path):

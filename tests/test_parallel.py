@@ -12,7 +12,7 @@ def test_case_run_on_a_local_cluster_matches_the_serial_run(tmp_path):
     distributed = pytest.importorskip("distributed")
     case = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0), (5.5, 0.0)])
     settings = dict(grid=(40, 40), mc_runs=30, vertex_runs=10, horizon=8, epsilon="auto", compare=False,
-                    n_trajectories=2, progress=False)
+                    relation="stationary", n_trajectories=2, progress=False)
     serial = run(case, tmp_path / "serial", **settings)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
@@ -37,6 +37,44 @@ def test_forked_workers_give_the_serial_results_in_order():
     serial = run_tasks(None, _draws, tasks, shared=(2.0,))
     assert run_tasks(None, _draws, tasks, shared=(2.0,), processes=2) == serial
     assert run_tasks(None, _draws, tasks[:1], shared=(2.0,), processes=4) == serial[:1]
+
+
+class _Stubborn(Exception):
+    def __init__(self, *, why):  # a keyword-only argument: pickle cannot rebuild it in the parent
+        super().__init__(why)
+
+
+def _fails(i):
+    if i == 2:
+        raise _Stubborn(why="task two")
+    return i
+
+
+def test_a_failing_forked_task_raises_instead_of_hanging():
+    from subsim.errors import SubsimError
+    from subsim.parallel import run_tasks
+
+    with pytest.raises(SubsimError, match="task 2 failed: _Stubborn: task two"):
+        run_tasks(None, _fails, [(i,) for i in range(4)], processes=2)
+
+
+def test_two_threads_forking_at_once_get_their_own_results():
+    import threading
+
+    from subsim.parallel import run_tasks
+
+    out = {}
+
+    def call(scale):
+        out[scale] = run_tasks(None, _draws, [(s, 50) for s in range(6)], shared=(scale,), processes=2)
+
+    workers = [threading.Thread(target=call, args=(k,)) for k in (1.0, 3.0)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    for scale in (1.0, 3.0):
+        assert out[scale] == [_draws(scale, s, 50) for s in range(6)]
 
 
 def test_the_monte_carlo_checks_of_a_run_are_the_same_on_one_core_and_on_every_core(tmp_path, monkeypatch):

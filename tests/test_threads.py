@@ -33,7 +33,7 @@ def test_small_work_runs_on_one_thread_and_a_setting_wins(auto, monkeypatch):
     assert threads.threads_for(10**9) == 1 and threads.processes_for(10**9) == 1
     threads.set_threads(10**6)
     assert threads.threads_for(1) == pool and threads.get_threads() == 10**6
-    for bad in (0, -2, 1.5, "many", True):
+    for bad in (0, -2, 1.5, "many", True, float("inf")):
         with pytest.raises(ModelError) as err:
             threads.set_threads(bad)
         assert err.value.argument == "threads"
@@ -51,10 +51,17 @@ def test_the_free_cores_come_from_the_runnable_tasks(monkeypatch, tmp_path):
 
     monkeypatch.setattr(builtins, "open", fake)
     monkeypatch.setattr(threads, "available_cores", lambda: 4)
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 4)
     for running, free in ((1, 4), (2, 3), (9, 1)):
         (tmp_path / "loadavg").write_text(f"1.0 1.0 1.0 {running}/300 12345\n")
         threads._free["at"] = -float("inf")
         assert threads._free_cores() == free
+    # pinned to 4 of a host's 64 cores, 40 tasks running elsewhere leave our 4 free
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 64)
+    (tmp_path / "loadavg").write_text("30.0 30.0 30.0 41/900 12345\n")
+    threads._free["at"] = -float("inf")
+    assert threads._free_cores() == 4
+    threads._free["at"] = -float("inf")
 
 
 def test_a_synthesis_is_the_same_on_one_thread_and_on_two(auto):
@@ -71,3 +78,22 @@ def test_a_synthesis_is_the_same_on_one_thread_and_on_two(auto):
     a, b = results
     assert np.array_equal(np.asarray(a.value), np.asarray(b.value))
     assert np.array_equal(np.asarray(a.policy), np.asarray(b.policy))
+
+
+def test_an_override_holds_for_its_thread_only(auto):
+    import threading
+
+    seen = {}
+    with threads.override_threads(1):
+        assert threads.get_threads() == 1 and threads.threads_for(10**9) == 1
+        t = threading.Thread(target=lambda: seen.update(other=threads.get_threads()))
+        t.start()
+        t.join()
+    assert seen["other"] == "auto" and threads.get_threads() == "auto"
+
+
+def test_a_cluster_task_runs_on_one_thread_without_changing_the_setting(auto):
+    from subsim.parallel import _on_worker
+
+    assert _on_worker(threads.get_threads) == 1
+    assert threads.get_threads() == "auto"

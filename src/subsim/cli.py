@@ -249,7 +249,29 @@ def _problem(name: str, cases: dict):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``subsim`` command.
+    """Entry point of the ``subsim`` command (see :func:`_main`); a ``--threads`` setting lasts for this call only.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name; None reads them from ``sys.argv``.
+
+    Returns
+    -------
+    int
+        The exit status (see :func:`_main`).
+    """
+    from .threads import get_threads
+
+    before = get_threads()
+    try:
+        return _main(argv)
+    finally:
+        set_threads(before)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """The ``subsim`` command itself.
 
     Parameters
     ----------

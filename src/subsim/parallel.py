@@ -3,7 +3,7 @@
 Local syntheses of a network are independent once the bounds C are fixed, and so are the
 Monte Carlo checks at the vertices of Θ. :func:`run_tasks` runs a list of such tasks on
 a ``dask.distributed`` client when one is given, on forked worker processes of this one when
-``processes > 1``, and in this process otherwise, with the same results every way (every
+``processes > 1`` (Linux), and in this process otherwise, with the same results every way (every
 task carries its own inputs and seed, and the results come back in the tasks' order).
 """
 
@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 from .errors import SubsimError
-from .threads import ENV, set_threads
+from .threads import ENV, override_threads, set_threads
 
 __all__ = ["as_client", "run_tasks"]
 
@@ -71,9 +74,15 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
     shared : tuple, default ()
         Leading arguments common to every task.
     processes : int, default 1
-        Without a client: worker processes forked from this one (they inherit ``shared``
-        without a copy; where ``fork`` is not available the tasks run here). For tasks that
-        use no threads of their own, such as the Monte Carlo checks.
+        Without a client, on Linux: worker processes forked from this one (they inherit the
+        tasks without a copy; elsewhere the tasks run here). For tasks that run no compiled
+        parallel kernel (OpenMP does not survive a fork), such as the Monte Carlo checks.
+
+    Raises
+    ------
+    SubsimError
+        If a forked worker dies (killed, out of memory), or a task raises an error that
+        cannot be sent back (its type and message are kept).
 
     Notes
     -----
@@ -82,7 +91,7 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
     """
     client = as_client(client)
     if client is None:
-        if processes > 1 and len(arguments) > 1 and "fork" in multiprocessing.get_all_start_methods():
+        if processes > 1 and len(arguments) > 1 and sys.platform.startswith("linux"):
             return _forked(function, list(arguments), tuple(shared), min(int(processes), len(arguments)))
         return [function(*shared, *args) for args in arguments]
     # hash=False: scattered values get keys of their own; keyed by content, a small value
@@ -94,25 +103,40 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
 
 def _on_worker(function: Callable, *args):
     """Run a task on a cluster worker with its share of the cores: one thread, unless its environment says."""
-    if ENV not in os.environ:
-        set_threads(1)
-    return function(*args)
+    if ENV in os.environ:
+        return function(*args)
+    with override_threads(1):
+        return function(*args)
 
 
-#: The task list the forked workers read (set only while a pool runs).
-_FORKED: dict = {}
+#: The tasks of this forked worker (set in the worker only, by :func:`_install`).
+_TASKS: dict = {}
+
+
+def _install(function: Callable, shared: tuple, arguments: list) -> None:
+    _TASKS["tasks"] = (function, shared, arguments)
+    set_threads(1)
 
 
 def _forked_task(i: int):
-    function, shared, arguments = _FORKED["tasks"]
-    return function(*shared, *arguments[i])
+    function, shared, arguments = _TASKS["tasks"]
+    try:
+        return function(*shared, *arguments[i])
+    except Exception as exc:  # an error whose type cannot be rebuilt in the parent would lose the task
+        raise SubsimError(f"task {i} failed: {type(exc).__name__}: {exc}") from None
 
 
 def _forked(function: Callable, arguments: list, shared: tuple, processes: int) -> list:
-    """The tasks on ``processes`` forked workers, one task at a time each (they differ in size), in order."""
-    _FORKED["tasks"] = (function, shared, arguments)
+    """The tasks on ``processes`` forked workers, one task at a time each (they differ in size), in order.
+
+    The tasks reach the workers as the initializer's arguments, which a fork inherits (no
+    copy, and nothing shared with another call running in this process).
+    """
+    context = multiprocessing.get_context("fork")
     try:
-        with multiprocessing.get_context("fork").Pool(processes, initializer=set_threads, initargs=(1,)) as pool:
-            return pool.map(_forked_task, range(len(arguments)), chunksize=1)
-    finally:
-        _FORKED.clear()
+        with ProcessPoolExecutor(processes, mp_context=context, initializer=_install,
+                                 initargs=(function, shared, arguments)) as pool:
+            return list(pool.map(_forked_task, range(len(arguments))))
+    except BrokenProcessPool as exc:
+        raise SubsimError(f"a worker process died while running {len(arguments)} tasks (killed, or out of "
+                          "memory?); run with --threads 1 to run them in this process") from exc

@@ -22,13 +22,15 @@ kernel writes each output element from one iteration, with no reduction across t
 from __future__ import annotations
 
 import os
+import threading
 import time
+import warnings
 from contextlib import contextmanager
 
 from .errors import ModelError
 
-__all__ = ["set_threads", "get_threads", "threads_for", "processes_for", "parallel_threads", "last_choice",
-           "available_cores", "ENV", "MIN_WORK_PER_THREAD", "MIN_PROCESS_WORK"]
+__all__ = ["set_threads", "get_threads", "override_threads", "threads_for", "processes_for", "parallel_threads",
+           "last_choice", "available_cores", "ENV", "MIN_WORK_PER_THREAD", "MIN_PROCESS_WORK"]
 
 #: The environment variable that sets the thread count ("auto" or a positive integer).
 ENV = "SUBSIM_THREADS"
@@ -44,6 +46,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 _setting: int | str = "auto"
 _free = {"at": -float("inf"), "cores": 1}
 _last = {"threads": 1}
+#: A count fixed for the calling thread only (a Dask task running in a worker thread).
+_local = threading.local()
 
 
 def _parsed(value, source: str) -> int | str:
@@ -51,7 +55,7 @@ def _parsed(value, source: str) -> int | str:
         return "auto"
     try:
         n = int(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         n = 0
     if isinstance(value, bool) or n < 1 or (not isinstance(value, str) and n != value):
         raise ModelError(f"{source} must be a positive integer or 'auto', got {value!r}", argument="threads")
@@ -76,8 +80,26 @@ def set_threads(threads: int | str | None) -> None:
 
 
 def get_threads() -> int | str:
-    """The current setting: a fixed count or ``"auto"``."""
-    return _setting
+    """The current setting: a fixed count or ``"auto"`` (this thread's override, if one is in force)."""
+    return getattr(_local, "threads", None) or _setting
+
+
+@contextmanager
+def override_threads(threads: int):
+    """Fix the thread count for the calling thread only, while the block runs.
+
+    Parameters
+    ----------
+    threads : int
+        A positive count.
+    """
+    n = _parsed(threads, "threads")
+    before = getattr(_local, "threads", None)
+    _local.threads = n
+    try:
+        yield
+    finally:
+        _local.threads = before
 
 
 def available_cores() -> int:
@@ -96,8 +118,10 @@ def _free_cores() -> int:
         try:
             with open("/proc/loadavg") as fh:
                 running = int(fh.read().split()[3].split("/")[0])
-            # the thread reading the file is one of them; our pool's threads sleep between regions
-            cores = max(1, cores - max(0, running - 1))
+            # the machine's idle cores, of which this process may use at most its own; the thread
+            # reading the file is one of the runnable tasks, and our pool's threads sleep between regions
+            idle = (os.cpu_count() or cores) - max(0, running - 1)
+            cores = max(1, min(cores, idle))
         except (OSError, ValueError, IndexError):
             pass
         _free.update(at=now, cores=cores)
@@ -114,9 +138,10 @@ def threads_for(work: int) -> int:
     """
     import numba
 
-    pool = int(numba.config.NUMBA_NUM_THREADS)
-    if _setting != "auto":
-        return max(1, min(int(_setting), pool))
+    pool = int(numba.get_num_threads())  # numba's pool, or less if the caller lowered it
+    setting = get_threads()
+    if setting != "auto":
+        return max(1, min(int(setting), pool))
     by_work = max(1, int(work) // MIN_WORK_PER_THREAD)
     if by_work == 1:
         return 1
@@ -134,8 +159,9 @@ def processes_for(work: int) -> int:
     work : int
         Simulated steps over all the tasks.
     """
-    if _setting != "auto":
-        return max(1, min(int(_setting), available_cores()))
+    setting = get_threads()
+    if setting != "auto":
+        return max(1, min(int(setting), available_cores()))
     if int(work) < MIN_PROCESS_WORK:
         return 1
     return max(1, min(available_cores(), _free_cores()))
@@ -167,4 +193,7 @@ def last_choice() -> int:
     return _last["threads"]
 
 
-_setting = _parsed(os.environ.get(ENV, "auto"), f"the environment variable {ENV}")
+try:
+    _setting = _parsed(os.environ.get(ENV, "auto"), f"the environment variable {ENV}")
+except ModelError as exc:  # a bad environment must not stop `import subsim` (nor `subsim --help`)
+    warnings.warn(f"{exc}; subsim chooses the thread count itself", RuntimeWarning, stacklevel=1)

@@ -64,3 +64,5 @@ def test_a_network_controller_refuses_another_network_and_what_is_not_a_controll
         NetworkController({"a": object()}, horizon=3, cyclic=False)
     with pytest.raises(ModelError, match="map each subsystem"):
         NetworkController({}, horizon=3, cyclic=False)
+    with pytest.raises(ModelError, match="may not be named 'network_controller'"):
+        NetworkController({"network_controller": ctl["a"]}, horizon=3, cyclic=False)

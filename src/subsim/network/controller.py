@@ -39,7 +39,8 @@ class NetworkController(Mapping):
     Raises
     ------
     ModelError
-        If a controller is not a :class:`~subsim.controller.RefinedController`, or there are none.
+        If a controller is not a :class:`~subsim.controller.RefinedController`, there are none, or a
+        subsystem is named ``network_controller`` (the index's file name).
 
     Examples
     --------
@@ -58,6 +59,9 @@ class NetworkController(Mapping):
         wrong = [n for n, c in controllers.items() if not isinstance(c, RefinedController)]
         if wrong:
             raise ModelError(f"the controllers of {wrong} are not RefinedControllers", argument="controllers")
+        if Path(INDEX).stem in controllers:
+            raise ModelError(f"a subsystem may not be named {Path(INDEX).stem!r}: its files would be the index's",
+                             argument="controllers")
         self._controllers = dict(controllers)
         self.horizon = int(horizon)
         self.cyclic = bool(cyclic)

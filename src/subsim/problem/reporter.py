@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..abstraction.grid import Grid
-from ..controller.simulate import monte_carlo, simulate
+from ..controller.simulate import MonteCarloEstimate, clopper_pearson, monte_carlo, simulate
 from ..errors import ModelError
 from ..parallel import run_tasks
 from ..threads import processes_for
@@ -68,7 +68,7 @@ def report(solution: Solution, out: str | Path, arrays: str = "chosen") -> dict:
     if arrays not in ARRAYS:
         raise ModelError(f"arrays must be one of {ARRAYS}, got {arrays!r}", argument="arrays")
     if isinstance(solution.plan, NetworkPlan):
-        return report_network(solution, out)
+        return report_network(solution, out, arrays=arrays)
     out, plan = Path(out), solution.plan
     summary = summary_of(solution)
     for row in summary["points"]:
@@ -203,13 +203,9 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
         if plan.uncertain and plan.problem.true_system is None and not set_model.parameters.contains(plan.true_theta):
             plan.log(f"{run.set}: WARNING the true parameters lie outside this set; its bound does not cover them")
         for row, p in zip(rows, plan.points):
-            # one task per system, each with its own seed: the same numbers serially or on a cluster
+            # each system with its own seed: the same numbers serially, on every core or on a cluster
             systems = [(plan.true_system, plan.mc_runs)] + [(model.at(vtx), plan.vertex_runs) for vtx in valid]
-            seeds = rng.integers(2**63, size=len(systems))
-            tasks = [(sy, p, r, int(sd)) for (sy, r), sd in zip(systems, seeds)]
-            work = sum(r for _, r in systems) * plan.horizon
-            ests = run_tasks(plan.client, _monte_carlo_task, tasks, shared=(run.controller, plan.horizon),
-                             processes=processes_for(work))
+            ests = _monte_carlo(plan, run.controller, systems, rng.integers(2**63, size=len(systems)), p)
             row["mc"] = _mc_row(plan, set_model, ests[0])
             plan.log(f"{run.set}/{run.coupling}: x0={p.tolist()}: bound {row['lower_bound']:.4f}, MC "
                      f"{ests[0].estimate:.4f} [{ests[0].ci95[0]:.4f}, {ests[0].ci95[1]:.4f}]")
@@ -220,6 +216,32 @@ def _validate(solution: Solution, point_rows: list, rng: np.random.Generator) ->
                 worst = min(c["ci95"][1] for c in row["mc_vertices"])
                 plan.log(f"{run.set}/{run.coupling}:   {len(valid)} vertices of the set: lowest upper CI end "
                          f"{worst:.4f}")
+
+
+#: Runs per Monte Carlo task: a system's runs are split into tasks of at most this many, with seeds
+#: spawned from its own, so that one system's check spreads over the cores and its numbers do not
+#: depend on how many there are.
+MC_CHUNK = 500
+
+
+def _monte_carlo(plan: Plan, controller, systems: list, seeds, x0) -> list[MonteCarloEstimate]:
+    """One estimate per ``(system, runs)``: its runs in chunks of :data:`MC_CHUNK`, run as independent tasks."""
+    tasks, owner = [], []
+    for k, ((system, runs), seed) in enumerate(zip(systems, seeds)):
+        n = -(-runs // MC_CHUNK)
+        for j, child in enumerate(np.random.SeedSequence(int(seed)).spawn(n)):
+            tasks.append((system, x0, runs // n + (j < runs % n), child))
+            owner.append(k)
+    work = sum(r for _, r in systems) * plan.horizon
+    parts = run_tasks(plan.client, _monte_carlo_task, tasks, shared=(controller, plan.horizon),
+                      processes=processes_for(work))
+    merged = []
+    for k in range(len(systems)):
+        mine = [e for e, o in zip(parts, owner) if o == k]
+        successes, runs = sum(e.successes for e in mine), sum(e.runs for e in mine)
+        merged.append(MonteCarloEstimate(successes, runs, mine[0].horizon, successes / runs,
+                                         clopper_pearson(successes, runs), sum(e.stopped for e in mine)))
+    return merged
 
 
 def _mc_row(plan: Plan, set_model, estimate) -> dict:

@@ -120,7 +120,7 @@ def _local_row(loc, design) -> dict:
             **({"feedback_search": loc.feedback_search} if loc.feedback_search is not None else {})}
 
 
-def report_network(solution: Solution, out: str | Path) -> dict:
+def report_network(solution: Solution, out: str | Path, arrays: str = "chosen") -> dict:
     """Monte Carlo of a network solution at the true parameters and over Θ; ``summary.json`` and figures.
 
     Parameters
@@ -128,6 +128,8 @@ def report_network(solution: Solution, out: str | Path) -> dict:
     solution : Solution
         Of a network problem.
     out : str or Path
+    arrays : {"chosen", "all"}, default "chosen"
+        Save the controllers of each set's own runs, or also of the comparison runs.
 
     Returns
     -------
@@ -145,6 +147,8 @@ def report_network(solution: Solution, out: str | Path) -> dict:
     out, plan = Path(out), solution.plan
     summary = summary_of_network(solution)
     for key, run in solution.runs.items():
+        if "/" in key and arrays == "chosen":
+            continue
         run.result.controllers.save(out / ("controllers" + (f"_{key.replace('/', '_')}" if len(solution.runs) > 1
                                                             else "")))
     rng = np.random.default_rng(plan.seed)

@@ -334,7 +334,14 @@ class SynthesisResult:
             An npz file that already holds this result's arrays: the controller built from it
             and saved by :meth:`RefinedController.save`. Then only the .json is written, naming
             that file (relative to it) and its SHA-256, and :meth:`load` reads the arrays from
-            there: a run stores its value function and policy once.
+            there: a run stores its value function and policy once. (On another drive than
+            ``path``, the arrays are written to ``path`` instead.)
+
+        Raises
+        ------
+        ModelError
+            If ``arrays_in`` does not hold this result's value and policy (shapes), inputs
+            and metric.
         """
         path = Path(path)
         meta = {
@@ -351,10 +358,16 @@ class SynthesisResult:
             **({} if self.interface is None else {"interface": self.interface.to_dict()}),
         }
         if arrays_in is not None:
-            arrays_in = Path(arrays_in).with_suffix(".npz")
-            meta["arrays"] = {"file": os.path.relpath(arrays_in, path.parent), "sha256": file_digest(arrays_in)}
-            write_json(path.with_suffix(".json"), meta)
-            return
+            arrays_in = Path(arrays_in).with_suffix(".npz").resolve()
+            self._check_arrays(arrays_in)
+            try:
+                relative = os.path.relpath(arrays_in, path.parent.resolve())
+            except ValueError:  # another drive: the arrays are written here instead
+                relative = None
+            if relative is not None:
+                meta["arrays"] = {"file": relative, "sha256": file_digest(arrays_in)}
+                write_json(path.with_suffix(".json"), meta)
+                return
         arrays = {"inputs": self.inputs, "D": self.D, **npz_fields("value", self.value),
                   **npz_fields("policy", self.policy)}
         optional = {"output_matrix": self.output_matrix, "K": self.K, "halfwidths": self.halfwidths,
@@ -362,6 +375,19 @@ class SynthesisResult:
         arrays.update({k: v for k, v in optional.items() if v is not None})
         write_npz(path.with_suffix(".npz"), **arrays)
         write_json(path.with_suffix(".json"), meta)
+
+    def _check_arrays(self, npz: Path) -> None:
+        """Refuse an arrays file that does not hold this result's value function and policy."""
+        with np.load(npz, allow_pickle=False) as f:
+            for name, own in (("value", self.value), ("policy", self.policy)):
+                shape = tuple(f[f"{name}_shape"].tolist()) if f"{name}_shape" in f.files else \
+                    (f[name].shape if name in f.files else None)
+                if shape != tuple(np.shape(own)):
+                    raise ModelError(f"{npz} does not hold this result's {name} (shape {shape}, the result's "
+                                     f"{tuple(np.shape(own))})", argument="arrays_in")
+            if not np.array_equal(f["inputs"], self.inputs) or not np.array_equal(f["D"], self.D):
+                raise ModelError(f"{npz} holds other inputs or another relation metric than this result",
+                                 argument="arrays_in")
 
     @classmethod
     def load(cls, path: str | Path) -> "SynthesisResult":
