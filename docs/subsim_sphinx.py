@@ -12,7 +12,8 @@ from docutils.statemachine import StringList
 from sphinx.util.docutils import SphinxDirective
 
 #: The modules the API pages document, in the order a top-level name is looked up.
-DOCUMENTED = ("subsim.geometry", "subsim.errors", "subsim.io", "subsim.parallel", "subsim.models", "subsim.spec",
+DOCUMENTED = ("subsim.geometry", "subsim.errors", "subsim.io", "subsim.parallel", "subsim.threads", "subsim.models",
+              "subsim.spec",
               "subsim.abstraction", "subsim.coupling", "subsim.synthesis", "subsim.synthesis.design", "subsim.controller", "subsim.network",
               "subsim.data", "subsim.problem")
 

@@ -1,7 +1,8 @@
-"""Refined controllers, closed-loop simulation and Monte Carlo validation."""
+"""Refined controllers, closed-loop simulation and Monte Carlo validation, and the policy as a table."""
 
+from .export import export_policy
 from .refined import RefinedController
 from .simulate import MonteCarloEstimate, Trajectories, clopper_pearson, monte_carlo, simulate
 
 __all__ = ["RefinedController", "Trajectories", "simulate", "MonteCarloEstimate", "monte_carlo",
-           "clopper_pearson"]
+           "clopper_pearson", "export_policy"]

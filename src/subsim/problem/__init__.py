@@ -15,7 +15,8 @@ from .problem import NetworkProblem, Problem
 from .reporter import report
 from .pipeline import run
 from .solution import NetworkRun, SetSolution, Solution
+from .simulate import simulate_saved
 from .solve import solve
 
 __all__ = ["Problem", "NetworkProblem", "load_problem", "parse_problem", "Plan", "NetworkPlan", "make_plan",
-           "Solution", "SetSolution", "NetworkRun", "solve", "report", "run"]
+           "Solution", "SetSolution", "NetworkRun", "solve", "report", "run", "simulate_saved"]
