@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_pipeline.py [CASE] [--grid N1 N2] [--epsilon E] [--feedback SHARE]
                                            [--coupling joint|transitive] [--horizon H] [--search]
-                                           [--repeat R]
+                                           [--repeat R] [--load idle|busy|subsim]
 
 Synthesis over the case's horizon (time-indexed, as the case runs do). ``--search`` also times
 the ε/feedback search (subsim.synthesis.design.choose_design) and prints its cost next to one synthesis.
@@ -15,7 +15,9 @@ Targets on the 2-core CI machine:
 - issue 3: package-delivery at 400x400 x 9 inputs, both Θ and Θ̄, coupling + synthesis <= 30 s,
   peak RSS <= 2 GB;
 - issue 7: the search adds at most 3x the time of one synthesis.
-No Monte Carlo here (that is the case run's job).
+No Monte Carlo here (that is the case run's job). ``--load`` times it beside other work
+(benchmarks/loads.py: a busy loop on one core, or another subsim process), started after
+the setup and stopped at the end (issue 19: report both states).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from subsim.models.uncertain import UncertainSystem
 from subsim.problem.summary import peak_rss_mb
 from subsim.spec import to_dfa
 from subsim.synthesis import synthesize
+
+from loads import LOADS, start_load, stop_load
 
 #: ε per set where the case says "auto" (what the search chose at 400x400).
 AUTO_EPSILON = {"Theta": 0.19, "Theta_tight": 0.06, "known": 0.1}
@@ -48,7 +52,17 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=1,
                    help="run the stages this many times in one process (later runs: numba already started); "
                         "the totals are the last run's")
+    p.add_argument("--load", default="idle", choices=LOADS, help="other work on the machine while timing")
     args = p.parse_args()
+    load = start_load(args.load)
+    try:
+        _run(args)
+    finally:
+        stop_load(load)
+    print(f"(other load: {args.load})")
+
+
+def _run(args) -> None:
     case = CASES[args.case]
     model = case.system
     uncertain = isinstance(model, UncertainSystem)

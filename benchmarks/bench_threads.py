@@ -21,8 +21,6 @@ coupling + abstraction + synthesis; this script times the synthesis, the bulk of
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import time
 
 from subsim import threads
@@ -33,29 +31,7 @@ from subsim.spec import to_dfa
 from subsim.synthesis import synthesize
 from subsim.synthesis.design import abstract_inputs
 
-BUSY = "while True:\n    pass\n"
-#: Another subsim process: a 300² synthesis in a loop on every numba thread.
-OTHER = """
-import numba
-from subsim import threads
-from subsim.abstraction import Grid, abstract
-from subsim.cases import CASES
-from subsim.coupling import relation_for
-from subsim.spec import to_dfa
-from subsim.synthesis import synthesize
-from subsim.synthesis.design import abstract_inputs
-case = CASES["package-delivery-lti"]
-s = case.system
-inputs = abstract_inputs(s, case.input_levels, None)
-rel, _ = relation_for(s, Grid(s.state_space, (300, 300)), inputs, 1, 0.1)
-ab = abstract(s, (300, 300), inputs, horizon=60, n_dfa_states=3)
-dfa = to_dfa(case.spec, s.atoms)
-threads.set_threads(numba.config.NUMBA_NUM_THREADS)
-print("ready", flush=True)
-while True:
-    synthesize(ab, dfa, rel, horizon=60, progress=False)
-"""
-
+from loads import LOADS, start_load, stop_load
 
 def _setup(cells: int):
     case = CASES["package-delivery-lti"]
@@ -78,21 +54,10 @@ def _time(setup, setting, repeat: int) -> float:
     return best
 
 
-def _start(state: str):
-    if state == "idle":
-        return None
-    code = BUSY if state == "busy" else OTHER
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
-    if state == "subsim":
-        proc.stdout.readline()  # its setup is done: from here on it synthesises
-    time.sleep(1.0)
-    return proc
-
-
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--grids", type=int, nargs="+", default=[60, 400])
-    p.add_argument("--states", nargs="+", default=["idle", "busy", "subsim"], choices=["idle", "busy", "subsim"])
+    p.add_argument("--states", nargs="+", default=list(LOADS), choices=LOADS)
     p.add_argument("--repeat", type=int, default=2)
     args = p.parse_args()
     setups = {g: _setup(g) for g in args.grids}
@@ -102,7 +67,7 @@ def main() -> None:
     print("| other load | grid | auto (threads chosen) | 1 thread | 2 threads | auto / 1 thread |")
     print("|---|---|---|---|---|---|")
     for state in args.states:
-        proc = _start(state)
+        proc = start_load(state)
         try:
             for g in args.grids:
                 auto = _time(setups[g], "auto", args.repeat)
@@ -112,9 +77,7 @@ def main() -> None:
                 print(f"| {state} | {g}² | {auto:.3f} s ({chosen}) | {one:.3f} s | {two:.3f} s | {auto / one:.2f} |",
                       flush=True)
         finally:
-            if proc is not None:
-                proc.kill()
-                proc.wait()
+            stop_load(proc)
 
 
 if __name__ == "__main__":
