@@ -9,12 +9,14 @@ import pytest
 
 from subsim.abstraction.grid import Grid, residual_halfwidths
 from subsim.abstraction.memory import estimate_memory
+from subsim.abstraction.sizing import monte_carlo_seconds
 from subsim.cases import CASES
 from subsim.coupling.relate import floor
 from subsim.errors import ModelError
 from subsim.network.local import local_setup, local_shares
 from subsim.problem.check import check_network, check_problem
 from subsim.spec.dfa import to_dfa
+from subsim.threads import processes_for
 from subsim.synthesis.design import abstract_inputs, epsilon_floor
 
 
@@ -102,9 +104,15 @@ def test_uncertain_case_sets_and_runs():
     report = check_problem(case)
     assert report.splitlines()[0].startswith("package-delivery: 2 states, 2 inputs, uncertain, Θ = Theta: ")
     assert "Theta_tight: " in report.splitlines()[0]
-    # two sets, each also run with the other coupling
-    assert "(4 run(s);" in line(report, "time estimate")
-    assert "(1 run(s);" in line(check_problem(CASES["package-delivery-lti"]), "time estimate")
+    # two sets, each run with the growing relation and compared with the joint and the transitive coupling:
+    # the Monte Carlo checks simulate 6 points x (2 x 2000 + 64 x 200 runs) x 3 constructions x 60 steps
+    text = line(report, "time estimate")
+    assert "for the whole run" in text and "6 initial state(s) x 2000 runs at the truth and 200 at each of 64" in text
+    steps = 6 * (2 * 2000 + 64 * 200) * 3 * 60
+    cores = processes_for(steps // 6)
+    assert f"{monte_carlo_seconds(steps, cores):.0f} s for the Monte Carlo checks" in text
+    lti = line(check_problem(CASES["package-delivery-lti"]), "time estimate")
+    assert "1 synthesis(es)" in lti and "vertices" not in lti
 
 
 def test_growing_relation_does_not_use_epsilon():

@@ -36,6 +36,9 @@ SECONDS_PER_COUPLING_CELL = 5e-5
 #: Seconds per coupling region of one piecewise-linear gridding coupling (a nonlinear model's
 #: region LMI and its re-check; van-der-pol.toml's 40x40 regions).
 SECONDS_PER_REGION = 0.1
+#: Seconds per simulated step of one Monte Carlo run on one core (the controller's search of the related
+#: cells and the model's step; package delivery's main job: 18.1 M steps in 289 s on the 2 cores).
+SECONDS_PER_RUN_STEP = 3.2e-5
 #: Cells across the resolution scale of an axis on the finest grid chosen (the tuned shipped
 #: files have 25 to 90 across their narrowest region).
 CELLS_PER_SCALE = 80
@@ -186,6 +189,19 @@ def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: i
     """
     return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states) + \
         coupling_seconds(n_cells, coupling_builds, regions)
+
+
+def monte_carlo_seconds(run_steps: int, cores: int) -> float:
+    """Estimated seconds of Monte Carlo checks that simulate ``run_steps`` steps in all, on ``cores`` cores.
+
+    Parameters
+    ----------
+    run_steps : int
+        Runs times steps per run, over every initial state, system and controller checked.
+    cores : int
+        The cores the checks spread over (docs/architecture.md, "Threads and processes").
+    """
+    return run_steps * SECONDS_PER_RUN_STEP / max(1, int(cores))
 
 
 def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: int,

@@ -8,14 +8,15 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
-from ..abstraction.sizing import synthesis_seconds
-from .plan import feedback_share, make_plan
+from ..abstraction.sizing import monte_carlo_seconds, run_seconds, synthesis_seconds
+from ..threads import processes_for
+from .plan import _growing_applies, feedback_share, make_plan, run_cost
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS, floor
-from ..errors import InfeasibleCouplingError, ModelError
+from ..errors import InfeasibleCouplingError, ModelError, SubsimError
 from ..network.local import local_setup, local_shares
 from ..spec.dfa import to_dfa
 from ..synthesis.design import abstract_inputs, epsilon_floor
@@ -138,11 +139,32 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
                  f"(available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
                     else ""))
-    sets = max(len(case.parameter_sets), 1) * (2 if case.compare_couplings else 1)
-    seconds = sets * one
-    lines.append(f"  time estimate: about {seconds:.0f} s for abstraction and synthesis ({sets} run(s); the coupling "
-                 "and the Monte Carlo checks come on top)")
+    lines.append(_time_line(case, model, grid, n_inputs, dfa))
     return "\n".join(lines)
+
+
+def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
+    """The whole run's estimated time: its design searches, syntheses and relations (as the plan counts them)
+    and its Monte Carlo checks (every initial state, set, construction and vertex of Θ)."""
+    try:
+        plan = make_plan(case, grid=tuple(grid.counts), progress=False)
+    except SubsimError as exc:
+        return f"  time estimate: none ({exc})"
+    n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
+    kind = plan.relation if plan.relation != "auto" or _growing_applies(model, plan.feedback) else "stationary"
+    syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
+                                          case.coupling_regions)
+    design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.n_varying_states, syntheses=syntheses,
+                         coupling_builds=builds, regions=regions)
+    vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0
+    per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
+    cores = processes_for(per_point)
+    checks = monte_carlo_seconds(len(plan.points) * per_point, cores)
+    return (f"  time estimate: about {design + checks:.0f} s for the whole run: {design:.0f} s for {syntheses} "
+            f"synthesis(es) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte Carlo "
+            f"checks ({len(plan.points)} initial state(s) x {plan.mc_runs} runs at the truth"
+            + (f" and {plan.vertex_runs} at each of {vertices} vertices" if vertices else "")
+            + f", on {cores} core(s)); writing the results comes on top")
 
 
 def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
