@@ -30,6 +30,7 @@ from scipy.linalg import LinAlgError, cho_factor, cho_solve
 from .._validation import as_float_array
 from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import ModelError
+from ..models.uncertain import UncertainSystem
 from .gridding import GriddingCoupling, feasible_epsilon_range, gridding_coupling, split_precision
 from .interface import CancellingInterface
 
@@ -179,8 +180,6 @@ def exact_interface(model, grid: Grid, subcells: int, feedback, external) -> Can
     external : sequence of int
         The inputs the controller sets.
     """
-    from ..models.uncertain import UncertainSystem
-
     nominal = model.nominal
     if isinstance(model, UncertainSystem) or feedback is None or not all(k > 0 for k in feedback) \
             or getattr(nominal, "symbolic", None) is None:

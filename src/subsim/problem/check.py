@@ -10,7 +10,7 @@ from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
 from ..abstraction.sizing import monte_carlo_seconds, run_seconds, synthesis_seconds
 from ..threads import processes_for
-from .plan import _growing_applies, feedback_share, make_plan, run_cost
+from .plan import growing_applies, feedback_share, make_plan, run_cost
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
@@ -151,7 +151,7 @@ def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
     except SubsimError as exc:
         return f"  time estimate: none ({exc})"
     n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
-    kind = plan.relation if plan.relation != "auto" or _growing_applies(model, plan.feedback) else "stationary"
+    kind = plan.relation if plan.relation != "auto" or growing_applies(model, plan.feedback) else "stationary"
     syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
                                           case.coupling_regions)
     design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.n_varying_states, syntheses=syntheses,

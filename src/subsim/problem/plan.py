@@ -307,7 +307,15 @@ def _sets(problem: Problem, theta) -> tuple[dict, dict]:
     return {"known": model}, {}
 
 
-def _growing_applies(model, share) -> bool:
+def growing_applies(model, share) -> bool:
+    """Whether a growing relation applies to ``model`` with the feedback ``share`` (:func:`growing_form` says).
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    share : tuple of float, "auto" or None
+        The plan's feedback setting ("auto" is judged without feedback).
+    """
     try:
         growing_form(model, None if share == "auto" else share)
     except ModelError:
@@ -375,7 +383,7 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget."""
     model = problem.system
     n_sets = len(problem.parameter_sets) or 1
-    if kind == "auto" and not _growing_applies(model, share):
+    if kind == "auto" and not growing_applies(model, share):
         # the stationary relation is then the only candidate, and all of its cost is the run's
         kind = "stationary"
     syntheses, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
