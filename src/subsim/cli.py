@@ -76,23 +76,32 @@ def _theta(case, assignments) -> dict:
     return theta
 
 
+def _guarded(step, given: set, target) -> int:
+    """Run ``step`` (it prints its result and returns the exit status); an error becomes status 2.
+
+    A ``SubsimError`` or ``ValueError`` prints its message, with the flag of the option it names
+    where that option is in ``given`` (a set the step may still fill); an ``OSError`` says
+    that ``target`` could not be written.
+    """
+    try:
+        return step()
+    except (SubsimError, ValueError) as exc:
+        print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"subsim: error: cannot write {target}: {exc}", file=sys.stderr)
+        return 2
+
+
 def _simulate(case, args) -> int:
     """``subsim simulate``: the saved controller's Monte Carlo estimates, printed (and written with --out)."""
     from .io import write_json
     from .problem.simulate import simulate_saved
 
-    try:
-        found = simulate_saved(case, args.controller, x0=args.x0, runs=args.runs, horizon=args.horizon,
-                               theta=_theta(case, args.theta), seed=args.seed)
-        if args.out:
-            write_json(args.out, found)
-    except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {_with_flag(exc, {'x0', 'runs', 'horizon', 'theta', 'seed', 'controller'})}",
-              file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"subsim: error: cannot write {args.out}: {exc}", file=sys.stderr)
-        return 2
+    found = simulate_saved(case, args.controller, x0=args.x0, runs=args.runs, horizon=args.horizon,
+                           theta=_theta(case, args.theta), seed=args.seed)
+    if args.out:
+        write_json(args.out, found)
     print(f"{found['controller']} (set {found['set']}) on the true system, {found['horizon']} steps"
           + (f", theta {found['theta']}" if found["theta"] else ""))
     for row in found["points"]:
@@ -104,23 +113,11 @@ def _simulate(case, args) -> int:
 
 def _export(args) -> int:
     """``subsim export``: a saved controller's policy table."""
-    from pathlib import Path
-
-    from .controller import RefinedController
     from .controller.export import MAX_ROWS, export_policy
+    from .problem.simulate import load_controller
 
-    try:
-        if not Path(args.controller).with_suffix(".npz").exists():
-            raise SubsimError(f"{Path(args.controller).with_suffix('.npz')} does not exist: give a controller saved "
-                              "by subsim run (e.g. runs/NAME/controller_SET) (option --controller)")
-        meta = export_policy(RefinedController.load(args.controller), args.out, stages=args.stages,
-                             max_rows=MAX_ROWS if args.max_rows is None else args.max_rows)
-    except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {_with_flag(exc, {'stages', 'controller'})}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"subsim: error: cannot write {args.out}: {exc}", file=sys.stderr)
-        return 2
+    meta = export_policy(load_controller(args.controller), args.out, stages=args.stages,
+                         max_rows=MAX_ROWS if args.max_rows is None else args.max_rows)
     print(f"wrote {args.out}.csv ({len(meta['dfa_states'])} DFA states x {meta['grid']['counts']} cells per stage) "
           f"and {args.out}.json")
     return 0
@@ -288,7 +285,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     """
     args = _parser().parse_args(argv)
     if args.command == "export":
-        return _export(args)
+        return _guarded(lambda: _export(args), {"stages", "controller"}, args.out)
     from .cases import CASES
 
     if args.command == "list":
@@ -319,30 +316,28 @@ def _main(argv: Sequence[str] | None = None) -> int:
         print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
         return 2
     if args.command == "simulate":
-        return _simulate(case, args)
+        return _guarded(lambda: _simulate(case, args), {"x0", "runs", "horizon", "theta", "seed", "controller"},
+                        args.out)
+    out = args.out or f"runs/{case.name}"
+    return _guarded(lambda: _run(case, args, out, given), given, f"the results to {out}")
+
+
+def _run(case, args, out: str, given: set) -> int:
+    """``subsim run``: every option checked before the long steps, the results written once they are done."""
     from .problem import make_plan, report, solve
 
-    out = args.out or f"runs/{case.name}"
-    try:
-        options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs,
-                       coupling=args.coupling or "joint", compare=args.compare, client=args.scheduler,
-                       seed=0 if args.seed is None else args.seed, progress=not args.quiet,
-                       grid=_grid(args.grid), epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
-                       feedback=args.feedback, relation=args.relation)
-        options["theta"] = _theta(case, args.theta)
-        given = {k for k, v in options.items() if v not in (None, (), [], {})} - {"progress", "coupling", "seed"}
-        given |= {k for k in ("budget_seconds", "budget_mib") if getattr(args, k) is not None}
-        options["budget"] = _budget(args)
-        given |= {k for k, v in (("coupling", args.coupling), ("seed", args.seed)) if v is not None}
-        # every option is checked before the long steps; the results are written once they are done
-        _writable(out)
-        summary = report(solve(make_plan(case, **options)), out, arrays=args.arrays)
-    except (SubsimError, ValueError) as exc:
-        print(f"subsim: error: {_with_flag(exc, given)}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"subsim: error: cannot write the results to {out}: {exc}", file=sys.stderr)
-        return 2
+    options = dict(mc_runs=args.mc_runs, x0=args.x0, vertex_runs=args.vertex_runs,
+                   coupling=args.coupling or "joint", compare=args.compare, client=args.scheduler,
+                   seed=0 if args.seed is None else args.seed, progress=not args.quiet,
+                   grid=_grid(args.grid), epsilon=args.epsilon, subcells=args.subcells, horizon=args.horizon,
+                   feedback=args.feedback, relation=args.relation)
+    options["theta"] = _theta(case, args.theta)
+    given |= {k for k, v in options.items() if v not in (None, (), [], {})} - {"progress", "coupling", "seed"}
+    given |= {k for k in ("budget_seconds", "budget_mib") if getattr(args, k) is not None}
+    options["budget"] = _budget(args)
+    given |= {k for k, v in (("coupling", args.coupling), ("seed", args.seed)) if v is not None}
+    _writable(out)
+    summary = report(solve(make_plan(case, **options)), out, arrays=args.arrays)
     estimate = summary.get("memory_estimate_mb")
     print(f"wrote {out}/summary.json (total {summary['timings_s']['total']:.1f} s, "
           f"peak {summary['peak_rss_mb']:.0f} MiB"

@@ -21,7 +21,26 @@ from ..network.controller import INDEX, NetworkController
 from .plan import make_plan
 from .problem import NetworkProblem, Problem
 
-__all__ = ["simulate_saved"]
+__all__ = ["simulate_saved", "load_controller"]
+
+
+def load_controller(path: str | Path) -> RefinedController:
+    """A controller saved by ``subsim run`` (its path without suffix), or an error that says what to give.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Raises
+    ------
+    ModelError
+        If ``PATH.npz`` does not exist (argument ``controller``).
+    """
+    path = Path(path)
+    if not path.with_suffix(".npz").exists():
+        raise ModelError(f"{path.with_suffix('.npz')} does not exist: give a controller saved by subsim run "
+                         "(e.g. runs/NAME/controller_SET)", argument="controller")
+    return RefinedController.load(path)
 
 
 def _matching_set(candidates: Mapping, check) -> str:
@@ -89,10 +108,7 @@ def simulate_saved(problem: Problem | NetworkProblem, controller: str | Path, *,
                  "mc": ctl.monte_carlo(problem.networks[name], p, runs=runs, horizon=steps, theta=plan.true_theta,
                                        rng=rng).to_dict()} for p in plan.points]
         return {"controller": str(path), "set": name, "horizon": steps, "theta": plan.true_theta, "points": rows}
-    if not path.with_suffix(".npz").exists():
-        raise ModelError(f"{path.with_suffix('.npz')} does not exist: give a controller saved by subsim run "
-                         "(e.g. runs/NAME/controller_SET)", argument="controller")
-    ctl = RefinedController.load(path)
+    ctl = load_controller(path)
     name = _matching_set(plan.sets, ctl.check_model)
     rows = [{"x0": p.tolist(), "mc": monte_carlo(plan.true_system, ctl, p, runs=runs, horizon=plan.horizon,
                                                   rng=rng).to_dict()} for p in plan.points]
