@@ -85,6 +85,12 @@ def _walk(a, b, path: str, out: list, skip: set) -> None:
         out.append(f"{path}: {a!r} against {b!r}")
 
 
+def _same_array(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal shapes and entries, NaN equal to NaN where the type has one (byte and integer arrays have not)."""
+    floating = np.issubdtype(a.dtype, np.inexact) and np.issubdtype(b.dtype, np.inexact)
+    return a.shape == b.shape and np.array_equal(a, b, equal_nan=floating)
+
+
 def diff(a: Path, b: Path, ignore=()) -> int:
     problems = []
     files = sorted({p.relative_to(a) for p in a.rglob("*") if p.suffix in (".json", ".npz")}
@@ -101,7 +107,7 @@ def diff(a: Path, b: Path, ignore=()) -> int:
             for key in sorted(set(fa.files) | set(fb.files)):
                 if key not in fa.files or key not in fb.files:
                     problems.append(f"{rel}:{key}: only in {'B' if key not in fa.files else 'A'}")
-                elif fa[key].shape != fb[key].shape or not np.array_equal(fa[key], fb[key], equal_nan=True):
+                elif not _same_array(fa[key], fb[key]):
                     problems.append(f"{rel}:{key}: arrays differ")
     for line in problems:
         print(line)

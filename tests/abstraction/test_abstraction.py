@@ -135,3 +135,29 @@ def test_residual_halfwidths():
         residual_halfwidths([0.2, 0.0], 1)
     with pytest.raises(ModelError, match="subcells"):
         residual_halfwidths([0.2], 0)
+
+
+@pytest.mark.parametrize("box", [False, True])
+def test_best_related_cell_reads_stored_rows_in_place(box):
+    """A stage's stored rows with constants for the other states give the same cells as the full stage."""
+    grid = Grid(Box([0, 0], [1, 2]), (12, 9))
+    D = np.array([[2.0, 0.3], [0.3, 1.0]])
+    finder = (RelatedCells(grid, D, 0.2, halfwidths=np.array([0.15, 0.3])) if box
+              else RelatedCells(grid, D, 0.2))
+    rng = np.random.default_rng(3)
+    stored = rng.integers(0, 5, size=(2, grid.n_cells)).astype(np.float32) / 4  # ties
+    full = np.vstack([stored[0], np.full(grid.n_cells, 0.5), stored[1]]).astype(float)
+    pts = rng.uniform([-0.1, -0.1], [1.1, 2.1], size=(300, 2))
+    states = rng.integers(3, size=300)
+    expected = finder.best(pts, full, states)
+    got = finder.best(pts, stored, states, row_of=np.array([0, -1, 1]), fill=np.array([0.0, 0.5, 0.0]))
+    np.testing.assert_array_equal(got[0], expected[0])
+    np.testing.assert_array_equal(got[1], expected[1])
+    related = finder(pts)
+    for i in range(300):  # the first related cell of the largest value, in flat order
+        cells = related[i][related[i] >= 0]
+        if cells.size == 0:
+            assert expected[0][i] == -1
+        else:
+            values = full[states[i], cells]
+            assert expected[0][i] == np.min(cells[values == values.max()])

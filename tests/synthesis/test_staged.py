@@ -39,3 +39,19 @@ def test_staged_array_rows_fill_and_round_trip(tmp_path):
         a.set_row(0, 3, np.zeros(5))
     with pytest.raises(ModelError, match="fill"):
         StagedArray(3, 4, 5, rows=[0], fill=[0.0], dtype=np.float32)
+
+
+def test_take_reads_the_entries_of_the_full_stage():
+    rng = np.random.default_rng(4)
+    a = StagedArray(3, 4, 6, rows=[1, 3], fill=[0.0, 0.0, 1.0, 0.0], dtype=np.float32)
+    for k in range(3):
+        for q in (1, 3):
+            a.set_row(k, q, rng.uniform(size=6))
+    states, cells = rng.integers(4, size=40), rng.integers(6, size=40)
+    for k in range(3):
+        got = a.take(k, states, cells)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, a[k][states, cells])
+    policy = StagedArray(2, 3, 5, rows=[0], fill=[0, 2, 1], dtype=np.int16)
+    policy.set_row(1, 0, np.arange(5, dtype=np.int16))
+    np.testing.assert_array_equal(policy.take(1, [0, 0, 1, 2], [4, 1, 3, 0]), [4, 1, 2, 1])

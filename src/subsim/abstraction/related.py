@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from itertools import product
 
+import numba
 import numpy as np
 
 from .grid import Grid
@@ -70,7 +71,7 @@ class RelatedCells:
         ok = (flat >= 0) & inside
         return np.where(ok, flat, -1)
 
-    def best(self, points, values: np.ndarray, rows=None) -> tuple[np.ndarray, np.ndarray]:
+    def best(self, points, values: np.ndarray, rows=None, *, row_of=None, fill=None) -> tuple[np.ndarray, np.ndarray]:
         """Related cell with the largest value for each point.
 
         Parameters
@@ -81,6 +82,12 @@ class RelatedCells:
         rows : ndarray of int, shape (k,), optional
             Row of ``values`` to use for each point (e.g. its DFA state); needed
             when ``values`` is 2-D.
+        row_of : ndarray of int, shape (n_states,), optional
+            With 2-D ``values`` holding only some states' rows (a stored stage of a
+            :class:`~subsim.synthesis.staged.StagedArray`): the row of each state, -1 for
+            a state whose value is the constant ``fill[state]``; ``rows`` are then states.
+        fill : ndarray of float, shape (n_states,), optional
+            The constants of the states without a row (with ``row_of``).
 
         Returns
         -------
@@ -88,22 +95,33 @@ class RelatedCells:
             Best related cell, -1 where no cell is related.
         best_values : ndarray, shape (k,)
             Its value (0 where no cell is related).
+
+        Notes
+        -----
+        Ties go to the first cell in flat (C) order. The search is compiled: one pass
+        over each point's candidate cells, without building arrays of points × candidates.
         """
-        if self.halfwidths is not None:
-            return self._best_in_boxes(np.atleast_2d(np.asarray(points, dtype=float)), values, rows)
-        cells = self(points)
-        k = cells.shape[0]
-        safe = np.where(cells >= 0, cells, 0)
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        table = np.ascontiguousarray(values.reshape(1, -1) if values.ndim == 1 else values)
         if values.ndim == 1:
-            vals = values[safe]
+            states = np.zeros(len(pts), dtype=np.int64)
         else:
-            vals = values[np.asarray(rows)[:, None], safe]
-        vals = np.where(cells >= 0, vals, -np.inf)
-        j = np.argmax(vals, axis=1)
-        idx = np.arange(k)
-        best_cell = cells[idx, j]
-        best_val = np.where(best_cell >= 0, vals[idx, j], 0.0)
-        return best_cell, best_val
+            states = np.broadcast_to(np.asarray(rows, dtype=np.int64), (len(pts),))
+        if row_of is None:
+            row_of, fill = np.arange(table.shape[0], dtype=np.int64), np.zeros(table.shape[0])
+        lookup = (table, np.asarray(row_of, dtype=np.int64), np.asarray(fill, dtype=np.float64), states)
+        counts = np.asarray(self.grid.counts, dtype=np.int64)
+        lower, widths = self.grid.box.lower, self.grid.widths
+        if self.halfwidths is None:
+            return _best_in_ellipsoid(pts, self.grid.multi_index(pts), self.offsets, *lookup, counts, lower, widths,
+                                      self.D, self.epsilon**2)
+        first, last = self._index_ranges(pts)
+        n = self.grid.dim
+        # placeholders of the compiled signature where there is no parallelotope
+        transform = np.eye(n) if self.transform is None else self.transform
+        zwidths = np.full(n, np.inf) if self.transform is None else self.zwidths
+        return _best_in_index_boxes(pts, first, last, *lookup, counts, lower, widths, transform, zwidths,
+                                    self.transform is not None)
 
     def _index_ranges(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per point and axis, the first and last cell whose centre is within h (exact test)."""
@@ -126,28 +144,105 @@ class RelatedCells:
             return np.ones(e.shape[:-1], dtype=bool)
         return np.all(np.abs(e @ self.transform.T) <= self.zwidths, axis=-1)
 
-    def _best_in_boxes(self, pts: np.ndarray, values: np.ndarray, rows) -> tuple[np.ndarray, np.ndarray]:
-        """Box relations: the related cells of a point form an index box, searched as one slice."""
-        first, last = self._index_ranges(pts)
-        counts = tuple(self.grid.counts)
-        table = values.reshape((1,) + counts) if values.ndim == 1 else values.reshape((values.shape[0],) + counts)
-        rows = np.zeros(len(pts), dtype=np.int64) if values.ndim == 1 else np.asarray(rows)
-        cells = np.full(len(pts), -1, dtype=np.int64)
-        best = np.zeros(len(pts))
-        for i in range(len(pts)):
-            if np.any(first[i] > last[i]):
+
+@numba.njit(cache=True)
+def _best_in_index_boxes(pts, first, last, table, row_of, fill, states, counts, lower, widths, transform, zwidths,
+                         use_transform):  # pragma: no cover - compiled
+    # per point: the cells of its index box in C order, those inside the parallelotope
+    # |T (x − centre)| ≤ z only; the first cell of the largest value wins
+    k, n = pts.shape
+    cells = np.full(k, -1, dtype=np.int64)
+    best = np.zeros(k)
+    strides = _strides(counts)
+    idx = np.empty(n, dtype=np.int64)
+    e = np.empty(n)
+    for i in range(k):
+        empty = False
+        for d in range(n):
+            idx[d] = first[i, d]
+            empty = empty or first[i, d] > last[i, d]
+        if empty:
+            continue
+        best_cell, best_value = -1, -np.inf
+        while True:
+            inside = True
+            if use_transform:
+                for d in range(n):
+                    e[d] = pts[i, d] - (lower[d] + (idx[d] + 0.5) * widths[d])
+                for r in range(n):
+                    z = 0.0
+                    for d in range(n):
+                        z += e[d] * transform[r, d]
+                    if abs(z) > zwidths[r]:
+                        inside = False
+                        break
+            if inside:
+                flat = 0
+                for d in range(n):
+                    flat += idx[d] * strides[d]
+                v = _value(table, row_of, fill, states[i], flat)
+                if best_cell < 0 or v > best_value:
+                    best_cell, best_value = flat, v
+            d = n - 1
+            while d >= 0:
+                idx[d] += 1
+                if idx[d] <= last[i, d]:
+                    break
+                idx[d] = first[i, d]
+                d -= 1
+            if d < 0:
+                break
+        if best_cell >= 0:
+            cells[i], best[i] = best_cell, best_value
+    return cells, best
+
+
+@numba.njit(cache=True)
+def _best_in_ellipsoid(pts, base, offsets, table, row_of, fill, states, counts, lower, widths, D,
+                       eps2):  # pragma: no cover - compiled
+    # per point: the candidate offsets around its own cell in order, those in the grid with
+    # (x − centre)ᵀ D (x − centre) ≤ ε² only; the first of the largest value wins
+    k, n = pts.shape
+    cells = np.full(k, -1, dtype=np.int64)
+    best = np.zeros(k)
+    strides = _strides(counts)
+    e = np.empty(n)
+    for i in range(k):
+        best_cell, best_value = -1, -np.inf
+        for o in range(offsets.shape[0]):
+            flat = 0
+            in_grid = True
+            for d in range(n):
+                j = base[i, d] + offsets[o, d]
+                in_grid = in_grid and 0 <= j < counts[d]
+                flat += j * strides[d]
+                e[d] = pts[i, d] - (lower[d] + (j + 0.5) * widths[d])
+            if not in_grid:
                 continue
-            block = table[(rows[i],) + tuple(slice(a, b + 1) for a, b in zip(first[i], last[i]))]
-            if self.transform is not None:
-                # the box holds the parallelotope: only its cells are related
-                axes = [self.grid.box.lower[d] + (np.arange(a, b + 1) + 0.5) * self.grid.widths[d]
-                        for d, (a, b) in enumerate(zip(first[i], last[i]))]
-                centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-                inside = self._in_parallelotope(pts[i] - centres)
-                if not np.any(inside):
-                    continue
-                block = np.where(inside, block, -np.inf)
-            j = np.unravel_index(int(np.argmax(block)), block.shape)
-            cells[i] = np.ravel_multi_index(tuple(first[i] + np.asarray(j)), counts)
-            best[i] = block[j]
-        return cells, best
+            q = 0.0
+            for a in range(n):
+                row = 0.0
+                for b in range(n):
+                    row += D[a, b] * e[b]
+                q += e[a] * row
+            if q <= eps2:
+                v = _value(table, row_of, fill, states[i], flat)
+                if best_cell < 0 or v > best_value:
+                    best_cell, best_value = flat, v
+        if best_cell >= 0:
+            cells[i], best[i] = best_cell, best_value
+    return cells, best
+
+
+@numba.njit(cache=True)
+def _strides(counts):  # pragma: no cover - compiled
+    strides = np.ones(counts.size, dtype=np.int64)
+    for d in range(counts.size - 2, -1, -1):
+        strides[d] = strides[d + 1] * counts[d + 1]
+    return strides
+
+
+@numba.njit(cache=True)
+def _value(table, row_of, fill, state, flat):  # pragma: no cover - compiled
+    r = row_of[state]
+    return fill[state] if r < 0 else np.float64(table[r, flat])

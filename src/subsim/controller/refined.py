@@ -114,7 +114,6 @@ class RefinedController:
         self.covers = covers
         self._related = RelatedCells(grid, self.D, self.epsilon)
         self._related_at: dict[int, RelatedCells] = {}
-        self._cached_stage: tuple = (None, None, None)
 
     def _related_cells(self, t: int) -> RelatedCells:
         """The related-cell finder of step t (the growing box R_t, or the one relation)."""
@@ -201,14 +200,26 @@ class RefinedController:
         """Finite horizon of a time-indexed controller, None if stationary."""
         return None if self.value.ndim == 2 else self.value.shape[0] - 1
 
-    def _stage(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.value.ndim == 2:
-            return self.value, self.policy
-        k = int(np.clip(self.horizon - t, 1, self.horizon))
-        # a simulation asks for the same stage for every state of a batch: build it once
-        if self._cached_stage[0] != k:
-            self._cached_stage = (k, self.value[k], self.policy[k])
-        return self._cached_stage[1], self._cached_stage[2]
+    def _stage(self, t: int) -> int | None:
+        """Steps to go at time t (None for a stationary controller); past the horizon, the last stage."""
+        return None if self.value.ndim == 2 else int(np.clip(self.horizon - t, 1, self.horizon))
+
+    def _values(self, k: int | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Stage k's value as :meth:`RelatedCells.best` reads it: rows, each state's row, constants."""
+        if k is None:
+            return self.value, None, None
+        if isinstance(self.value, StagedArray):
+            # the stored rows in place: a simulation step reads a few cells of a stage
+            return self.value.data[k], self.value.row_of, self.value.fill
+        return self.value[k], None, None
+
+    def _choices(self, k: int | None, q: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """The policy's input index at (q, cell) of stage k."""
+        if k is None:
+            return self.policy[q, cells]
+        if isinstance(self.policy, StagedArray):
+            return self.policy.take(k, q, cells)
+        return self.policy[k, q, cells]
 
     def letters(self, x: np.ndarray) -> np.ndarray:
         """Exact letter (bitmask over the DFA atoms) of the output of each state.
@@ -265,14 +276,15 @@ class RefinedController:
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         q = np.broadcast_to(np.asarray(q, dtype=np.int64), (x.shape[0],))
-        value, policy = self._stage(t)
-        cells, _ = self._related_cells(t).best(x, value, q)
+        k = self._stage(t)
+        value, row_of, fill = self._values(k)
+        cells, _ = self._related_cells(t).best(x, value, q, row_of=row_of, fill=fill)
         missing = cells < 0
         if np.any(missing):
             near = np.clip(x[missing], self.grid.box.lower, self.grid.box.upper)
             cells[missing] = self.grid.locate(near)
         centers = self.grid.box.lower + (np.array(np.unravel_index(cells, self.grid.counts)).T + 0.5) * self.grid.widths
-        u = self.inputs[policy[q, cells]] + (x - centers) @ self.K.T
+        u = self.inputs[self._choices(k, q, cells)] + (x - centers) @ self.K.T
         if self.interface is not None:
             u = u + self.interface.correction(x, centers)
         return u, cells

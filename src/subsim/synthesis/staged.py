@@ -121,6 +121,25 @@ class StagedArray:
         out[self.rows] = self.data[k]
         return out
 
+    def take(self, k: int, states, cells) -> np.ndarray:
+        """Entries ``(states[i], cells[i])`` of stage k, without building the stage.
+
+        Parameters
+        ----------
+        k : int
+            Stage (steps to go).
+        states : ndarray of int, shape (p,)
+            DFA states.
+        cells : ndarray of int, shape (p,)
+            Cells.
+        """
+        states, cells = np.asarray(states, dtype=np.int64), np.asarray(cells, dtype=np.int64)
+        j = self.row_of[states]
+        stored = j >= 0
+        out = self.fill[states].astype(self.dtype)
+        out[stored] = self.data[k, j[stored], cells[stored]]
+        return out
+
     def row(self, k: int, q: int) -> np.ndarray:
         """The stored row of state q at stage k (a view into the storage).
 
