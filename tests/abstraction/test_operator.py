@@ -132,3 +132,27 @@ def test_chunked_means_give_the_same_int32_gather_index(monkeypatch):
     np.testing.assert_array_equal(ab.operator.gather_index, whole.gather_index)
     W = np.random.default_rng(0).uniform(size=ab.n_cells)
     np.testing.assert_array_equal(ab.operator.expectation(W), whole.expectation(W))
+
+
+@pytest.mark.parametrize("subcells", [1, 2])
+def test_a_correlation_cropped_to_the_occupied_cells_is_exact(subcells):
+    """Means gathered near the centre (a strong contraction) with a kernel wider than the grid: the FFT
+    runs on fewer than N + 2b points per axis, and every expectation is still the dense one."""
+    gm = GaussianMixture([0.7, 0.3], [[0.0, 0.1], [0.2, -0.1]], [np.diag([0.3, 0.5]), np.diag([0.2, 0.4])])
+    system = LinearSystem(np.diag([0.1, 0.3]), 0.1 * np.eye(2), gm, Box([-1, -1], [1, 1]), Box([-1, -1], [1, 1]))
+    tol = 1e-9
+    ab = abstract(system, (12, 9), 3, subcells=subcells, tail_tolerance=tol)
+    op = ab.operator
+    full = np.array(ab.grid.counts) + 2 * np.array(op.bandwidth)
+    assert np.all(np.array(op.padded_shape) < ab.grid.counts)  # only the occupied cells are kept
+    assert np.all(np.array(op.fft_shape) < full)
+    W = np.random.default_rng(3).random(ab.n_cells)
+    gap = dense_expectation(ab, W) - op.expectation(W)
+    assert gap.min() >= 0 and gap.max() <= tol + 1e-11
+
+
+def test_means_all_beyond_reach_give_zero_everywhere():
+    gm = GaussianMixture([1.0], [[0.0]], [[0.01]])
+    op = TransitionOperator(Grid(Box([0], [1]), (10,)), np.full((10, 2, 1), 7.0), gm)
+    assert np.all(op.expectation(np.ones(10)) == 0)
+    assert op.correlation_size == 2  # one cell and the sentinel

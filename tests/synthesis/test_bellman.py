@@ -127,3 +127,20 @@ def test_successor_worst_refuses_a_nan_successor_value():
         successor_worst(values[:2], group, table, row_of, fill)
     values[2, 6] = 0.25
     np.testing.assert_array_equal(successor_worst(values, group, table), np.where(np.arange(10) == 6, 0.25, 0.5))
+
+
+def test_a_float32_output_holds_the_values_rounded_down():
+    from subsim.synthesis.staged import round_down
+
+    rng = np.random.default_rng(8)
+    N, U, M = 400, 6, 700
+    corr = np.append(rng.uniform(-0.1, 1.1, M), 0.0)
+    gather = rng.integers(0, M + 1, size=(N, U))
+    delta = rng.uniform(0, 0.05, (N, U))
+    value, choice = robust_step(corr, gather, delta, 2)
+    out = np.empty(N, dtype=np.float32)
+    stored, stored_choice = robust_step(corr, gather, delta, 2, out=out)
+    assert stored is out
+    np.testing.assert_array_equal(stored, round_down(value, np.float32))
+    assert np.all(stored.astype(np.float64) <= value)
+    np.testing.assert_array_equal(stored_choice, choice)

@@ -81,26 +81,59 @@ def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float) -> t
     return tuple(int(b) for b in np.ceil(reach / widths))
 
 
+#: Parts the snapping splits the means into, each recording the cells its means occupy.
+_SNAP_PARTS = 64
+
+
 @numba.njit(parallel=True, cache=True)
-def _snap(means, lower, widths, counts, band, padded, s, block, sentinel, out):  # pragma: no cover - compiled
+def _snap(means, lower, widths, counts, band, padded, s, block, sentinel, out, low, high):  # pragma: no cover
     # per mean: its cell idx = ⌊(m − lo)/g⌋, its sub-cell ⌊((m − lo)/g − idx)·s⌋ (at most s − 1), and
     # the flat position combo·block + ravel(idx + b) in the padded grid, or the sentinel when
-    # the cell lies beyond the kernel's reach of the grid on some axis
-    n = means.shape[1]
-    for p in numba.prange(means.shape[0]):
-        combo = 0
-        pos = 0
-        valid = True
-        for d in range(n):
-            rel = (means[p, d] - lower[d]) / widths[d]
-            idx = np.floor(rel)
-            sub = min(np.int64(np.floor((rel - idx) * s)), s - 1)
-            i = np.int64(idx)
-            if not (-band[d] <= i < counts[d] + band[d]):
-                valid = False
-            combo = combo * s + sub
-            pos = pos * padded[d] + (i + band[d])
-        out[p] = combo * block + pos if valid else sentinel
+    # the cell lies beyond the kernel's reach of the grid on some axis; each part of the means
+    # keeps, per axis, the lowest and highest cell of its valid ones (in low[part], high[part])
+    n, total = means.shape[1], means.shape[0]
+    parts = low.shape[0]
+    for part in numba.prange(parts):
+        for p in range(part * total // parts, (part + 1) * total // parts):
+            combo = 0
+            pos = 0
+            valid = True
+            for d in range(n):
+                rel = (means[p, d] - lower[d]) / widths[d]
+                idx = np.floor(rel)
+                sub = min(np.int64(np.floor((rel - idx) * s)), s - 1)
+                i = np.int64(idx)
+                if not (-band[d] <= i < counts[d] + band[d]):
+                    valid = False
+                combo = combo * s + sub
+                pos = pos * padded[d] + (i + band[d])
+            if valid:
+                out[p] = combo * block + pos
+                for d in range(n):
+                    i = np.int64(np.floor((means[p, d] - lower[d]) / widths[d]))
+                    low[part, d] = min(low[part, d], i)
+                    high[part, d] = max(high[part, d], i)
+            else:
+                out[p] = sentinel
+
+
+@numba.njit(parallel=True, cache=True)
+def _recode(index, shape, block, sentinel, start, new_shape, new_block, new_sentinel):  # pragma: no cover - compiled
+    # in place: a position in blocks of `shape` to the same cell in blocks of `new_shape` starting at `start`
+    n = shape.size
+    for i in numba.prange(index.size):
+        v = np.int64(index[i])
+        if v == sentinel:
+            index[i] = new_sentinel
+            continue
+        combo, pos = v // block, v % block
+        out, scale = 0, 1
+        for d in range(n - 1, -1, -1):
+            j = pos % shape[d]
+            pos //= shape[d]
+            out += (j - start[d]) * scale
+            scale *= new_shape[d]
+        index[i] = combo * new_block + out
 
 
 class TransitionOperator:
@@ -165,14 +198,17 @@ class TransitionOperator:
         s = self.subcells
 
         self.bandwidth = kernel_bandwidth(noise, g, tail_tolerance)
-        self.padded_shape = tuple(c + 2 * b for c, b in zip(grid.counts, self.bandwidth))
-        self.fft_shape = tuple(fft.next_fast_len(p, real=True) for p in self.padded_shape)
+        # every cell a snapped mean can put mass on the grid from: −b .. N + b − 1 per axis
+        full_shape = tuple(c + 2 * b for c, b in zip(grid.counts, self.bandwidth))
         self.offsets = ((np.arange(s) + 0.5) / s - 0.5)[None, :] * g[:, None]  # (n, s)
-        block = int(np.prod(self.padded_shape))
         self._n_combos = s**n
-        self._sentinel = self._n_combos * block
+        full_block = int(np.prod(full_shape))
+        full_sentinel = self._n_combos * full_block
         # the smallest index type that holds the sentinel (docs/method.md §4.1: stored arrays stay O(cells))
-        dtype = np.int32 if self._sentinel < np.iinfo(np.int32).max else np.int64
+        dtype = np.int32 if full_sentinel < np.iinfo(np.int32).max else np.int64
+        # the lowest and highest cell, per axis, a snapped mean within reach occupies
+        self._occupied = (np.full(n, np.iinfo(np.int64).max, dtype=np.int64), np.full(n, np.iinfo(np.int64).min,
+                                                                                      dtype=np.int64))
         if chunked:
             first = np.asarray(means(slice(0, 1)), dtype=float)
             self.n_inputs = first.shape[1]
@@ -181,22 +217,55 @@ class TransitionOperator:
             for start in range(0, grid.n_cells, step):
                 cells = slice(start, min(start + step, grid.n_cells))
                 chunk = np.asarray(means(cells), dtype=float)
-                self.gather_index[cells] = self._successor_index(chunk, block)
+                self.gather_index[cells] = self._successor_index(chunk, full_shape, full_block, full_sentinel)
         else:
             self.n_inputs = means.shape[1]
-            self.gather_index = self._successor_index(means, block).astype(dtype)
-        self._block = block
+            self.gather_index = self._successor_index(means, full_shape, full_block, full_sentinel).astype(dtype)
+        self._crop(full_shape, full_block, full_sentinel)
         self._spectra, self._kernel_norm = self._build_spectra()
 
-    def _successor_index(self, means: np.ndarray, block: int) -> np.ndarray:
-        """Flat position in the correlation output of each snapped mean (the sentinel if outside)."""
+    def _crop(self, full_shape: tuple, full_block: int, full_sentinel: int) -> None:
+        """Keep only the cells the snapped means occupy: the correlation's block, FFT size and gather index.
+
+        The block spans, per axis, the cells from the lowest to the highest snapped mean
+        (``output_start`` .. ``output_start + padded_shape − 1``). A circular correlation of
+        length L reads ``κ[(j − p) mod L]``; for j in 0..N−1 and p in that span every
+        difference ``j − p`` lies in ``[−hi, N − 1 − lo]``, and no such difference shifted by
+        ±L falls in the kernel's support ``[−b, b]`` when L ≥ N − lo + b and L ≥ hi + b + 1:
+        with L ≥ N and L ≥ 2b + 1 too (W and the kernel fit), the entries read are those of
+        the linear correlation, exactly (docs/method.md §4).
+        """
+        counts, band = np.array(self.grid.counts), np.array(self.bandwidth)
+        lo, hi = self._occupied
+        del self._occupied
+        if np.any(lo > hi):  # no mean within reach of the grid: one cell, every entry the sentinel
+            lo, hi = np.zeros_like(lo), np.zeros_like(hi)
+        self.output_start = tuple(int(v) for v in lo)
+        self.padded_shape = tuple(int(v) for v in hi - lo + 1)
+        need = np.maximum.reduce([counts, 2 * band + 1, counts - lo + band, hi + band + 1])
+        self.fft_shape = tuple(fft.next_fast_len(int(v), real=True) for v in need)
+        self._block = int(np.prod(self.padded_shape))
+        self._sentinel = self._n_combos * self._block
+        with parallel_threads(self.gather_index.size):
+            _recode(self.gather_index.reshape(-1), np.asarray(full_shape, dtype=np.int64), full_block, full_sentinel,
+                    lo + band, np.asarray(self.padded_shape, dtype=np.int64), self._block, self._sentinel)
+
+    def _successor_index(self, means: np.ndarray, shape: tuple, block: int, sentinel: int) -> np.ndarray:
+        """Flat position of each snapped mean in a correlation whose blocks span the cells ``−b .. N + b − 1``.
+
+        The sentinel where the mean lies beyond the kernel's reach of the grid; the cells the
+        others occupy widen ``_occupied``.
+        """
         grid = self.grid
         flat = np.ascontiguousarray(means, dtype=np.float64).reshape(-1, grid.dim)
         out = np.empty(flat.shape[0], dtype=np.int64)
+        low = np.full((_SNAP_PARTS, grid.dim), np.iinfo(np.int64).max, dtype=np.int64)
+        high = np.full((_SNAP_PARTS, grid.dim), np.iinfo(np.int64).min, dtype=np.int64)
         with parallel_threads(flat.size):
             _snap(flat, np.asarray(grid.box.lower, dtype=np.float64), np.asarray(grid.widths, dtype=np.float64),
                   np.asarray(grid.counts, dtype=np.int64), np.asarray(self.bandwidth, dtype=np.int64),
-                  np.asarray(self.padded_shape, dtype=np.int64), self.subcells, block, self._sentinel, out)
+                  np.asarray(shape, dtype=np.int64), self.subcells, block, sentinel, out, low, high)
+        self._occupied = (np.minimum(self._occupied[0], low.min(axis=0)), np.maximum(self._occupied[1], high.max(axis=0)))
         return out.reshape(means.shape[:-1])
 
     def _snapped_cells(self, input_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -204,7 +273,7 @@ class TransitionOperator:
         gi = self.gather_index[:, input_index].astype(np.int64)
         valid = gi != self._sentinel
         combo, pos = np.divmod(np.where(valid, gi, 0), self._block)
-        idx = np.stack(np.unravel_index(pos, self.padded_shape), axis=-1) - np.array(self.bandwidth)
+        idx = np.stack(np.unravel_index(pos, self.padded_shape), axis=-1) + np.array(self.output_start)
         sub = np.stack(np.unravel_index(combo, (self.subcells,) * self.grid.dim), axis=-1)
         return idx, sub, valid
 
@@ -322,9 +391,12 @@ class TransitionOperator:
 
     def _inverse(self, X: np.ndarray) -> np.ndarray:
         n = X.ndim
+        # the block's cells start at output_start, i.e. at row output_start + b of the convolution
+        first = [a + b for a, b in zip(self.output_start, self.bandwidth)]
+        crop = [slice(f, f + p) for f, p in zip(first, self.padded_shape)]
         for d in range(n - 1):
-            X = fft.ifft(X, axis=d, overwrite_x=True)[(slice(None),) * d + (slice(0, self.padded_shape[d]),)]
-        return fft.irfft(X, n=self.fft_shape[-1], axis=n - 1)[..., : self.padded_shape[-1]]
+            X = fft.ifft(X, axis=d, overwrite_x=True)[(slice(None),) * d + (crop[d],)]
+        return fft.irfft(X, n=self.fft_shape[-1], axis=n - 1)[..., crop[-1]]
 
     def _roundoff_guard(self, W: np.ndarray) -> float:
         # A normwise bound on the error of an FFT convolution (forward transforms,

@@ -37,8 +37,8 @@ SECONDS_PER_COUPLING_CELL = 5e-5
 #: region LMI and its re-check; van-der-pol.toml's 40x40 regions).
 SECONDS_PER_REGION = 0.1
 #: Seconds per simulated step of one Monte Carlo run on one core (the controller's search of the related
-#: cells and the model's step; package delivery's main job: 18.1 M steps in 289 s on the 2 cores).
-SECONDS_PER_RUN_STEP = 3.2e-5
+#: cells and the model's step; package delivery's main job: 18.1 M steps in 36 s on the 2 cores).
+SECONDS_PER_RUN_STEP = 4.0e-6
 #: Cells across the resolution scale of an axis on the finest grid chosen (the tuned shipped
 #: files have 25 to 90 across their narrowest region).
 CELLS_PER_SCALE = 80

@@ -32,6 +32,7 @@ def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover 
     n_cells, n_inputs = gather.shape
     n_choices = n_inputs // adversarial
     n_bad = 0
+    low = value.dtype.type(-np.inf)
     for i in numba.prange(n_cells):
         best = -np.inf
         arg = 0
@@ -51,7 +52,12 @@ def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover 
                 best = worst
                 arg = c
         if total < np.inf:
-            value[i] = min(max(best, 0.0), 1.0)
+            v = min(max(best, 0.0), 1.0)
+            # stored in the output's type rounded down (float32 storage: docs/soundness.md)
+            r = value.dtype.type(v)
+            if r > v:
+                r = np.nextafter(r, low)
+            value[i] = r
         else:
             value[i] = np.nan  # the mark robust_step looks for; it raises before returning
             n_bad += 1
@@ -60,7 +66,7 @@ def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover 
 
 
 def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int,
-                choice: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                choice: np.ndarray | None = None, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One robust Bellman step from the correlation output.
 
     Parameters
@@ -77,11 +83,16 @@ def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int,
     choice : ndarray of int of shape (N,), optional
         Where to write the choices (e.g. a row of the stored policy, in its small
         integer type); a new int64 array if omitted.
+    out : ndarray of float32 or float64 of shape (N,), optional
+        Where to write the values (e.g. a row of the stored value function); a float32
+        ``out`` receives each value rounded down, as
+        :func:`~subsim.synthesis.staged.round_down` would store it. A new float64 array
+        if omitted.
 
     Returns
     -------
     value : ndarray of shape (N,)
-        The clipped robust value.
+        The clipped robust value (``out`` if given).
     choice : ndarray of int of shape (N,)
         The controller choice attaining it (the first maximum, unclipped).
 
@@ -96,7 +107,7 @@ def robust_step(corr: np.ndarray, gather: np.ndarray, delta, adversarial: int,
     """
     N = gather.shape[0]
     d = np.broadcast_to(np.asarray(delta, dtype=np.float64), gather.shape)
-    value = np.empty(N)
+    value = np.empty(N) if out is None else out
     if choice is None:
         choice = np.empty(N, dtype=np.int64)
     with parallel_threads(gather.size):

@@ -587,11 +587,12 @@ class _Bellman:
         self.n_choices = abstraction.n_inputs // self.adversarial
         self._corr = None
 
-    def __call__(self, W: np.ndarray, choice: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, W: np.ndarray, choice: np.ndarray | None = None,
+                 out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         if self._corr is None:  # one correlation buffer for the whole synthesis
             self._corr = np.empty(self.op.correlation_size)
         corr = self.op.correlate(W, out=self._corr)
-        return robust_step(corr, self.op.gather_index, self.delta, self.adversarial, choice=choice)
+        return robust_step(corr, self.op.gather_index, self.delta, self.adversarial, choice=choice, out=out)
 
 
 def _policy_dtype(n_choices: int):
@@ -705,13 +706,13 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
         # is computed from exactly the values the controller will compare, so it stays a
         # sub-solution
         previous = value.data[k - 1]
+        # each stage written in place, rounded down to the storage type by the step itself
         for q in groups:
-            new, _ = bellman(successor_worst(previous, *groups[q], value.row_of, value.fill),
-                             choice=policy.row(k, q))
-            value.set_row(k, q, new)
+            bellman(successor_worst(previous, *groups[q], value.row_of, value.fill), choice=policy.row(k, q),
+                    out=value.row(k, q))
         if algo.hold:
-            new, _ = bellman(value.row(k - 1, dfa.accepting).astype(np.float64), choice=policy.row(k, dfa.accepting))
-            value.set_row(k, dfa.accepting, new)
+            bellman(value.row(k - 1, dfa.accepting).astype(np.float64), choice=policy.row(k, dfa.accepting),
+                    out=value.row(k, dfa.accepting))
         bar.update(1)
     bar.close()
     return value, policy, [SCCReport(stored, H, 0.0, True, time.perf_counter() - start)]
