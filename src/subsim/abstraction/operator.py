@@ -136,6 +136,18 @@ def _recode(index, shape, block, sentinel, start, new_shape, new_block, new_sent
         index[i] = combo * new_block + out
 
 
+@numba.njit(cache=True)
+def _norms(W):  # pragma: no cover - compiled
+    # Σ|W|, Σ W² and max |W| in one pass (a NaN propagates into the sums)
+    l1 = squares = top = 0.0
+    for w in W:
+        a = abs(w)
+        l1 += a
+        squares += a * a
+        top = max(top, a)
+    return l1, squares, top
+
+
 class TransitionOperator:
     """Expectation operator ``W ↦ E[W(x̂⁺) | x̂, û]`` of a grid abstraction.
 
@@ -408,9 +420,10 @@ class TransitionOperator:
         # (about 3e-14 for the package delivery, guarded here rather than neglected).
         size = int(np.prod(self.fft_shape))
         l1, l2 = self._kernel_norm
-        w1, w2 = float(np.sum(np.abs(W))), float(np.sqrt(np.sum(W**2)))
+        w1, squares, top = _norms(W.reshape(-1))
+        w2 = float(np.sqrt(squares))
         entries = float(sum(2 * b + 1 for b in self.bandwidth))
-        kernel = KERNEL_ENTRY_ULPS * _UNIT_ROUNDOFF * entries * float(np.max(np.abs(W), initial=0.0))
+        kernel = KERNEL_ENTRY_ULPS * _UNIT_ROUNDOFF * entries * top
         return 16 * _UNIT_ROUNDOFF * np.log2(max(size, 2)) * (w2 * l1 + w1 * l2) + kernel + 1e-300
 
     def expectation(self, W: np.ndarray) -> np.ndarray:
