@@ -161,3 +161,20 @@ def test_best_related_cell_reads_stored_rows_in_place(box):
         else:
             values = full[states[i], cells]
             assert expected[0][i] == np.min(cells[values == values.max()])
+
+
+@pytest.mark.parametrize("A", [[[0.3, 0.1], [0.0, 0.5]], [[1.2, -0.4], [0.3, 0.9]]])
+def test_the_linear_span_estimate_holds_the_occupied_cells(A):
+    """The memory estimate's span of a linear model's means contains the cells the operator keeps."""
+    from subsim.abstraction.memory import _occupied_cells
+    from subsim.abstraction.operator import kernel_bandwidth
+
+    system = LinearSystem(np.array(A), np.array([[1.0], [0.5]]), GaussianMixture([1.0], [[0.0, 0.0]], [0.02 * np.eye(2)]),
+                          Box([-1, -2], [1, 2]), Box([-0.5], [0.5]), c=[0.1, -0.2])
+    counts = np.array([40, 30])
+    ab = abstract(system, tuple(counts), 5)
+    widths = system.state_space.widths / counts
+    lo, hi = _occupied_cells(system, counts, widths, np.array(kernel_bandwidth(system.noise, widths, 1e-9)))
+    start, shape = np.array(ab.operator.output_start), np.array(ab.operator.padded_shape)
+    assert np.all(lo <= start) and np.all(start + shape - 1 <= hi)
+    assert estimate_memory(system, tuple(counts), 5) >= ab.operator.memory_bytes()

@@ -9,12 +9,13 @@ import pytest
 
 from subsim.abstraction.grid import Grid, residual_halfwidths
 from subsim.abstraction.memory import estimate_memory
-from subsim.abstraction.sizing import monte_carlo_seconds
+from subsim.abstraction.sizing import RUN_BASE_MIB, monte_carlo_seconds
 from subsim.cases import CASES
 from subsim.coupling.relate import floor
 from subsim.errors import ModelError
 from subsim.network.local import local_setup, local_shares
 from subsim.problem.check import check_network, check_problem
+from subsim.problem.plan import make_plan
 from subsim.spec.dfa import to_dfa
 from subsim.threads import processes_for
 from subsim.synthesis.design import abstract_inputs, epsilon_floor
@@ -129,7 +130,10 @@ def test_memory_line(name):
     need = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
                            n_dfa_states=to_dfa(case.spec, nominal.atoms).n_states, horizon=25)
     text = line(check_problem(case), "memory estimate")
-    assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis ")
+    assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, ")
+    # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto")
+    copies = 2 if case.relation == "auto" else 1
+    assert f"peak about {RUN_BASE_MIB + copies * need / 2**20:.0f} MiB for the whole run" in text
 
 
 def test_unknown_coupling_is_refused():
@@ -228,15 +232,23 @@ def test_network_memory_lines():
     report = check_network(case)
     lines = [ln.strip() for ln in report.splitlines() if ln.strip().startswith("memory estimate")]
     net = case.networks[case.sets[0]]
+    needs = []
     for text, (name, sub) in zip(lines, net.subsystems.items()):
         design = case.designs[name]
         levels = np.broadcast_to(np.atleast_1d(design.internal_levels), (len(sub.internal),))
         n_inputs = int(np.prod(design.input_levels) * np.prod(levels))
-        need = estimate_memory(sub.nominal, design.grid, n_inputs, subcells=design.subcells,
-                               n_dfa_states=to_dfa(sub.spec, sub.nominal.atoms).n_states, horizon=case.horizon,
-                               pair_delta=False)
-        assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB;")
-    assert len(lines) == 2
+        needs.append(estimate_memory(sub.nominal, design.grid, n_inputs, subcells=design.subcells,
+                                     n_dfa_states=to_dfa(sub.spec, sub.nominal.atoms).n_states, horizon=case.horizon,
+                                     pair_delta=False))
+        assert text.startswith(f"memory estimate: {needs[-1] / 2**20:.0f} MiB;")
+    # the whole run keeps every subsystem's controller
+    assert lines[2].startswith(f"memory estimate: peak about {RUN_BASE_MIB + sum(needs) / 2**20:.0f} MiB for the whole run")
+    assert len(lines) == 3
+    # its Monte Carlo checks: the runs kept, the points, the truth and 8 points of Θ, every step of each subsystem
+    plan = make_plan(case, progress=False)
+    kept = len(case.sets) * (2 if case.compare_couplings else 1)
+    steps = kept * len(plan.points) * (plan.mc_runs + 8 * plan.vertex_runs) * case.horizon * 2
+    assert f"{monte_carlo_seconds(steps, 1):.0f} s for the Monte Carlo checks (on one core)" in report
 
 
 def test_the_report_says_whether_and_how_a_growing_relation_applies():

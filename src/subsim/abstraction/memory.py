@@ -15,7 +15,7 @@ import numpy as np
 from scipy import fft
 
 from ..errors import GridTooLargeError
-from ..models.system import System
+from ..models.system import LinearSystem, System
 from .operator import MEANS_CHUNK_BYTES, kernel_bandwidth
 
 __all__ = ["AUTO_FLOAT32_BYTES", "available_memory", "estimate_memory", "check_memory"]
@@ -84,7 +84,9 @@ def estimate_memory(
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
     padded = counts + 2 * band
-    fft_cells = int(np.prod([fft.next_fast_len(int(p), real=True) for p in padded]))
+    lo, hi = _occupied_cells(system, counts, widths, band)
+    fft_shape = np.maximum.reduce([counts, 2 * band + 1, counts - lo + band, hi + band + 1])
+    fft_cells = int(np.prod([fft.next_fast_len(int(p), real=True) for p in fft_shape]))
     combos = subcells**n
     pairs = N * n_inputs
     # one chunk of x, u and f(x, u) per pair with its snapping temporaries (rel, idx, sub, positions)
@@ -92,7 +94,7 @@ def estimate_memory(
     means = 9 * chunk_pairs * n * 8 + chunk_pairs * system.n_inputs * 8
     gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
     spectra = combos * fft_cells * 8
-    fft_work = combos * int(np.prod(padded)) * 8 + 4 * fft_cells * 8
+    fft_work = combos * int(np.prod(hi - lo + 1)) * 8 + 4 * fft_cells * 8
     # δ per (cell, input), the previous stage, W, the new row
     synthesis = pairs * 8 * bool(pair_delta) + (n_dfa_states + 4) * N * 8
     if horizon is None:
@@ -103,6 +105,25 @@ def estimate_memory(
         value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
         synthesis += (horizon + 1) * rows * N * (value_bytes + 1)
     return int(means + gather + spectra + fft_work + synthesis)
+
+
+def _occupied_cells(system: System, counts: np.ndarray, widths: np.ndarray, band: np.ndarray):
+    """Per axis, the lowest and highest cell a snapped mean can occupy (the correlation's span, method §4).
+
+    Any cell within the kernel's reach of the grid in general; for a linear model, the cells
+    its means ``A x + B u + c`` reach over X × U (with a cell of margin), which for a
+    contraction is much less.
+    """
+    lo, hi = -band, counts + band - 1
+    if isinstance(system, LinearSystem):
+        X, U = system.state_space, system.input_space
+        centre = system.A @ ((X.lower + X.upper) / 2) + system.B @ ((U.lower + U.upper) / 2) + system.c
+        radius = np.abs(system.A) @ (X.widths / 2) + np.abs(system.B) @ (U.widths / 2)
+        reach_lo = np.floor((centre - radius - X.lower) / widths) - 1
+        reach_hi = np.floor((centre + radius - X.lower) / widths) + 1
+        lo = np.clip(reach_lo, lo, hi).astype(np.int64)
+        hi = np.clip(reach_hi, lo, hi).astype(np.int64)
+    return lo, hi
 
 
 def check_memory(

@@ -39,6 +39,13 @@ SECONDS_PER_REGION = 0.1
 #: Seconds per simulated step of one Monte Carlo run on one core (the controller's search of the related
 #: cells and the model's step; package delivery's main job: 18.1 M steps in 36 s on the 2 cores).
 SECONDS_PER_RUN_STEP = 4.0e-6
+#: Resident memory of a ``subsim run`` before its first grid (the interpreter, numpy, scipy, cvxpy,
+#: sympy, numba and matplotlib imported: 266 MiB measured on the CI machine).
+RUN_BASE_MIB = 270.0
+#: Seconds of a ``subsim run`` that no grid accounts for: the first LMI solve, forking the Monte
+#: Carlo workers, the figures (bas-7d.toml and bas-4d-reduced.toml: 2.7 and 3.7 s in all, 1 s of it
+#: abstraction and synthesis).
+RUN_BASE_SECONDS = 2.0
 #: Cells across the resolution scale of an axis on the finest grid chosen (the tuned shipped
 #: files have 25 to 90 across their narrowest region).
 CELLS_PER_SCALE = 80
@@ -189,6 +196,19 @@ def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: i
     """
     return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states) + \
         coupling_seconds(n_cells, coupling_builds, regions)
+
+
+def run_peak_mib(abstraction_bytes: int, copies: int = 1) -> float:
+    """Estimated peak resident memory of a whole run, in MiB.
+
+    Parameters
+    ----------
+    abstraction_bytes : int
+        :func:`~subsim.abstraction.estimate_memory` of one abstraction and synthesis.
+    copies : int, default 1
+        How many are alive at once (2 where ``relation = "auto"`` compares two kinds).
+    """
+    return RUN_BASE_MIB + max(1, int(copies)) * abstraction_bytes / 2**20
 
 
 def monte_carlo_seconds(run_steps: int, cores: int) -> float:

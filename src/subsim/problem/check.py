@@ -8,7 +8,7 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, estimate_memory
 from ..abstraction.grid import Grid
-from ..abstraction.sizing import monte_carlo_seconds, run_seconds, synthesis_seconds
+from ..abstraction.sizing import RUN_BASE_SECONDS, monte_carlo_seconds, run_peak_mib, run_seconds, synthesis_seconds
 from ..threads import processes_for
 from .plan import growing_applies, feedback_share, make_plan, run_cost
 from .problem import Problem, NetworkProblem
@@ -173,8 +173,9 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     lines.append(f"  growing relation (relation = \"growing\"): {_growing_note(model, case)}")
     need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
     available = available_memory()
-    lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis "
-                 f"(available now: {available / 2**20:.0f} MiB)"
+    copies = 2 if case.relation == "auto" else 1
+    lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
+                 f"{run_peak_mib(need, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
                     else ""))
     lines.append(_time_line(case, model, grid, n_inputs, dfa))
@@ -198,11 +199,27 @@ def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
     per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
     cores = processes_for(per_point)
     checks = monte_carlo_seconds(len(plan.points) * per_point, cores)
-    return (f"  time estimate: about {design + checks:.0f} s for the whole run: {design:.0f} s for {syntheses} "
-            f"synthesis(es) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte Carlo "
-            f"checks ({len(plan.points)} initial state(s) x {plan.mc_runs} runs at the truth"
+    return (f"  time estimate: about {RUN_BASE_SECONDS + design + checks:.0f} s for the whole run: {design:.0f} s for "
+            f"{syntheses} synthesis(es) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte "
+            f"Carlo checks ({len(plan.points)} initial state(s) x {plan.mc_runs} runs at the truth"
             + (f" and {plan.vertex_runs} at each of {vertices} vertices" if vertices else "")
-            + f", on {cores} core(s)); writing the results comes on top")
+            + f", on {cores} core(s)), {RUN_BASE_SECONDS:.0f} s of set-up and figures; writing the results comes "
+            "on top")
+
+
+def _network_checks_seconds(case: NetworkProblem) -> float:
+    """The network's Monte Carlo checks: every run kept, initial state and θ tried, each step of every subsystem."""
+    try:
+        plan = make_plan(case, progress=False)
+    except SubsimError:
+        return 0.0
+    net = case.networks[case.sets[0]]
+    uncertain = any(isinstance(s.model, UncertainSystem) for s in net.subsystems.values())
+    # validation_thetas: 6 corners and 2 interior points of Θ
+    runs = plan.mc_runs + (8 * plan.vertex_runs if uncertain and plan.mc_runs > 0 else 0)
+    kept = len(case.sets) * (2 if case.compare_couplings else 1)
+    steps = kept * len(plan.points) * runs * case.horizon * len(net.subsystems)
+    return monte_carlo_seconds(steps, 1)
 
 
 def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
@@ -236,7 +253,7 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
     for w in net.wires:
         lo, hi = net.bounds[(w.source, w.output)]
         lines.append(f"  wire {w}, C = [{lo:g}, {hi:g}]")
-    total = 0.0
+    total, peak = 0.0, 0.0
     for name, sub in net.subsystems.items():
         design = case.designs[name]
         nominal = sub.nominal
@@ -253,11 +270,15 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
         need, seconds = _cost(nominal, grid, n_inputs, design.subcells, dfa, case.horizon,
                               pair_delta=design.relation != "growing")
         total += seconds * len(case.sets) * (2 if case.compare_couplings else 1)
+        peak += need  # every subsystem's controller (its staged values and policy) is kept to the end
         lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")
         lines.append(f"    memory estimate: {need / 2**20:.0f} MiB; time estimate: about {seconds:.0f} s per set")
-    lines.append(f"  time estimate: about {total:.0f} s for abstractions and syntheses of {len(case.sets)} set(s)"
-                 + (" and the comparison run" if case.compare_couplings else "")
-                 + f"; the couplings and the Monte Carlo checks come on top (available memory now: "
+    checks = _network_checks_seconds(case)
+    lines.append(f"  time estimate: about {RUN_BASE_SECONDS + total + checks:.0f} s for the whole run: {total:.0f} s "
+                 "for abstractions and "
+                 f"syntheses of {len(case.sets)} set(s)" + (" and the comparison run" if case.compare_couplings else "")
+                 + f", {checks:.0f} s for the Monte Carlo checks (on one core); the couplings come on top")
+    lines.append(f"  memory estimate: peak about {run_peak_mib(peak):.0f} MiB for the whole run (available now: "
                  f"{available_memory() / 2**20:.0f} MiB)")
     return "\n".join(lines)
 
