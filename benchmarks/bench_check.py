@@ -53,6 +53,10 @@ def _measure(name: str, out: Path) -> dict:
     return {"seconds": summary["timings_s"]["total"], "peak_mib": summary["peak_rss_mb"], "wall": wall}
 
 
+def _figure(value, unit: str) -> str:
+    return "—" if value is None else f"{value:.0f} {unit}"
+
+
 def _ratio(estimate, measured) -> str:
     return "—" if not estimate or not measured else f"{estimate / measured:.2f}"
 
@@ -74,10 +78,11 @@ def main() -> None:
             got = _measure(name, base / Path(name).stem)
             rows.append({"problem": name, "estimate": est, "measured": got})
             if "error" in got:
-                print(f"| {Path(name).stem} | {est['seconds']} s | failed: {got['error']} | | | | |", flush=True)
+                print(f"| {Path(name).stem} | {_figure(est['seconds'], 's')} | failed: {got['error']} | | | | |",
+                      flush=True)
                 continue
-            print(f"| {Path(name).stem} | {est['seconds']:.0f} s | {got['seconds']:.1f} s | "
-                  f"{_ratio(est['seconds'], got['seconds'])} | {est['peak_mib'] or 0:.0f} MiB | "
+            print(f"| {Path(name).stem} | {_figure(est['seconds'], 's')} | {got['seconds']:.1f} s | "
+                  f"{_ratio(est['seconds'], got['seconds'])} | {_figure(est['peak_mib'], 'MiB')} | "
                   f"{got['peak_mib']:.0f} MiB | {_ratio(est['peak_mib'], got['peak_mib'])} |", flush=True)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
