@@ -200,7 +200,7 @@ class RefinedController:
         """Finite horizon of a time-indexed controller, None if stationary."""
         return None if self.value.ndim == 2 else self.value.shape[0] - 1
 
-    def _stage(self, t: int) -> int | None:
+    def _steps_to_go(self, t: int) -> int | None:
         """Steps to go at time t (None for a stationary controller); past the horizon, the last stage."""
         return None if self.value.ndim == 2 else int(np.clip(self.horizon - t, 1, self.horizon))
 
@@ -276,7 +276,7 @@ class RefinedController:
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         q = np.broadcast_to(np.asarray(q, dtype=np.int64), (x.shape[0],))
-        k = self._stage(t)
+        k = self._steps_to_go(t)
         value, row_of, fill = self._values(k)
         cells, _ = self._related_cells(t).best(x, value, q, row_of=row_of, fill=fill)
         missing = cells < 0
