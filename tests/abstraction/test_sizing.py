@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from subsim import Box, GaussianMixture, LinearSystem, Region
-from subsim.abstraction.memory import estimate_memory
+from subsim import Box, GaussianMixture, LinearSystem, Region, System
+from subsim.abstraction.memory import correlation_points, estimate_memory
 from subsim.abstraction.sizing import (CELLS_PER_SCALE, Budget, choose_grid, coupling_seconds, resolution_scale,
                                        run_seconds, synthesis_seconds)
 from subsim.errors import ModelError
@@ -46,11 +46,14 @@ def test_a_tight_budget_coarsens_every_axis_until_the_estimates_fit(seconds, mem
     cells = int(np.prod(choice.counts))
     # the returned estimates are those of the chosen grid, and they fit
     assert choice.memory == estimate_memory(sys, choice.counts, 9, n_dfa_states=3, horizon=20) <= memory
-    assert choice.seconds == pytest.approx(3 * synthesis_seconds(cells, 9, 20, 1)) and choice.seconds <= seconds
+    # the synthesis pays per score and per point of the correlation's FFT (sampled span of the means)
+    points = correlation_points(sys, choice.counts, sampled=True)
+    assert choice.seconds == pytest.approx(3 * synthesis_seconds(cells, 9, 20, 1, points)) and choice.seconds <= seconds
     # a tenth finer on every axis would not fit: the grid is (nearly) the finest that does
     finer = [int(np.ceil(1.1 * c)) for c in choice.counts]
     over = (estimate_memory(sys, finer, 9, n_dfa_states=3, horizon=20) > memory or
-            3 * synthesis_seconds(int(np.prod(finer)), 9, 20, 1) > seconds)
+            3 * synthesis_seconds(int(np.prod(finer)), 9, 20, 1, correlation_points(sys, finer, sampled=True))
+            > seconds)
     assert over
     # the proportions are kept: 10/1 against 4/2
     assert choice.counts[0] / choice.counts[1] == pytest.approx(5.0, rel=0.1)
@@ -68,7 +71,8 @@ def test_region_lmis_are_a_fixed_cost_the_grid_does_not_pay_for():
     # 2 builds x 40 regions x 0.1 s = 8 s of the 10: the grid gets the rest (or a quarter of the budget)
     assert np.prod(taxed.counts) < np.prod(free.counts)
     cells = int(np.prod(taxed.counts))
-    assert taxed.seconds == pytest.approx(run_seconds(cells, 9, 20, 1, syntheses=1, coupling_builds=2, regions=40))
+    assert taxed.seconds == pytest.approx(run_seconds(cells, 9, 20, 1, syntheses=1, coupling_builds=2, regions=40,
+                                                      fft_points=correlation_points(sys, taxed.counts, sampled=True)))
     assert coupling_seconds(0, 2, 40) == pytest.approx(8.0)
 
 
@@ -78,3 +82,24 @@ def test_a_bad_budget_names_its_argument(kw, argument):
     with pytest.raises(ModelError) as info:
         Budget(**kw)
     assert info.value.argument == argument
+
+
+def test_the_synthesis_estimate_pays_for_the_fft_points():
+    """SECONDS_PER_SCORE per (cell, input, step, row) and SECONDS_PER_FFT_POINT per FFT point, step and row."""
+    from subsim.abstraction.sizing import SECONDS_PER_FFT_POINT, SECONDS_PER_PAIR, SECONDS_PER_SCORE
+
+    got = synthesis_seconds(1000, 4, 10, 2, fft_points=5000)
+    assert got == pytest.approx(1000 * 4 * SECONDS_PER_PAIR + 20 * (4000 * SECONDS_PER_SCORE + 5000 * SECONDS_PER_FFT_POINT))
+    assert synthesis_seconds(1000, 4, 10, 2) == pytest.approx(synthesis_seconds(1000, 4, 10, 2, fft_points=1000))
+
+
+def test_the_sampled_span_is_within_the_bound_and_tight_for_a_contraction():
+    """The sampled span of the means (for time) lies inside the bound (for memory), and for x⁺ = 0.2 x it
+    is a small part of the grid: a fifth of each axis around the centre, plus the kernel."""
+    lin = LinearSystem(0.2 * np.eye(2), np.eye(2), GaussianMixture([1.0], [[0.0, 0.0]], [0.01 * np.eye(2)]),
+                       Box([-1, -1], [1, 1]), Box([-0.01, -0.01], [0.01, 0.01]))
+    bound, sampled = correlation_points(lin, (200, 200)), correlation_points(lin, (200, 200), sampled=True)
+    assert sampled <= bound < 200**2 * 4
+    generic = System(lambda x, u: 0.2 * x + u, lin.noise, lin.state_space, lin.input_space)
+    assert correlation_points(generic, (200, 200), sampled=True) == sampled  # the same means, found by sampling
+    assert correlation_points(generic, (200, 200)) >= bound  # no span known in advance: every cell in reach

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from itertools import product
 
 import numpy as np
 from scipy import fft
@@ -18,7 +19,7 @@ from ..errors import GridTooLargeError
 from ..models.system import LinearSystem, System
 from .operator import MEANS_CHUNK_BYTES, kernel_bandwidth
 
-__all__ = ["AUTO_FLOAT32_BYTES", "available_memory", "estimate_memory", "check_memory"]
+__all__ = ["AUTO_FLOAT32_BYTES", "available_memory", "estimate_memory", "check_memory", "correlation_points"]
 
 #: Above this many bytes of float64 per-stage values, the synthesis's ``value_storage="auto"``
 #: stores them in float32.
@@ -84,9 +85,8 @@ def estimate_memory(
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
     padded = counts + 2 * band
-    lo, hi = _occupied_cells(system, counts, widths, band)
-    fft_shape = np.maximum.reduce([counts, 2 * band + 1, counts - lo + band, hi + band + 1])
-    fft_cells = int(np.prod([fft.next_fast_len(int(p), real=True) for p in fft_shape]))
+    lo, hi, fft_shape = _correlation_shape(system, counts, tail_tolerance)
+    fft_cells = int(np.prod(fft_shape))
     combos = subcells**n
     pairs = N * n_inputs
     # one chunk of x, u and f(x, u) per pair with its snapping temporaries (rel, idx, sub, positions)
@@ -105,6 +105,58 @@ def estimate_memory(
         value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
         synthesis += (horizon + 1) * rows * N * (value_bytes + 1)
     return int(means + gather + spectra + fft_work + synthesis)
+
+
+def correlation_points(system: System, counts: Sequence[int], subcells: int = 1, tail_tolerance: float = 1e-9, *,
+                       sampled: bool = False) -> int:
+    """Points of one correlation's FFTs on this grid, every sub-cell offset's (method §4).
+
+    Parameters
+    ----------
+    system : System
+        The (nominal) model to abstract.
+    counts : sequence of int
+        Cells per axis of the grid.
+    subcells : int, default 1
+        Sub-cell snapping factor s (``s**n`` inverse transforms).
+    tail_tolerance : float, default 1e-9
+        Kernel mass that may be truncated.
+    sampled : bool, default False
+        Take the cells the means occupy from the means at a lattice of states (5 per axis)
+        and the corners and centre of U: an estimate, for the time a synthesis takes. Without
+        it the count is an upper bound (every cell within the kernel's reach, or a linear
+        model's exact span), as the memory estimate needs.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    return int(np.prod(_correlation_shape(system, counts, tail_tolerance, sampled)[2])) * int(subcells) ** counts.size
+
+
+def _correlation_shape(system: System, counts: np.ndarray, tail_tolerance: float, sampled: bool = False):
+    """The cells the snapped means may occupy (lowest, highest per axis) and the FFT shape that covers them."""
+    widths = system.state_space.widths / counts
+    band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
+    lo, hi = _sampled_cells(system, widths, band, counts) if sampled else _occupied_cells(system, counts, widths, band)
+    need = np.maximum.reduce([counts, 2 * band + 1, counts - lo + band, hi + band + 1])
+    return lo, hi, np.array([fft.next_fast_len(int(v), real=True) for v in need])
+
+
+def _sampled_cells(system: System, widths: np.ndarray, band: np.ndarray, counts: np.ndarray):
+    """The cells the means at a lattice of X (5 per axis) and the corners and centre of U occupy, a cell wider."""
+    X, U = system.state_space, system.input_space
+    axes = [np.linspace(a, b, 5) for a, b in zip(X.lower, X.upper)]
+    states = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, X.dim)
+    corners = np.array(list(product(*zip(U.lower, U.upper))) + [(U.lower + U.upper) / 2], dtype=float)
+    x = np.repeat(states, len(corners), axis=0)
+    u = np.tile(corners, (len(states), 1))
+    with np.errstate(all="ignore"):
+        means = np.asarray(system.mean(x, u, finite=False), dtype=float)
+    cells = np.floor((means - X.lower) / widths)
+    finite = np.all(np.isfinite(cells), axis=1)
+    if not finite.any():
+        return -band, counts + band - 1
+    lo = np.clip(cells[finite].min(axis=0) - 1, -band, counts + band - 1).astype(np.int64)
+    hi = np.clip(cells[finite].max(axis=0) + 1, lo, counts + band - 1).astype(np.int64)
+    return lo, hi
 
 
 def _occupied_cells(system: System, counts: np.ndarray, widths: np.ndarray, band: np.ndarray):

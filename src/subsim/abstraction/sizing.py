@@ -16,17 +16,22 @@ import numpy as np
 
 from ..errors import GridTooLargeError, ModelError
 from ..models.system import System
-from .memory import available_memory, estimate_memory
+from .memory import available_memory, correlation_points, estimate_memory
 
 __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "coupling_seconds", "run_seconds",
            "choose_grid",
-           "SECONDS_PER_UPDATE", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
+           "SECONDS_PER_SCORE", "SECONDS_PER_FFT_POINT", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
            "CELLS_PER_SCALE",
            "MIN_CELLS_PER_SCALE"]
 
-#: Seconds per (cell, input, step, varying DFA state) of the synthesis on the 2-core CI machine
-#: (package-delivery-lti at 400x400, docs/benchmarks.md), for the time estimates.
-SECONDS_PER_UPDATE = 1e-8
+#: Seconds per (cell, input, step, varying DFA state) of the synthesis's Bellman step on the 2-core
+#: CI machine, and per point of the correlation's FFT per (step, varying DFA state, sub-cell offset):
+#: a fit to one synthesis each of package-delivery-lti (400²), integrator-chain-3d, room-temperature-3d,
+#: autonomous-vehicle, bas-4d-variance (4-D) and van-der-pol (1500²), every one within 0.72–1.17 of
+#: its measured time (docs/benchmarks.md). The FFT term is what a 3-D or 4-D grid pays for its kernel's
+#: padding, which a per-cell rate alone misses.
+SECONDS_PER_SCORE = 3.2e-9
+SECONDS_PER_FFT_POINT = 1.9e-8
 #: Seconds per (cell, input) of the abstraction on the same machine.
 SECONDS_PER_PAIR = 5e-8
 #: Seconds per cell of one stationary relation whose δ varies per cell (an uncertain or
@@ -153,7 +158,8 @@ def resolution_scale(system: System) -> np.ndarray:
     return np.minimum(system.narrowest_region_widths(), 4.0 * system.noise.stds.min(axis=0))
 
 
-def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int) -> float:
+def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int,
+                      fft_points: int | None = None) -> float:
     """Estimated seconds of one abstraction and synthesis on the CI machine.
 
     Parameters
@@ -164,8 +170,14 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
         Steps of the synthesis.
     varying_dfa_states : int
         DFA states whose values change over the steps (neither accepting nor rejecting).
+    fft_points : int, optional
+        Points of one correlation's FFTs, every sub-cell offset's
+        (:func:`~subsim.abstraction.memory.correlation_points`); ``n_cells`` if omitted.
     """
-    return n_cells * n_inputs * (SECONDS_PER_PAIR + SECONDS_PER_UPDATE * horizon * max(varying_dfa_states, 1))
+    points = n_cells if fft_points is None else int(fft_points)
+    updates = horizon * max(varying_dfa_states, 1)
+    return n_cells * n_inputs * SECONDS_PER_PAIR + updates * (n_cells * n_inputs * SECONDS_PER_SCORE
+                                                              + points * SECONDS_PER_FFT_POINT)
 
 
 def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
@@ -184,17 +196,17 @@ def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
 
 
 def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int, *, syntheses: int,
-                coupling_builds: int, regions: int = 0) -> float:
+                coupling_builds: int, regions: int = 0, fft_points: int | None = None) -> float:
     """Estimated seconds of a run's syntheses and stationary relations on one grid.
 
     Parameters
     ----------
-    n_cells, n_inputs, horizon, varying_dfa_states
+    n_cells, n_inputs, horizon, varying_dfa_states, fft_points
         As for :func:`synthesis_seconds`.
     syntheses, coupling_builds, regions : int
         As for :func:`choose_grid`.
     """
-    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states) + \
+    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points) + \
         coupling_seconds(n_cells, coupling_builds, regions)
 
 
@@ -283,7 +295,8 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
                                           horizon=horizon)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
-                                   syntheses=syntheses, coupling_builds=coupling_builds)
+                                   syntheses=syntheses, coupling_builds=coupling_builds,
+                                   fft_points=correlation_points(system, counts, subcells, sampled=True))
 
     memory, seconds = cost(counts_at(1.0))
     limited_by = "resolution"

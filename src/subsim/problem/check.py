@@ -6,11 +6,11 @@ import dataclasses
 
 import numpy as np
 
-from ..abstraction.memory import available_memory, estimate_memory
+from ..abstraction.memory import available_memory, correlation_points, estimate_memory
 from ..abstraction.grid import Grid
 from ..abstraction.sizing import RUN_BASE_SECONDS, monte_carlo_seconds, run_peak_mib, run_seconds, synthesis_seconds
 from ..threads import processes_for
-from .plan import growing_applies, feedback_share, make_plan, run_cost
+from .plan import growing_applies, growing_syntheses, feedback_share, make_plan, run_cost
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
@@ -108,7 +108,8 @@ def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, 
     """Estimated peak bytes and seconds of one abstraction and synthesis."""
     need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
                            horizon=horizon, pair_delta=pair_delta)
-    return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.n_varying_states)
+    return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.n_varying_states,
+                                   correlation_points(nominal, grid.counts, subcells, sampled=True))
 
 
 def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> str:
@@ -191,10 +192,14 @@ def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
         return f"  time estimate: none ({exc})"
     n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
     kind = plan.relation if plan.relation != "auto" or growing_applies(model, plan.feedback) else "stationary"
+    # the growing search synthesises one candidate per distinct gain: count them on this grid
+    searched = growing_syntheses(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
+        if kind in ("growing", "auto") else None
     syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
-                                          case.coupling_regions)
+                                          case.coupling_regions, growing_syntheses=searched)
     design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.n_varying_states, syntheses=syntheses,
-                         coupling_builds=builds, regions=regions)
+                         coupling_builds=builds, regions=regions,
+                         fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True))
     vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0
     per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
     cores = processes_for(per_point)

@@ -17,7 +17,7 @@ from ..abstraction.grid import Grid
 from ..abstraction.memory import check_memory
 from ..abstraction.sizing import Budget, GridChoice, choose_grid
 from ..coupling.cancelled import exact_interface
-from ..coupling.growing import growing_form
+from ..coupling.growing import growing_candidates, growing_form
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
 from ..models.system import LinearSystem, System
@@ -25,7 +25,8 @@ from ..models.uncertain import UncertainSystem
 from ..network.network import Network
 from ..parallel import as_client
 from ..spec.dfa import DFA, to_dfa
-from ..synthesis.design import EPSILON_FACTORS, FEEDBACK_SHARES, GROWING_FINALISTS, GROWING_SHARES
+from ..synthesis.design import (EPSILON_FACTORS, FEEDBACK_SHARES, GROWING_FINALISTS, GROWING_SHARES, abstract_inputs,
+                                distinct_gains)
 from .problem import RELATIONS, NetworkProblem, Problem
 
 __all__ = ["Plan", "NetworkPlan", "make_plan", "feedback_share", "run_cost", "MONOLITHIC_OPTIONS", "split_state"]
@@ -334,7 +335,8 @@ def growing_applies(model, share) -> bool:
     return True
 
 
-def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions) -> tuple[int, int, int]:
+def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions,
+             growing_syntheses: int | None = None) -> tuple[int, int, int]:
     """Syntheses and stationary relations (with a per-cell δ) a run performs, design searches included.
 
     Parameters
@@ -351,6 +353,9 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
         Stationary constructions run for comparison per set.
     coupling_regions : sequence of int or None
         The problem's coupling regions (counted for a nonlinear model's stationary relation).
+    growing_syntheses : int, optional
+        The syntheses of one set's growing search where they are known
+        (:func:`growing_syntheses`); otherwise :data:`GROWING_FINALISTS` per share tried.
 
     Notes
     -----
@@ -364,7 +369,8 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     tuple of int
         ``(syntheses, coupling_builds, regions)`` for :func:`~subsim.abstraction.sizing.choose_grid`.
     """
-    growing = (len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS
+    growing = ((len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS if growing_syntheses is None
+               else int(growing_syntheses))
     searched = epsilon == "auto" or share == "auto"
     candidates = (len(FEEDBACK_SHARES) if share == "auto" else 1) * (len(EPSILON_FACTORS) if epsilon == "auto"
                                                                       else 1)
@@ -378,6 +384,38 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     per_cell = isinstance(model, UncertainSystem) or not linear
     regions = 0 if linear or kind != "stationary" else int(np.prod(coupling_regions or (1,)))
     return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
+
+
+def growing_syntheses(model, grid: Grid, input_levels, subcells: int, horizon: int, share) -> int:
+    """The syntheses one set's growing search makes on ``grid``: one per distinct gain, at most
+    :data:`GROWING_FINALISTS`, for every share it tries (:func:`~subsim.synthesis.design.search_growing`).
+
+    Computing the candidates' boxes takes a fraction of a second to a few seconds; a share the
+    interface does not fit counts none (the search skips it), and a search no share fits
+    counts the one it then makes without feedback.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+    input_levels : int or sequence of int
+    subcells, horizon : int
+    share : tuple, None or "auto"
+        The plan's feedback setting.
+    """
+    nominal = model.nominal
+    half = 0.5 * nominal.input_space.widths
+    shares = [tuple((f * half).tolist()) for f in GROWING_SHARES] if share == "auto" else [share]
+    total = 0
+    for sh in shares:
+        sh = None if sh is None else tuple(np.broadcast_to(np.asarray(sh, dtype=float), (nominal.n_inputs,)).tolist())
+        try:
+            found = growing_candidates(model, grid, abstract_inputs(nominal, input_levels, sh), subcells, horizon,
+                                       feedback=sh, region_widths=nominal.narrowest_region_widths())
+        except ModelError:
+            continue
+        total += min(len(distinct_gains(found)), GROWING_FINALISTS)
+    return total if total else (1 if share == "auto" else 0)
 
 
 def _cancels(model, share) -> bool:

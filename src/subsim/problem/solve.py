@@ -17,6 +17,7 @@ import numpy as np
 
 from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid
+from ..abstraction.memory import correlation_points
 from ..abstraction.sizing import run_seconds
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
@@ -174,7 +175,9 @@ def _over_budget(plan: Plan, model) -> str | None:
     syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
                                           plan.problem.coupling_regions)
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
-                          plan.dfa.n_varying_states, syntheses=syntheses, coupling_builds=builds, regions=regions)
+                          plan.dfa.n_varying_states, syntheses=syntheses, coupling_builds=builds, regions=regions,
+                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells,
+                                                                     sampled=True))
     if seconds <= plan.budget.seconds:
         return None
     return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "

@@ -30,7 +30,7 @@ from ..spec.dfa import DFA
 from .value_iteration import SynthesisResult, synthesize
 
 __all__ = ["Design", "DesignSearch", "GrowingSearch", "choose_design", "choose_growing", "search_growing",
-           "abstract_inputs"]
+           "abstract_inputs", "distinct_gains"]
 
 #: Multiples of the smallest feasible ε tried for each feedback share.
 EPSILON_FACTORS = (1.1, 1.4)
@@ -414,8 +414,15 @@ class GrowingSearch:
     seconds: float
 
 
-def _distinct_gains(relations: list) -> list:
-    """The least-growing relation of each distinct gain (the coordinates of one gain barely differ)."""
+def distinct_gains(relations: list) -> list:
+    """The least-growing relation of each distinct gain (the coordinates of one gain barely differ).
+
+    Parameters
+    ----------
+    relations : list of GrowingRelation
+        Candidates, least-growing first (:func:`~subsim.coupling.growing.growing_candidates`);
+        gains equal to 6 decimals count as one.
+    """
     seen, out = set(), []
     for rel in relations:
         key = None if rel.K is None else tuple(np.round(np.asarray(rel.K).ravel(), 6))
@@ -477,7 +484,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
         share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
         inputs = abstract_inputs(nominal, input_levels, share)
         try:
-            candidates = _distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon,
+            candidates = distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon,
                                                             feedback=share, region_widths=widths))[:max(1, finalists)]
         except ModelError as exc:
             if feedbacks is not None and len(feedbacks) == 1:
