@@ -131,9 +131,14 @@ def test_memory_line(name):
                            n_dfa_states=to_dfa(case.spec, nominal.atoms).n_states, horizon=25)
     text = line(check_problem(case), "memory estimate")
     assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, ")
-    # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto")
+    # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto"), its
+    # correlation sized by the sampled span of the means and a growing relation's δ one number per step
     copies = 2 if case.relation == "auto" else 1
-    assert f"peak about {RUN_BASE_MIB + copies * need / 2**20:.0f} MiB for the whole run" in text
+    likely = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
+                             n_dfa_states=to_dfa(case.spec, nominal.atoms).n_states, horizon=25,
+                             pair_delta=case.relation != "growing", sampled=True)
+    assert likely <= need
+    assert f"peak about {RUN_BASE_MIB + copies * likely / 2**20:.0f} MiB for the whole run" in text
 
 
 def test_unknown_coupling_is_refused():

@@ -51,6 +51,7 @@ def estimate_memory(
     n_dfa_states: int = 4,
     horizon: int | None = None,
     pair_delta: bool = True,
+    sampled: bool = False,
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
@@ -78,6 +79,10 @@ def estimate_memory(
         Finite horizon H (None: infinite horizon, one stage of values).
     pair_delta : bool, default True
         Whether δ is stored per (cell, input) rather than in factored form.
+    sampled : bool, default False
+        Size the correlation's work arrays by the cells the means at a lattice of states
+        occupy (:func:`correlation_points`): a closer estimate, not a bound. The refusal
+        (:func:`check_memory`) uses the bound.
     """
     counts = np.asarray(counts, dtype=np.int64)
     N = int(np.prod(counts))
@@ -85,7 +90,7 @@ def estimate_memory(
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
     padded = counts + 2 * band
-    lo, hi, fft_shape = _correlation_shape(system, counts, tail_tolerance)
+    lo, hi, fft_shape = _correlation_shape(system, counts, tail_tolerance, sampled)
     fft_cells = int(np.prod(fft_shape))
     combos = subcells**n
     pairs = N * n_inputs

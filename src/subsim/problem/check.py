@@ -172,11 +172,15 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     else:
         lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")
     lines.append(f"  growing relation (relation = \"growing\"): {_growing_note(model, case)}")
+    # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does
     need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
     available = available_memory()
     copies = 2 if case.relation == "auto" else 1
+    # the likely peak: the cells the means occupy, sampled, and a growing relation's δ one number per step
+    likely = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
+                             horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True)
     lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
-                 f"{run_peak_mib(need, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
+                 f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
                     else ""))
     lines.append(_time_line(case, model, grid, n_inputs, dfa))
