@@ -40,16 +40,20 @@ def main() -> None:
     else:
         # one thread per worker process: the compiled Bellman step would otherwise oversubscribe the cores
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None,
-                               env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+                               env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                                    "MKL_NUM_THREADS": "1", "RAYON_NUM_THREADS": "1"})
         client = Client(cluster)
+    times = []
     with client:
-        t = time.perf_counter()
-        parallel = synthesize_network(net, designs, horizon=case.horizon, client=client)
-        t_parallel = time.perf_counter() - t
+        for _ in range(2):  # a new cluster's workers import subsim on their first task; the second run is warm
+            t = time.perf_counter()
+            parallel = synthesize_network(net, designs, horizon=case.horizon, client=client)
+            times.append(time.perf_counter() - t)
     same = all(np.array_equal(serial.locals[n].result.value, parallel.locals[n].result.value)
                for n in net.subsystems)
-    print(f"{args.cars} cars: serial {t_serial:.1f} s, Dask ({args.workers} workers) {t_parallel:.1f} s, "
-          f"speed-up {t_serial / t_parallel:.2f}x; identical values: {same}")
+    print(f"{args.cars} cars: serial {t_serial:.1f} s, Dask ({args.workers} workers) {times[0]:.1f} s on a new "
+          f"cluster, {times[1]:.1f} s warm; speed-up {t_serial / times[0]:.2f}x and {t_serial / times[1]:.2f}x; "
+          f"identical values: {same}")
 
 
 if __name__ == "__main__":

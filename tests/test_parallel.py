@@ -95,3 +95,31 @@ def test_the_monte_carlo_checks_of_a_run_are_the_same_on_one_core_and_on_every_c
         threads.set_threads("auto")
     assert serial["points"] == forked["points"]
     assert any("mc_vertices" in p for p in serial["points"])
+
+
+def _blas_threads():
+    from threadpoolctl import threadpool_info
+
+    from subsim import threads
+
+    return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"], threads.threads_for(10**9)
+
+
+def test_a_cluster_task_runs_with_one_blas_and_one_numba_thread(monkeypatch):
+    """Two worker processes with BLAS's default threads each halved every task's speed on 2 cores."""
+    from subsim.parallel import ENV, _on_worker
+
+    monkeypatch.delenv(ENV, raising=False)
+    blas, numba_threads = _on_worker(_blas_threads)
+    assert all(n == 1 for n in blas) and numba_threads == 1
+
+
+def test_forked_monte_carlo_workers_run_blas_on_one_thread():
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("forked workers are Linux-only")
+    from subsim.parallel import run_tasks
+
+    for blas, numba_threads in run_tasks(None, _blas_threads, [(), ()], processes=2):
+        assert all(n == 1 for n in blas) and numba_threads == 1

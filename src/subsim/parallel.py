@@ -16,6 +16,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from threadpoolctl import threadpool_limits
+
 from .errors import SubsimError
 from .threads import ENV, override_threads, set_threads
 
@@ -102,10 +104,15 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
 
 
 def _on_worker(function: Callable, *args):
-    """Run a task on a cluster worker with its share of the cores: one thread, unless its environment says."""
+    """Run a task on a cluster worker with its share of the cores: one thread, unless its environment says.
+
+    BLAS gets the same count as the compiled kernels: two worker processes with OpenBLAS's
+    default two threads each on two cores ran each task at half speed (the platoon's local
+    syntheses, docs/benchmarks.md, "Dask").
+    """
     if ENV in os.environ:
         return function(*args)
-    with override_threads(1):
+    with override_threads(1), threadpool_limits(limits=1):
         return function(*args)
 
 
@@ -116,6 +123,8 @@ _TASKS: dict = {}
 def _install(function: Callable, shared: tuple, arguments: list) -> None:
     _TASKS["tasks"] = (function, shared, arguments)
     set_threads(1)
+    # the workers share the cores: BLAS one thread each too (its threads spin while they wait)
+    threadpool_limits(limits=1)
 
 
 def _forked_task(i: int):

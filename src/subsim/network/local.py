@@ -523,8 +523,10 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     while remaining:
         ready = [n for n in remaining
                  if all(p in results or designs[p].relation != "growing" for p in network.predecessors(n))]
-        done = run_tasks(client, _local_task, [(network, n, designs[n], horizon, dict(eps), progress,
-                                                 None if points is None else [p[n] for p in points]) for n in ready])
+        # the network is sent once per wave, not with every task: its submission alone took 0.4 s a task
+        done = run_tasks(client, _local_task, [(n, designs[n], horizon, dict(eps), progress,
+                                                 None if points is None else [p[n] for p in points]) for n in ready],
+                         shared=(network,))
         for n, result in zip(ready, done):
             results[n] = result
             if designs[n].relation == "growing":  # successors see the largest precision over the horizon
