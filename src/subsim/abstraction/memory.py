@@ -90,7 +90,7 @@ def estimate_memory(
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
     padded = counts + 2 * band
-    lo, hi, fft_shape = _correlation_shape(system, counts, tail_tolerance, sampled)
+    lo, hi, fft_shape = _correlation_shape(system, counts, widths, band, sampled)
     fft_cells = int(np.prod(fft_shape))
     combos = subcells**n
     pairs = N * n_inputs
@@ -133,13 +133,13 @@ def correlation_points(system: System, counts: Sequence[int], subcells: int = 1,
         model's exact span), as the memory estimate needs.
     """
     counts = np.asarray(counts, dtype=np.int64)
-    return int(np.prod(_correlation_shape(system, counts, tail_tolerance, sampled)[2])) * int(subcells) ** counts.size
-
-
-def _correlation_shape(system: System, counts: np.ndarray, tail_tolerance: float, sampled: bool = False):
-    """The cells the snapped means may occupy (lowest, highest per axis) and the FFT shape that covers them."""
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
+    return int(np.prod(_correlation_shape(system, counts, widths, band, sampled)[2])) * int(subcells) ** counts.size
+
+
+def _correlation_shape(system: System, counts: np.ndarray, widths: np.ndarray, band: np.ndarray, sampled: bool):
+    """The cells the snapped means may occupy (lowest, highest per axis) and the FFT shape that covers them."""
     lo, hi = _sampled_cells(system, widths, band, counts) if sampled else _occupied_cells(system, counts, widths, band)
     need = np.maximum.reduce([counts, 2 * band + 1, counts - lo + band, hi + band + 1])
     return lo, hi, np.array([fft.next_fast_len(int(v), real=True) for v in need])

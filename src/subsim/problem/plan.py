@@ -17,7 +17,7 @@ from ..abstraction.grid import Grid
 from ..abstraction.memory import check_memory
 from ..abstraction.sizing import Budget, GridChoice, choose_grid
 from ..coupling.cancelled import exact_interface
-from ..coupling.growing import growing_candidates, growing_form
+from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
 from ..models.system import LinearSystem, System
@@ -25,8 +25,8 @@ from ..models.uncertain import UncertainSystem
 from ..network.network import Network
 from ..parallel import as_client
 from ..spec.dfa import DFA, to_dfa
-from ..synthesis.design import (EPSILON_FACTORS, FEEDBACK_SHARES, GROWING_FINALISTS, GROWING_SHARES, abstract_inputs,
-                                distinct_gains)
+from ..synthesis.design import (EPSILON_FACTORS, FEEDBACK_SHARES, GROWING_FINALISTS, GROWING_SHARES, growing_finalists,
+                                growing_shares)
 from .problem import RELATIONS, NetworkProblem, Problem
 
 __all__ = ["Plan", "NetworkPlan", "make_plan", "feedback_share", "run_cost", "MONOLITHIC_OPTIONS", "split_state"]
@@ -403,18 +403,12 @@ def growing_syntheses(model, grid: Grid, input_levels, subcells: int, horizon: i
     share : tuple, None or "auto"
         The plan's feedback setting.
     """
-    nominal = model.nominal
-    half = 0.5 * nominal.input_space.widths
-    shares = [tuple((f * half).tolist()) for f in GROWING_SHARES] if share == "auto" else [share]
     total = 0
-    for sh in shares:
-        sh = None if sh is None else tuple(np.broadcast_to(np.asarray(sh, dtype=float), (nominal.n_inputs,)).tolist())
+    for sh in growing_shares(model.nominal, None if share == "auto" else [share]):
         try:
-            found = growing_candidates(model, grid, abstract_inputs(nominal, input_levels, sh), subcells, horizon,
-                                       feedback=sh, region_widths=nominal.narrowest_region_widths())
+            total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh)[2])
         except ModelError:
             continue
-        total += min(len(distinct_gains(found)), GROWING_FINALISTS)
     return total if total else (1 if share == "auto" else 0)
 
 

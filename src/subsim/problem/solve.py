@@ -176,8 +176,7 @@ def _over_budget(plan: Plan, model) -> str | None:
                                           plan.problem.coupling_regions)
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
                           plan.dfa.n_varying_states, syntheses=syntheses, coupling_builds=builds, regions=regions,
-                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells,
-                                                                     sampled=True))
+                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
     if seconds <= plan.budget.seconds:
         return None
     return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "

@@ -30,7 +30,7 @@ from ..spec.dfa import DFA
 from .value_iteration import SynthesisResult, synthesize
 
 __all__ = ["Design", "DesignSearch", "GrowingSearch", "choose_design", "choose_growing", "search_growing",
-           "abstract_inputs", "distinct_gains"]
+           "abstract_inputs", "distinct_gains", "growing_finalists", "growing_shares"]
 
 #: Multiples of the smallest feasible ε tried for each feedback share.
 EPSILON_FACTORS = (1.1, 1.4)
@@ -432,6 +432,58 @@ def distinct_gains(relations: list) -> list:
     return out
 
 
+def growing_shares(nominal: System, feedbacks: Sequence | None = None) -> list:
+    """The feedback shares a growing search tries: ``feedbacks``, or :data:`GROWING_SHARES` of each input's half-range.
+
+    Parameters
+    ----------
+    nominal : System
+    feedbacks : sequence, optional
+        The shares to try (each a number, a per-input sequence or None).
+    """
+    half = 0.5 * nominal.input_space.widths
+    return [tuple((f * half).tolist()) for f in GROWING_SHARES] if feedbacks is None else list(feedbacks)
+
+
+def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels, subcells: int, horizon: int, share,
+                      *, region_widths=None, finalists: int = GROWING_FINALISTS) -> tuple:
+    """What a growing search synthesises at one share: the least-growing relation of each distinct gain.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    grid : Grid
+    input_levels : int or sequence of int
+    subcells, horizon : int
+    share : float, sequence of float or None
+        The feedback share (broadcast to every input).
+    region_widths : array_like of shape (n,), optional
+        What the boxes' growth is weighed against (default the narrowest regions).
+    finalists : int, default :data:`GROWING_FINALISTS`
+        At most this many candidates (at least one).
+
+    Returns
+    -------
+    share : tuple of float or None
+        The share, one entry per input.
+    inputs : ndarray
+        The abstract input points the share leaves (:func:`abstract_inputs`).
+    candidates : list of GrowingRelation
+
+    Raises
+    ------
+    ModelError
+        Where the interface does not fit in the share, or no form covers the model.
+    """
+    nominal = model.nominal
+    share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float),
+                                                             (nominal.n_inputs,)).tolist())
+    inputs = abstract_inputs(nominal, input_levels, share)
+    widths = nominal.narrowest_region_widths() if region_widths is None else region_widths
+    found = growing_candidates(model, grid, inputs, subcells, horizon, feedback=share, region_widths=widths)
+    return share, inputs, distinct_gains(found)[:max(1, finalists)]
+
+
 def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                    horizon: int, subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None,
                    finalists: int = GROWING_FINALISTS, log=None) -> GrowingSearch:
@@ -472,20 +524,15 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     nominal = model.nominal
     grid_obj = Grid(nominal.state_space, grid)
     widths = nominal.narrowest_region_widths() if region_widths is None else np.asarray(region_widths, dtype=float)
-    m = nominal.n_inputs
     pts = np.atleast_2d(np.asarray(points, dtype=float))
     rows, best = [], None
-    half = 0.5 * nominal.input_space.widths
-    shares = [tuple((f * half).tolist()) for f in GROWING_SHARES] if feedbacks is None else feedbacks
     refused = None
 
     def attempt(share):
         nonlocal best, refused
-        share = None if share is None else tuple(np.broadcast_to(np.asarray(share, dtype=float), (m,)).tolist())
-        inputs = abstract_inputs(nominal, input_levels, share)
         try:
-            candidates = distinct_gains(growing_candidates(model, grid_obj, inputs, subcells, horizon,
-                                                            feedback=share, region_widths=widths))[:max(1, finalists)]
+            share, inputs, candidates = growing_finalists(model, grid_obj, input_levels, subcells, horizon, share,
+                                                          region_widths=widths, finalists=finalists)
         except ModelError as exc:
             if feedbacks is not None and len(feedbacks) == 1:
                 raise
@@ -506,7 +553,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             if best is None or bound > best[0] + 1e-12:
                 best = (bound, share, rel, ab, res)
 
-    for share in shares:
+    for share in growing_shares(nominal, feedbacks):
         attempt(share)
     if best is None and feedbacks is None:
         # no share fits any form (an input-nonlinear model's relation takes no feedback): try without one
