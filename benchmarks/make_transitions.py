@@ -1,9 +1,12 @@
-"""Write the transitions CSV of the package-delivery-from-data case (how the shipped file was made).
+"""Write a transitions CSV for a ``[data]`` problem (how the shipped files were made).
 
-Usage: python benchmarks/make_transitions.py [--rows 1000] [--seed 0] [--out PATH]
+Usage: python benchmarks/make_transitions.py [--problem FILE] [--rows 1000] [--seed 0] [--out PATH]
 
-States uniform over X, inputs uniform over U, one step of the true package-delivery system
-(its [validation] true parameters, the two-component mixture noise) per row.
+States uniform over X, inputs uniform over U, one step of the true system per row: the
+package-delivery case's (its [validation] true parameters, the two-component mixture noise)
+by default, or the problem file's at its ``[validation] true`` parameters
+(benchmarks/user/drift-transitions.csv: ``--problem benchmarks/user/drift-truth.toml --rows 500
+--out benchmarks/user/drift-transitions.csv``).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from subsim.cases import CASES
+from subsim.problem.file import load_problem
 
 OUT = Path(__file__).parents[1] / "src/subsim/cases/problems/package-delivery-transitions.csv"
 
@@ -23,16 +27,19 @@ def main() -> None:
     p.add_argument("--rows", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--problem", type=Path, help="a problem file with [parameters] and [validation] true")
     args = p.parse_args()
-    case = CASES["package-delivery"]
+    case = CASES["package-delivery"] if args.problem is None else load_problem(args.problem)
     model = case.system
     true = model.at(case.true_theta)
     rng = np.random.default_rng(args.seed)
     X, U = true.state_space, true.input_space
-    x = X.lower + rng.random((args.rows, 2)) * X.widths
-    u = U.lower + rng.random((args.rows, 2)) * U.widths
+    x = X.lower + rng.random((args.rows, X.dim)) * X.widths
+    u = U.lower + rng.random((args.rows, U.dim)) * U.widths
     nxt = true.step(x, u, rng)
-    rows = ["x1,x2,u1,u2,next_x1,next_x2"] + [",".join(f"{v:.12g}" for v in r) for r in np.c_[x, u, nxt]]
+    states, inputs = model.dynamics.state_names, model.dynamics.input_names
+    header = [*states, *inputs, *(f"next_{s}" for s in states)]
+    rows = [",".join(header)] + [",".join(f"{v:.12g}" for v in r) for r in np.c_[x, u, nxt]]
     args.out.write_text("\n".join(rows) + "\n")
     print(f"wrote {args.rows} transitions to {args.out}")
 

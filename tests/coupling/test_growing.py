@@ -323,3 +323,65 @@ def test_a_large_initial_box_is_kept_rather_than_shrunk():
     assert info.value.argument == "initial"
     with pytest.raises(ModelError, match=r"expected \(1\)"):
         growing_relation(model, grid, inputs, 1, 4, initial=[b, b])
+
+
+def _two_rooms():
+    """Two rooms exchanging heat through a wall of uncertain conductance k; only room 1 is heated."""
+    dyn = SymbolicDynamics(["x1 + 0.1*k*(x2 - x1) + 0.05*(2 - x1) + 0.3*u", "x2 + 0.1*k*(x1 - x2) + 0.05*(2 - x2)"],
+                           ["x1", "x2"], ["u"], ["k"])
+    noise = ParametricMixture([1.0], [[0.0, 0.0]], np.diag([0.03, 0.03]) ** 2)
+    box = ParameterBox({"k": (0.5, 1.5)}, {"k": 1.0})
+    return UncertainSystem(dyn, noise, Box([0, 0], [4, 4]), Box([0.0], [1.0]), box,
+                           regions={"safe": Box([1, 1], [3, 3]), "goal": Box([2.5, 2.5], [3, 3])})
+
+
+def test_a_domain_bounds_the_deviation_where_undecided_runs_stay():
+    from subsim.abstraction.labels import live_box
+
+    model = _two_rooms()
+    dfa = to_dfa("G[0,5] safe", model.atoms)
+    domain = live_box(dfa, model.regions)
+    assert domain == Box([1, 1], [3, 3])
+    grid = Grid(model.state_space, (60, 60))
+    share = (0.1,)
+    inputs = abstract_inputs(model.nominal, (5,), share)
+    wide = growing_relation(model, grid, inputs, 1, 5, feedback=share)
+    tight = growing_relation(model, grid, inputs, 1, 5, feedback=share, domain=domain)
+    assert tight.domain == domain and wide.domain is None
+    # the deviation 0.1 |k − k̂| |x2 − x1| is 0.2 over X, 0.1 over the safe box
+    assert np.all(tight.halfwidths[-1] < 0.8 * wide.halfwidths[-1])
+    rng = np.random.default_rng(8)
+    K = np.zeros((1, 2)) if tight.K is None else tight.K
+    centers, dyn, box = grid.centers(), model.dynamics, model.parameters
+    for t in range(tight.horizon):
+        h, h_next, worst = tight.halfwidths[t], tight.halfwidths[t + 1], 0.0
+        for _ in range(400):
+            xh = centers[rng.integers(len(centers))]
+            e = rng.uniform(-1, 1, size=2) * h
+            if not domain.contains((xh + e)[None])[0]:
+                continue  # the run has ended: the relation need not hold
+            uh = inputs[rng.integers(len(inputs))]
+            k = rng.choice([0.5, 1.5, rng.uniform(0.5, 1.5)])
+            v = rng.normal(size=2) * 0.03
+            x_next = dyn((xh + e)[None], (uh + K @ e)[None], model.dynamics_theta({"k": k}))[0] + v
+            xh_mean = dyn(xh[None], uh[None], model.dynamics_theta(box.nominal))[0]
+            raw = centers[grid.locate(xh_mean[None])[0]] + v
+            if not np.all((raw >= grid.box.lower) & (raw <= grid.box.upper)):
+                continue
+            xh_next = centers[grid.locate(raw[None])[0]]
+            worst = max(worst, float(np.max(np.abs(x_next - xh_next) / h_next)))
+        assert worst <= 1.0, (t, worst)
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=5)
+    res = synthesize(ab, dfa, tight, horizon=5, progress=False, model=model)
+    x0 = np.array([2.0, 2.0])
+    bound = float(res.lower_bound(x0))
+    assert bound > float(synthesize(ab, dfa, wide, horizon=5, progress=False, model=model).lower_bound(x0))
+    ctl = RefinedController.from_result(res)
+    for theta in model.parameters.vertices():
+        est = monte_carlo(model.at(theta), ctl, x0, runs=300, horizon=5, rng=rng)
+        assert bound <= est.ci95[1], theta
+    # a specification whose runs go on outside the domain may not use it; nor a run that must hold
+    with pytest.raises(ModelError, match="go on outside"):
+        synthesize(ab, to_dfa("F[0,5] goal", model.atoms), tight, horizon=5, progress=False, model=model)
+    with pytest.raises(ModelError, match="hold"):
+        synthesize(ab, dfa, tight, horizon=5, hold=True, progress=False, model=model)

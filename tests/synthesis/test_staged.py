@@ -21,7 +21,7 @@ def test_round_down_is_below_and_within_one_ulp(v):
 
 def test_staged_array_rows_fill_and_round_trip(tmp_path):
     a = StagedArray(3, 4, 5, rows=[2, 0], fill=[0.0, 0.0, 0.0, 1.0], dtype=np.float32)
-    assert a.shape == (3, 4, 5) and a.data.shape == (3, 2, 5)
+    assert a.shape == (3, 4, 5) and a.data.shape == (6, 5)
     a.set_row(1, 2, np.full(5, 0.1))
     stage = a[1]
     assert stage.dtype == np.float64 and stage.shape == (4, 5)
@@ -55,3 +55,34 @@ def test_take_reads_the_entries_of_the_full_stage():
     policy = StagedArray(2, 3, 5, rows=[0], fill=[0, 2, 1], dtype=np.int16)
     policy.set_row(1, 0, np.arange(5, dtype=np.int16))
     np.testing.assert_array_equal(policy.take(1, [0, 0, 1, 2], [4, 1, 3, 0]), [4, 1, 2, 1])
+
+
+def test_rows_per_stage_store_only_those_and_read_back(tmp_path):
+    rng = np.random.default_rng(7)
+    a = StagedArray(3, 4, 5, rows=[[0], [1, 2], []], fill=[0.0, 0.0, 0.0, 1.0], dtype=np.float32)
+    assert a.data.shape == (3, 5)
+    assert a.stored(1).tolist() == [1, 2] and a.stored(2).tolist() == []
+    a.set_row(0, 0, rng.uniform(size=5))
+    a.set_row(1, 2, rng.uniform(size=5))
+    full = np.asarray(a)
+    assert np.all(full[2, :3] == 0.0) and np.all(full[:, 3] == 1.0)
+    np.testing.assert_array_equal(full[1, 0], 0.0)  # not stored at stage 1: its constant
+    np.testing.assert_array_equal(a.take(1, [2, 0, 3], [4, 4, 4]), [full[1, 2, 4], 0.0, 1.0])
+    with pytest.raises(ModelError, match="stage 2"):
+        a.row(2, 0)
+    np.savez(tmp_path / "a.npz", **npz_fields("v", a))
+    with np.load(tmp_path / "a.npz") as f:
+        np.testing.assert_array_equal(np.asarray(StagedArray.from_arrays(dict(f), "v")), full)
+    with pytest.raises(ModelError, match="one per stage"):
+        StagedArray(3, 4, 5, rows=[[0], [1]], fill=[0.0] * 4, dtype=np.float32)
+
+
+def test_files_with_the_same_rows_at_every_stage_still_load():
+    data = np.arange(3 * 2 * 5, dtype=np.float32).reshape(3, 2, 5)
+    old = {"v_data": data, "v_rows": np.array([0, 2]), "v_fill": np.array([0.0, 0.5, 0.0]),
+           "v_shape": np.array([3, 3, 5])}
+    a = StagedArray.from_arrays(old, "v")
+    full = np.asarray(a)
+    np.testing.assert_array_equal(full[:, 0], data[:, 0])
+    np.testing.assert_array_equal(full[:, 2], data[:, 1])
+    assert np.all(full[:, 1] == 0.5)

@@ -191,6 +191,30 @@ def test_finite_horizon_with_adversary_matches_dense(hold):
         assert np.all(np.diff(res.value[:, 0], axis=0) >= -1e-12)
 
 
+@pytest.mark.parametrize("hold", [False, True])
+def test_bounded_operators_compute_only_live_states_and_match_dense(hold):
+    gm = GaussianMixture([1.0], [[0.0, 0.0]], 0.05 * np.eye(2))
+    system = System(lambda x, u: 0.9 * x + 0.5 * u, gm, Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]),
+                    regions={"a": Box([1, -0.5], [2, 0.5]), "s": Box([-1.8, -1.8], [1.8, 1.8])})
+    ab = abstract(system, (10, 9), 3)
+    dfa = to_dfa("G[0,3] s & F[0,5] a", system.atoms)
+    H = 6
+    delta = np.random.default_rng(5).uniform(0, 0.01, size=(ab.n_cells, ab.n_inputs))
+    res = synthesize(ab, dfa, Relation(0.1, np.eye(2), delta), horizon=H, hold=hold, progress=False,
+                     allow_uncertified=True)
+    live = dfa.live_states(H)
+    fixed = {dfa.rejecting} | (set() if hold else {dfa.accepting})
+    assert res.value.data.shape[0] == sum(len(states - fixed) for states in live)
+    assert res.value.data.shape[0] < (H + 1) * dfa.n_varying_states  # the counters are not all stored
+    ref = [dense_bounded_vi(ab, dfa, 0.1, delta, k, hold) for k in range(H + 1)]  # every state at every stage
+    for k in range(H + 1):
+        for q in live[H - k]:
+            np.testing.assert_allclose(res.value[k][q], ref[k][q], atol=1e-9)
+    x0 = np.array([[0.5, 0.0], [-1.0, 1.0]])
+    q0 = res.initial_states(x0)
+    assert all(q in live[0] for q in q0)
+
+
 def test_float32_values_stay_below_float64_within_the_rounding_budget(tmp_path):
     system = delivery_system()
     ab = abstract(system, (12, 12), 3)
@@ -201,8 +225,9 @@ def test_float32_values_stay_below_float64_within_the_rounding_budget(tmp_path):
                               value_storage=dtype) for dtype in ("float64", "float32")}
     v64, v32 = np.asarray(runs["float64"].value), np.asarray(runs["float32"].value)
     assert runs["float32"].value.data.dtype == np.float32
-    # only the states whose rows vary are stored
-    assert runs["float32"].value.data.shape[1] == dfa.n_states - 1 - (dfa.rejecting is not None)
+    # only the states whose rows vary are stored, at the times a run can be in them
+    fixed = {dfa.accepting, dfa.rejecting}
+    assert runs["float32"].value.data.shape[0] == sum(len(live - fixed) for live in dfa.live_states(H))
     assert np.all(v32 <= v64 + 1e-12)
     assert np.max(v64 - v32) <= H * 2.0**-24
     assert np.max(v64 - v32) > 0

@@ -71,7 +71,18 @@ class GridAbstraction:
         missing = [a for a in names if a not in self.system.regions]
         if missing:
             raise ModelError(f"atoms {missing} are not regions of the system", argument="atoms")
-        return RobustLabelling({a: self.system.regions[a] for a in names}, self.outputs, epsilon)
+        regions = {a: self.system.regions[a] for a in names}
+        axes = self._output_axes()
+        if axes is None:
+            return RobustLabelling(regions, self.outputs, epsilon)
+        return RobustLabelling.on_axes(regions, axes, tuple(self.grid.counts), epsilon)
+
+    def _output_axes(self):
+        """For outputs that select state axes (C a 0/1 matrix, one 1 per row): each output's axis and its centres."""
+        C = np.asarray(self.system.output_matrix, dtype=float)
+        if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
+            return None
+        return [(int(d), self.grid.axis_centers(int(d))) for d in np.argmax(C, axis=1)]
 
     def __repr__(self) -> str:
         return (
@@ -91,6 +102,7 @@ def abstract(
     n_dfa_states: int = 4,
     horizon: int | None = None,
     pair_delta: bool = True,
+    varying_dfa_states: float | None = None,
 ) -> GridAbstraction:
     """Grid a system's state space and build the transition operator.
 
@@ -115,6 +127,9 @@ def abstract(
     pair_delta : bool, default True
         Whether the relation to come has a δ per (cell, input), for the memory estimate
         (False for a growing relation's scalar δ per step).
+    varying_dfa_states : float, optional
+        Varying DFA states live per step of the synthesis to come
+        (:meth:`~subsim.spec.dfa.DFA.varying_per_step`), for the memory estimate.
 
     Returns
     -------
@@ -149,7 +164,8 @@ def abstract(
         raise ModelError("some abstract inputs lie outside the input space", argument="inputs")
     the_grid = Grid(system.state_space, grid)
     check_memory(system, the_grid.counts, len(input_set), subcells=subcells, tail_tolerance=tail_tolerance,
-                 n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta)
+                 n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta,
+                 varying_dfa_states=varying_dfa_states)
     centers = the_grid.centers()
     U = len(input_set)
 

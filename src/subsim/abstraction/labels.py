@@ -7,9 +7,9 @@ from itertools import product
 
 import numpy as np
 
-from ..geometry import Region
+from ..geometry import Box, Region, as_region
 
-__all__ = ["RobustLabelling"]
+__all__ = ["RobustLabelling", "live_box"]
 
 _NO, _YES, _MAYBE = 0, 1, 2
 
@@ -40,16 +40,64 @@ class RobustLabelling:
         eps = np.asarray(epsilon, dtype=float)
         self.epsilon = float(eps) if eps.ndim == 0 else eps
         outputs = np.asarray(outputs, dtype=float)
-        status = np.empty((outputs.shape[0], len(self.atoms)), dtype=np.int8)
-        for a, region in enumerate(regions.values()):
+        status = []
+        for region in regions.values():
             meets = region.intersects_ball(outputs, self.epsilon)
             inside = region.contains_ball(outputs, self.epsilon) if np.any(eps > 0) else meets
-            status[:, a] = np.where(inside, _YES, np.where(meets, _MAYBE, _NO))
-        weights = 3 ** np.arange(len(self.atoms), dtype=np.int64)
-        codes = status.astype(np.int64) @ weights if self.atoms else np.zeros(len(outputs), np.int64)
+            status.append(np.where(inside, _YES, np.where(meets, _MAYBE, _NO)).astype(np.int8))
+        self._signatures(status, outputs.shape[0])
+
+    @classmethod
+    def on_axes(cls, regions: Mapping[str, Region], axes, shape, epsilon) -> "RobustLabelling":
+        """The labelling of the outputs of a tensor grid, computed axis by axis.
+
+        Each output axis j takes the values ``axes[j][1]`` along grid axis ``axes[j][0]``; the
+        cells are the grid's, in flat (C) order. A box test is a conjunction of one test per
+        axis, so it is made on the axis values and broadcast, instead of on (N, p) outputs.
+
+        Parameters
+        ----------
+        regions : mapping of str to Region
+            Labelled output regions, in atom order.
+        axes : sequence of (int, ndarray)
+            For each output axis, the grid axis it reads and that axis's cell centres.
+        shape : tuple of int
+            Cells per grid axis.
+        epsilon : float or array_like of shape (p,)
+            As for the constructor.
+
+        Notes
+        -----
+        The same letters as the constructor on the grid's outputs: per-axis radii and the
+        "inside" tests are the same comparisons; the Euclidean "meets" compares the squared
+        distance with a radius widened by a relative 1e-12, so it reports "meets" at least as
+        often (the safe direction, :meth:`Region.intersects_ball`).
+        """
+        self = cls.__new__(cls)
+        self.atoms = tuple(regions)
+        eps = np.asarray(epsilon, dtype=float)
+        self.epsilon = float(eps) if eps.ndim == 0 else eps
+        status = []
+        for region in regions.values():
+            meets = np.zeros(shape, dtype=bool)
+            inside = np.zeros(shape, dtype=bool)
+            for box in as_region(region).boxes:
+                m, i = _box_tests(box, axes, shape, eps)
+                meets |= m
+                inside |= i if np.any(eps > 0) else m
+            status.append(np.where(inside, _YES, np.where(meets, _MAYBE, _NO)).astype(np.int8).ravel())
+        self._signatures(status, int(np.prod(shape)))
+        return self
+
+    def _signatures(self, status: list, n_cells: int) -> None:
+        """Each cell's signature (its atoms' codes) from the per-atom status, and each signature's letters."""
+        codes = np.zeros(n_cells, dtype=np.int32)
+        for a, st in enumerate(status):
+            codes += st.astype(np.int32) * 3**a
         # the codes are small (< 3**atoms): count them instead of sorting N of them
         self.signatures = np.flatnonzero(np.bincount(codes, minlength=1))
-        lookup = np.zeros(int(self.signatures[-1]) + 1 if self.signatures.size else 1, dtype=np.int64)
+        small = np.int16 if self.signatures.size <= np.iinfo(np.int16).max else np.int32
+        lookup = np.zeros(int(self.signatures[-1]) + 1 if self.signatures.size else 1, dtype=small)
         lookup[self.signatures] = np.arange(self.signatures.size)
         self.signature_of_cell = lookup[codes]
         self.letter_sets = [self._letters(int(c)) for c in self.signatures]
@@ -139,3 +187,67 @@ class RobustLabelling:
             f"epsilon={np.array2string(np.asarray(self.epsilon), precision=4)}, "
             f"{len(self.signatures)} distinct letter sets)"
         )
+
+
+def live_box(dfa, regions: Mapping[str, Region]) -> Box | None:
+    """A box outside which every output ends an undecided run of ``dfa`` (None: no such box).
+
+    An output whose letter is not a continuing one (:meth:`~subsim.spec.dfa.DFA.continuing_letters`)
+    sends every varying state to the rejecting or the accepting one. The outputs with a continuing letter σ
+    lie in the intersection of the regions of σ's atoms; the box is the bounding box of
+    those intersections. A continuing letter without atoms holds outside every region, so
+    then there is no such box.
+
+    Parameters
+    ----------
+    dfa : DFA
+        The specification's automaton.
+    regions : mapping of str to Region
+        The labelled regions, by atom name.
+
+    Notes
+    -----
+    docs/method.md §5.5: a relation only has to hold while the run is undecided, so its
+    parametric deviation and Jacobian enclosures may be taken over this box instead of
+    all of X (docs/soundness.md, "Relations that grow").
+    """
+    corners = []
+    for letter in dfa.continuing_letters():
+        atoms = dfa.letter_set(letter)
+        if not atoms:
+            return None
+        boxes = [as_region(regions[a], a).bounding_box() for a in atoms]
+        lower = np.max([b.lower for b in boxes], axis=0)
+        upper = np.min([b.upper for b in boxes], axis=0)
+        if np.all(lower <= upper):
+            corners.append((lower, upper))
+    if not corners:
+        return None
+    return Box(np.min([c[0] for c in corners], axis=0), np.max([c[1] for c in corners], axis=0))
+
+
+def _box_tests(box: Box, axes, shape, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each cell's ε-ball meets ``box``, and whether it lies inside it, on a tensor grid."""
+    n = len(shape)
+
+    def spread(j: int, values: np.ndarray) -> np.ndarray:
+        view = [1] * n
+        view[axes[j][0]] = values.size
+        return values.reshape(view)
+
+    meets = np.ones(shape, dtype=bool)
+    inside = np.ones(shape, dtype=bool)
+    if eps.ndim == 0:  # Euclidean ball: meets by the squared distance, inside axis by axis
+        r = float(eps)
+        dist2 = np.zeros(shape)
+        for j, (_, c) in enumerate(axes):
+            gap = np.maximum(box.lower[j] - c, 0.0) + np.maximum(c - box.upper[j], 0.0)
+            dist2 = dist2 + spread(j, gap**2)
+            inside &= spread(j, np.minimum(c - box.lower[j], box.upper[j] - c) >= r)
+        meets = dist2 <= (r * (1 + 1e-12)) ** 2
+        return meets, inside
+    for j, (_, c) in enumerate(axes):
+        r = eps[j]
+        meets &= spread(j, (c + r >= box.lower[j]) & (c - r <= box.upper[j]))
+        inside &= spread(j, (c - r >= box.lower[j]) & (c + r <= box.upper[j]))
+    return meets, inside

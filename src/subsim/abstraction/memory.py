@@ -52,6 +52,7 @@ def estimate_memory(
     horizon: int | None = None,
     pair_delta: bool = True,
     sampled: bool = False,
+    varying_dfa_states: float | None = None,
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
@@ -83,6 +84,10 @@ def estimate_memory(
         Size the correlation's work arrays by the cells the means at a lattice of states
         occupy (:func:`correlation_points`): a closer estimate, not a bound. The refusal
         (:func:`check_memory`) uses the bound.
+    varying_dfa_states : float, optional
+        Mean number of varying DFA states live per stage of a finite horizon
+        (:meth:`~subsim.spec.dfa.DFA.varying_per_step`); the rows stored per stage are these
+        and one more. Default: every state but the accepting one.
     """
     counts = np.asarray(counts, dtype=np.int64)
     N = int(np.prod(counts))
@@ -106,7 +111,7 @@ def estimate_memory(
         synthesis += n_dfa_states * N * 9
     else:
         # stored stages (docs/method.md §4.1): the varying rows only (at least the accepting one is constant)
-        rows = max(n_dfa_states - 1, 1)
+        rows = max(n_dfa_states - 1 if varying_dfa_states is None else varying_dfa_states + 1, 1)
         value_bytes = 4 if (horizon + 1) * rows * N * 8 > AUTO_FLOAT32_BYTES else 8
         synthesis += (horizon + 1) * rows * N * (value_bytes + 1)
     return int(means + gather + spectra + fft_work + synthesis)
@@ -194,6 +199,7 @@ def check_memory(
     horizon: int | None = None,
     memory_limit: int | None = None,
     pair_delta: bool = True,
+    varying_dfa_states: float | None = None,
 ) -> int:
     """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
 
@@ -219,6 +225,8 @@ def check_memory(
         Budget in bytes (default 80 % of the memory available now).
     pair_delta : bool, default True
         Whether δ is stored per (cell, input) rather than in factored form.
+    varying_dfa_states : float, optional
+        As for :func:`estimate_memory`.
 
     Raises
     ------
@@ -226,7 +234,8 @@ def check_memory(
     """
     limit = int(0.8 * available_memory()) if memory_limit is None else int(memory_limit)
     need = estimate_memory(system, counts, n_inputs, subcells=subcells, tail_tolerance=tail_tolerance,
-                           n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta)
+                           n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta,
+                           varying_dfa_states=varying_dfa_states)
     if need > limit:
         raise GridTooLargeError(
             f"grid {tuple(counts)} with {n_inputs} inputs and s={subcells} is too large",

@@ -158,7 +158,7 @@ def resolution_scale(system: System) -> np.ndarray:
     return np.minimum(system.narrowest_region_widths(), 4.0 * system.noise.stds.min(axis=0))
 
 
-def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int,
+def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float,
                       fft_points: int | None = None) -> float:
     """Estimated seconds of one abstraction and synthesis on the CI machine.
 
@@ -168,14 +168,15 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
         Cells of the grid and abstract inputs.
     horizon : int
         Steps of the synthesis.
-    varying_dfa_states : int
-        DFA states whose values change over the steps (neither accepting nor rejecting).
+    varying_dfa_states : float
+        DFA states whose values change over the steps (neither accepting nor rejecting),
+        per step: those live at each time (:meth:`~subsim.spec.dfa.DFA.varying_per_step`).
     fft_points : int, optional
         Points of one correlation's FFTs, every sub-cell offset's
         (:func:`~subsim.abstraction.memory.correlation_points`); ``n_cells`` if omitted.
     """
     points = n_cells if fft_points is None else int(fft_points)
-    updates = horizon * max(varying_dfa_states, 1)
+    updates = horizon * max(varying_dfa_states, 1.0)
     return n_cells * n_inputs * SECONDS_PER_PAIR + updates * (n_cells * n_inputs * SECONDS_PER_SCORE
                                                               + points * SECONDS_PER_FFT_POINT)
 
@@ -195,7 +196,7 @@ def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
     return builds * (n_cells * SECONDS_PER_COUPLING_CELL + regions * SECONDS_PER_REGION)
 
 
-def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: int, *, syntheses: int,
+def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float, *, syntheses: int,
                 coupling_builds: int, regions: int = 0, fft_points: int | None = None) -> float:
     """Estimated seconds of a run's syntheses and stationary relations on one grid.
 
@@ -236,7 +237,7 @@ def monte_carlo_seconds(run_steps: int, cores: int) -> float:
     return run_steps * SECONDS_PER_RUN_STEP / max(1, int(cores))
 
 
-def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: int,
+def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: float,
                 subcells: int = 1, syntheses: int = 1, coupling_builds: int = 0, regions: int = 0,
                 copies: int = 1, budget: Budget | None = None) -> GridChoice:
     """The finest grid, in the problem's proportions, whose estimated cost fits the budget.
@@ -249,8 +250,10 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         Abstract inputs (the product of the input levels).
     horizon : int
         Steps of the synthesis.
-    n_dfa_states, varying_dfa_states : int
-        DFA states, and those whose values change over the steps.
+    n_dfa_states : int
+        DFA states.
+    varying_dfa_states : float
+        Those whose values change, live per step (:meth:`~subsim.spec.dfa.DFA.varying_per_step`).
     subcells : int, default 1
     syntheses : int, default 1
         How many syntheses the run performs on this grid (each share and candidate of a
@@ -293,7 +296,7 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
 
     def cost(counts) -> tuple[int, float]:
         memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
-                                          horizon=horizon)
+                                          horizon=horizon, varying_dfa_states=varying_dfa_states)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
                                    syntheses=syntheses, coupling_builds=coupling_builds,
                                    fft_points=correlation_points(system, counts, subcells, sampled=True))

@@ -210,7 +210,7 @@ class RefinedController:
             return self.value, None, None
         if isinstance(self.value, StagedArray):
             # the stored rows in place: a simulation step reads a few cells of a stage
-            return self.value.data[k], self.value.row_of, self.value.fill
+            return self.value.data, self.value.row_of[k], self.value.fill
         return self.value[k], None, None
 
     def _choices(self, k: int | None, q: np.ndarray, cells: np.ndarray) -> np.ndarray:

@@ -103,7 +103,7 @@ def model_identity(system) -> dict[str, str] | None:
 
 def relation_digest(relation) -> str:
     """SHA-256 of a relation's own numbers: ε, D, δ, K, the output precisions, the growing boxes (their
-    parallelotopes, the cancelling interface and the reduction included).
+    parallelotopes, domain, the cancelling interface and the reduction included).
 
     The certification a construction issues is sealed with it (:meth:`Certification.seal`),
     so that a relation that reuses a certification with other numbers (a smaller δ, say) is
@@ -130,6 +130,9 @@ def relation_digest(relation) -> str:
         if value is not None:
             arr = np.ascontiguousarray(np.asarray(value, dtype=np.float64))
             h.update(name.encode() + repr(arr.shape).encode() + arr.tobytes())
+    domain = getattr(relation, "domain", None)
+    if domain is not None:
+        h.update(b"domain" + np.concatenate([domain.lower, domain.upper]).astype(np.float64).tobytes())
     interface = getattr(relation, "interface", None)
     if interface is not None:
         h.update(b"interface" + interface.digest().encode())

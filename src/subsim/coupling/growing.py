@@ -33,6 +33,7 @@ from scipy.optimize import minimize
 from .._validation import as_float_array, check_positive_int
 from ..abstraction.grid import Grid, residual_halfwidths
 from ..errors import ModelError
+from ..geometry import Box
 from ..models.uncertain import UncertainSystem
 from .certificate import Certification
 from .interface import CancellingInterface
@@ -68,6 +69,11 @@ class GrowingRelation:
         ``z_t``, with ``transform``.
     interface : CancellingInterface or None
         The nonlinearity the controller cancels: ``u = û + G⁺(f₀(x̂) − f₀(x)) + K e``.
+    domain : Box or None
+        The box the concrete state must stay in for ``R_t`` to map into ``R_{t+1}`` (None:
+        anywhere). Only a specification whose undecided runs end outside it
+        (:func:`~subsim.abstraction.labels.live_box` inside it) may use the relation; the
+        synthesis checks that.
 
     Raises
     ------
@@ -96,6 +102,7 @@ class GrowingRelation:
     transform: np.ndarray | None = None
     zwidths: np.ndarray | None = None
     interface: CancellingInterface | None = None
+    domain: Box | None = None
 
     def __post_init__(self):
         h = as_float_array(self.halfwidths, "halfwidths", ndim=2)
@@ -137,6 +144,8 @@ class GrowingRelation:
         if self.interface is not None and not isinstance(self.interface, CancellingInterface):
             raise ModelError(f"interface must be a CancellingInterface or None, got {type(self.interface).__name__}",
                              argument="interface")
+        if self.domain is not None and (not isinstance(self.domain, Box) or self.domain.dim != n):
+            raise ModelError(f"domain must be a Box of dimension {n} or None, got {self.domain!r}", argument="domain")
         self._check_parallelotopes(h)
         object.__setattr__(self, "halfwidths", h)
         object.__setattr__(self, "delta", delta)
@@ -212,7 +221,7 @@ def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
 def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                      input_halfwidths=None, region_widths=None, initial=None,
-                     interface: str = "auto") -> GrowingRelation:
+                     interface: str = "auto", domain: Box | None = None) -> GrowingRelation:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     The candidate of :func:`growing_candidates` whose boxes grow least; the parameters,
@@ -231,6 +240,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     region_widths : array_like of shape (n,), optional
     initial : array_like of shape (n,), optional
     interface : {"auto", "cancel", "none"}, default "auto"
+    domain : Box, optional
 
     Returns
     -------
@@ -238,13 +248,13 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     """
     return growing_candidates(model, grid, inputs, subcells, horizon, feedback=feedback, external=external,
                               input_halfwidths=input_halfwidths, region_widths=region_widths, initial=initial,
-                              interface=interface)[0]
+                              interface=interface, domain=domain)[0]
 
 
 def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                        feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                        input_halfwidths=None, region_widths=None, initial=None,
-                       interface: str = "auto") -> list[GrowingRelation]:
+                       interface: str = "auto", domain: Box | None = None) -> list[GrowingRelation]:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     Parameters
@@ -276,6 +286,12 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
         "cancel" applies the :class:`~subsim.coupling.interface.CancellingInterface`
         ``u = û + G⁺(f₀(x̂) − f₀(x)) + K e`` (it needs feedback); "auto" applies it where the
         dynamics are not affine in x and it applies; "none" never does.
+    domain : Box, optional
+        A box outside which every undecided run of the specification ends
+        (:func:`~subsim.abstraction.labels.live_box`): the relation need only hold while the
+        state is in it, so the parametric deviation is bounded over it at the state itself
+        and the Jacobian enclosures over its intersection with X, grown by the boxes. The
+        relation records it, and only a synthesis of such a specification may use it.
 
     Returns
     -------
@@ -322,12 +338,14 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     delta_step = float(robust_coupling_delta(np.zeros(nominal.noise.n_components), weight_min, nominal.noise.weights))
     cancel = _cancelling_interface(model, nominal, form, interface, kmax, ext, internal)
     cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
+    if domain is not None and (not isinstance(domain, Box) or domain.dim != n):
+        raise ModelError(f"domain must be a Box of dimension {n}, got {domain!r}", argument="domain")
     if cancel is None:
         found, b, dev_const = _enclosed_boxes(model, uncertain, nominal, form, grid, subcells, pts, m, n, ext,
-                                              internal, h_int, h0, H, kmax, widths)
+                                              internal, h_int, h0, H, kmax, widths, domain)
     else:
         found, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
-                                               internal, h_int, h0, H, kmax, widths)
+                                               internal, h_int, h0, H, kmax, widths, domain)
     found = sorted((c for c in found if np.all(np.isfinite(c.outer))), key=lambda c: c.cost(widths))
     if not found:
         raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
@@ -342,11 +360,12 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
                 "h0": h[0].tolist(), "hH": h[-1].tolist(),
                 "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
                 **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
+                **({} if domain is None else {"domain": [domain.lower.tolist(), domain.upper.tolist()]}),
                 "seconds": time.perf_counter() - start}
         K_rel = boxes.K if np.any(boxes.K) else None
         out.append(cert.with_gain(K_rel, n).seal(GrowingRelation(
             h, np.full(H, delta_step), K_rel, None, info, transform=boxes.transform,
-            zwidths=None if boxes.transform is None else boxes.inner, interface=cancel)))
+            zwidths=None if boxes.transform is None else boxes.inner, interface=cancel, domain=domain)))
     return out
 
 
@@ -356,7 +375,7 @@ _MARGIN_ROUNDS = 8
 
 
 def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells: int, pts, m: int, n: int,
-                    ext: list, internal: list, h_int, h0, H: int, kmax, widths):
+                    ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None):
     """Candidate boxes without the cancelling interface: ``(found, residual, deviation)``.
 
     For a state-dependent Jacobian (:func:`_linear_part`) the enclosure must cover X grown by
@@ -367,10 +386,10 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
         not nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1])
     margin = np.asarray(h0, dtype=float) if state_dependent else None
     for _ in range(_MARGIN_ROUNDS):
-        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin, grid, pts)
+        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin, grid, pts, domain)
         b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
-                                                  spread)
+                                                  spread, domain)
         K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
         found = [_Boxes(K, None, h, h, sup),
                  *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax, widths)]
@@ -617,18 +636,19 @@ MARGIN_STEPS = 8
 
 
 def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterface, grid: Grid, subcells: int, pts,
-                     m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths):
+                     m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None):
     """The boxes of the cancelled error dynamics ``e⁺ = ((I − GG⁺) J(ξ) + G K) e + β + d``.
 
-    J(ξ) is enclosed over the state space widened by the last box (ξ lies between x̂ ∈ X and
-    x); the enclosure and the boxes are recomputed until the boxes fit the widening.
+    J(ξ) is enclosed over the state space (cut to the domain) widened by the last box (ξ lies
+    between x̂ ∈ X and x); the enclosure and the boxes are recomputed until the boxes fit the
+    widening.
     """
     sym, theta = nominal.symbolic
     Bext = cancel.gain[:, ext]
     P, pinv = cancel.projection, cancel.pinv
     b = residual_halfwidths(grid.widths, subcells)
     dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext)
-    X, U = nominal.state_space, nominal.input_space
+    X, U = _within(nominal.state_space, domain), nominal.input_space
     margin = np.zeros(n)
     for _ in range(MARGIN_STEPS):
         lo, hi = sym.jacobian_enclosure(X.lower - margin, X.upper + margin, U.lower, U.upper, theta)
@@ -723,7 +743,7 @@ def _enclosed_form(form, nominal, uncertain: bool, kmax, internal: list) -> bool
 
 
 def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int, margin=None, grid=None,
-                 pts=None):
+                 pts=None, domain: Box | None = None):
     """``(A, B, spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` around it.
 
     The spread is zero except for the enclosed form (:func:`_enclosed_form`): ``J`` lies in
@@ -733,7 +753,8 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
     whatever the boxes; otherwise it is over X grown by ``margin`` (at least the largest
     box of the horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates. The
     enclosure holds only for abstract inputs inside U and cell centres inside X: a grid
-    over a larger box widens the domain to it, and inputs outside U are refused.
+    over a larger box widens the domain to it, and inputs outside U are refused. With a
+    ``domain`` (x stays in it) ξ lies in X cut to the domain, grown by the margin.
     """
     spread = np.zeros((n, n))
     if _enclosed_form(form, nominal, uncertain, kmax, internal):
@@ -746,6 +767,9 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
         lower, upper = X.lower, X.upper
         if grid is not None:  # the cell centres lie in the grid's box
             lower, upper = np.minimum(lower, grid.box.lower), np.maximum(upper, grid.box.upper)
+        if domain is not None:
+            cut = _within(Box(lower, upper), domain)
+            lower, upper = cut.lower, cut.upper
         lo, hi = sym.jacobian_enclosure(lower - pad, upper + pad, U.lower, U.upper, theta)
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid = 0.5 * (lo + hi)
@@ -769,13 +793,19 @@ def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
 
 
 def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
-                          h_int, A, B, input_spread):
+                          h_int, A, B, input_spread, domain: Box | None = None):
     """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
-    parts linear in |e| and in |Ke| (the input spread alone for a known model)."""
+    parts linear in |e| and in |Ke| (the input spread alone for a known model).
+
+    Without a domain the deviation is taken at x̂ (every cell centre) and its change to x,
+    ``(A_θ − Â) e``, enters as ``dJ |e|``. With one it is taken at x itself, over the domain
+    (x stays in it while the relation matters), and ``dJ`` keeps only the input spread.
+    """
     dev_const, dJ, dB = np.zeros(n), input_spread, np.zeros((n, len(ext)))
     if not uncertain:
         return dev_const, dJ, dB
-    hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
+    hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1) if domain is None \
+        else np.array([[domain.lower, domain.upper]])
     spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
     lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
     dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
@@ -786,9 +816,18 @@ def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: in
         if f is None:
             raise ModelError("growing relations need dynamics affine in (x, u) at every vertex of Θ",
                              argument="model")
-        dJ = np.maximum(dJ, np.abs(f[0] - A0))
+        if domain is None:
+            dJ = np.maximum(dJ, np.abs(f[0] - A0))
         dB = np.maximum(dB, np.abs(f[1] - B0)[:, ext])
     return dev_const, dJ, dB
+
+
+def _within(box: Box, domain: Box | None) -> Box:
+    """``box`` cut to ``domain`` (where they meet on every axis; else ``box``: the cut would be empty)."""
+    if domain is None:
+        return box
+    lower, upper = np.maximum(box.lower, domain.lower), np.minimum(box.upper, domain.upper)
+    return Box(lower, upper) if np.all(lower <= upper) else box
 
 
 def _choose_gain(A, Bext, b, dev_const, dJ, dB, h0, H: int, kmax, widths, m_ext: int, n: int):

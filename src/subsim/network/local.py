@@ -339,7 +339,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     dfa = to_dfa(sub.spec, nominal.atoms)
     pair_delta = design.relation != "growing"
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
-                 n_dfa_states=dfa.n_states, pair_delta=pair_delta)
+                 n_dfa_states=dfa.n_states, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
     t0 = time.perf_counter()
     # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
     construction = "growing" if design.relation == "growing" else (
@@ -348,7 +348,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     seconds = {"coupling": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,
-                  horizon=horizon, pair_delta=pair_delta)
+                  horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
     seconds["abstraction"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))

@@ -10,11 +10,10 @@ from ..abstraction.memory import available_memory, correlation_points, estimate_
 from ..abstraction.grid import Grid
 from ..abstraction.sizing import RUN_BASE_SECONDS, monte_carlo_seconds, run_peak_mib, run_seconds, synthesis_seconds
 from ..threads import processes_for
-from .plan import growing_applies, growing_syntheses, feedback_share, make_plan, run_cost
+from .plan import feedback_share, growing_applies, growing_form_for, growing_syntheses, make_plan, run_cost
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
-from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS, floor
 from ..errors import InfeasibleCouplingError, ModelError, SubsimError
 from ..network.local import local_setup, local_shares
@@ -93,7 +92,7 @@ def _reduction_lines(nominal) -> list[str]:
 def _growing_note(model, case: Problem) -> str:
     """Whether a growing relation applies to the file's model and share, and in which form (docs/method.md §5.5, §5.7)."""
     try:
-        return f"applies: {growing_form(model, _share(case.feedback, model.nominal.n_inputs))}"
+        return f"applies: {growing_form_for(model, feedback_share(case.feedback, model.nominal.n_inputs))}"
     except ModelError as exc:
         return f"does not apply ({exc})"
 
@@ -107,8 +106,8 @@ def _share(feedback, n_inputs: int):
 def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool):
     """Estimated peak bytes and seconds of one abstraction and synthesis."""
     need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
-                           horizon=horizon, pair_delta=pair_delta)
-    return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.n_varying_states,
+                           horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
+    return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.varying_per_step(horizon),
                                    correlation_points(nominal, grid.counts, subcells, sampled=True))
 
 
@@ -178,7 +177,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     copies = 2 if case.relation == "auto" else 1
     # the likely peak: the cells the means occupy, sampled, and a growing relation's δ one number per step
     likely = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
-                             horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True)
+                             horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True,
+                             varying_dfa_states=dfa.varying_per_step(case.horizon))
     lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
                  f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
@@ -201,7 +201,7 @@ def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
         if kind in ("growing", "auto") else None
     syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
                                           case.coupling_regions, growing_syntheses=searched)
-    design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.n_varying_states, syntheses=syntheses,
+    design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.varying_per_step(plan.horizon), syntheses=syntheses,
                          coupling_builds=builds, regions=regions,
                          fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True))
     vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0

@@ -320,19 +320,47 @@ def _sets(problem: Problem, theta) -> tuple[dict, dict]:
 
 
 def growing_applies(model, share) -> bool:
-    """Whether a growing relation applies to ``model`` with the feedback ``share`` (:func:`growing_form` says).
+    """Whether a growing relation applies to ``model`` with the feedback ``share`` (:func:`growing_form_for` says).
 
     Parameters
     ----------
     model : System or UncertainSystem
     share : tuple of float, "auto" or None
-        The plan's feedback setting ("auto" is judged without feedback).
+        The plan's feedback setting.
     """
     try:
-        growing_form(model, None if share == "auto" else share)
+        growing_form_for(model, share)
     except ModelError:
         return False
     return True
+
+
+def growing_form_for(model, share) -> str:
+    """The form of the growing relation for a feedback setting, in words (:func:`growing_form`).
+
+    "auto" is judged as the search does: without feedback, and else with the largest share it
+    tries (the cancelling interface needs one).
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    share : tuple of float, "auto" or None
+        The plan's feedback setting.
+
+    Raises
+    ------
+    ModelError
+        Naming why no form applies (without feedback, for "auto").
+    """
+    if share != "auto":
+        return growing_form(model, share)
+    try:
+        return growing_form(model, None)
+    except ModelError as exc:
+        try:
+            return growing_form(model, growing_shares(model.nominal)[-1]) + " (with a feedback share)"
+        except ModelError:
+            raise exc from None
 
 
 def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions,
@@ -434,7 +462,7 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     # "auto" holds the growing design's abstraction while it designs the stationary one
     copies = 2 if kind == "auto" else 1
     return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon, n_dfa_states=dfa.n_states,
-                       varying_dfa_states=dfa.n_varying_states, subcells=subcells, syntheses=syntheses,
+                       varying_dfa_states=dfa.varying_per_step(horizon), subcells=subcells, syntheses=syntheses,
                        coupling_builds=builds, regions=regions, copies=copies, budget=budget)
 
 
@@ -475,7 +503,8 @@ def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=
     choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget) \
         if isinstance(grid, str) and grid == "auto" else None
     counts = _grid(grid if choice is None else choice.counts, base.n_states)
-    estimate = check_memory(base, counts, n_inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T)
+    estimate = check_memory(base, counts, n_inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T,
+                            varying_dfa_states=dfa.varying_per_step(T))
     return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T, feedback=share,
                 relation=kind, grid_choice=choice, budget=budget, couplings=couplings,
                 points=_points(list(problem.x0) + [tuple(p) for p in x0], _initial_model(base, truth, T)),

@@ -175,7 +175,7 @@ def _over_budget(plan: Plan, model) -> str | None:
     syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
                                           plan.problem.coupling_regions)
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
-                          plan.dfa.n_varying_states, syntheses=syntheses, coupling_builds=builds, regions=regions,
+                          plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds, regions=regions,
                           fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
     if seconds <= plan.budget.seconds:
         return None
@@ -232,7 +232,7 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
         if ab is None:
             t = time.perf_counter()
             ab = abstract(nominal, plan.grid, inputs, subcells=plan.subcells, n_dfa_states=plan.dfa.n_states,
-                          horizon=plan.horizon)
+                          horizon=plan.horizon, varying_dfa_states=plan.dfa.varying_per_step(plan.horizon))
             timings["abstraction"] += time.perf_counter() - t
         ranges = ", ".join(f"{k} {lo:.4g}..{hi:.4g}" for k, (lo, hi) in report.ranges().items())
         plan.log(f"{name}/{cname}: {report.construction} coupling, epsilon={relation.epsilon:g}, {ranges}")

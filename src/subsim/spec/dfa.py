@@ -216,6 +216,56 @@ class DFA:
         """States whose values change over a synthesis: neither the accepting nor the rejecting one."""
         return self.n_states - 1 - (self._rejecting is not None)
 
+    def live_states(self, horizon: int) -> list[frozenset[int]]:
+        """The states a run can be in at each time t = 0..horizon, whatever the labels.
+
+        Time t is after reading the labels of x₀..x_t (``live[0]`` holds ``τ(q₀, σ)`` for
+        every letter σ). A bounded operator's counter states are live at one time each.
+
+        Parameters
+        ----------
+        horizon : int
+            Last time.
+
+        Notes
+        -----
+        docs/method.md §6.1: a finite-horizon synthesis needs the value of state q at time
+        t only where q is live at t.
+        """
+        live = [frozenset(int(q) for q in self._transitions[self.initial])]
+        for _ in range(horizon):
+            live.append(frozenset(int(q) for q in np.unique(self._transitions[sorted(live[-1])])))
+        return live
+
+    def continuing_letters(self) -> list[int]:
+        """Letters on which some varying state moves to a varying state.
+
+        A run whose state is varying after reading a letter read one of these (the initial
+        state is varying itself, or the run starts decided). A point whose letter is not
+        among them therefore ends every undecided run: it is rejected or accepted there.
+        """
+        varying = [q for q in range(self.n_states) if q not in (self._accepting, self._rejecting)]
+        if not varying:
+            return []
+        moves = self._transitions[varying]
+        return [int(s) for s in np.flatnonzero(np.any(np.isin(moves, varying), axis=0))]
+
+    def varying_per_step(self, horizon: int | None) -> float:
+        """Mean number of varying states live at the times a synthesis updates (t = 0..H − 1).
+
+        The work of a finite-horizon synthesis, per step, in DFA rows;
+        :attr:`n_varying_states` for an unbounded one (``horizon`` None).
+
+        Parameters
+        ----------
+        horizon : int or None
+            The synthesis's horizon.
+        """
+        if horizon is None:
+            return float(self.n_varying_states)
+        fixed = {self._accepting, self._rejecting}
+        return float(np.mean([len(live - fixed) for live in self.live_states(horizon)[:horizon]]))
+
     @property
     def transitions(self) -> np.ndarray:
         return self._transitions

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..abstraction.abstraction import GridAbstraction, abstract
 from ..abstraction.grid import Grid, InputSet, residual_halfwidths
+from ..abstraction.labels import live_box
 from ..coupling.growing import growing_candidates, growing_relation
 from ..coupling.relate import CouplingSetup, floor, relation_for
 from ..coupling.report import CouplingReport
@@ -299,7 +300,8 @@ def choose_design(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int]
             eps_list = [float(e) if np.ndim(e) == 0 else tuple(float(v) for v in e) for e in epsilons]
         if eps_list:
             abstractions[share] = (inputs, abstract(nominal, grid, inputs, subcells=subcells,
-                                                    n_dfa_states=dfa.n_states, horizon=horizon))
+                                                    n_dfa_states=dfa.n_states, horizon=horizon,
+                                                    varying_dfa_states=dfa.varying_per_step(horizon)))
         for eps in eps_list:
             candidates.append(Design(eps, share))
             tasks.append((abstractions[share][1], eps, share))
@@ -446,7 +448,7 @@ def growing_shares(nominal: System, feedbacks: Sequence | None = None) -> list:
 
 
 def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels, subcells: int, horizon: int, share,
-                      *, region_widths=None, finalists: int = GROWING_FINALISTS) -> tuple:
+                      *, region_widths=None, finalists: int = GROWING_FINALISTS, domain=None) -> tuple:
     """What a growing search synthesises at one share: the least-growing relation of each distinct gain.
 
     Parameters
@@ -461,6 +463,9 @@ def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels,
         What the boxes' growth is weighed against (default the narrowest regions).
     finalists : int, default :data:`GROWING_FINALISTS`
         At most this many candidates (at least one).
+    domain : Box, optional
+        The specification's :func:`~subsim.abstraction.labels.live_box`
+        (:func:`~subsim.coupling.growing.growing_candidates`).
 
     Returns
     -------
@@ -480,7 +485,8 @@ def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels,
                                                              (nominal.n_inputs,)).tolist())
     inputs = abstract_inputs(nominal, input_levels, share)
     widths = nominal.narrowest_region_widths() if region_widths is None else region_widths
-    found = growing_candidates(model, grid, inputs, subcells, horizon, feedback=share, region_widths=widths)
+    found = growing_candidates(model, grid, inputs, subcells, horizon, feedback=share, region_widths=widths,
+                               domain=domain)
     return share, inputs, distinct_gains(found)[:max(1, finalists)]
 
 
@@ -525,6 +531,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     grid_obj = Grid(nominal.state_space, grid)
     widths = nominal.narrowest_region_widths() if region_widths is None else np.asarray(region_widths, dtype=float)
     pts = np.atleast_2d(np.asarray(points, dtype=float))
+    # the deviation and the enclosures only where the specification's runs go on (docs/method.md §5.5)
+    domain = live_box(dfa, nominal.regions)
     rows, best = [], None
     refused = None
 
@@ -532,7 +540,7 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
         nonlocal best, refused
         try:
             share, inputs, candidates = growing_finalists(model, grid_obj, input_levels, subcells, horizon, share,
-                                                          region_widths=widths, finalists=finalists)
+                                                          region_widths=widths, finalists=finalists, domain=domain)
         except ModelError as exc:
             if feedbacks is not None and len(feedbacks) == 1:
                 raise
@@ -540,7 +548,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             refused = exc
             rows.append({"feedback": None if share is None else list(share), "error": str(exc)})
             return
-        ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon)
+        ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon,
+                      varying_dfa_states=dfa.varying_per_step(horizon))
         for rel in candidates:
             res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
             bound = float(np.mean(res.lower_bound(pts)))

@@ -9,7 +9,6 @@ in float32, rounded down, which keeps them a sub-solution of the robust Bellman 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -52,42 +51,53 @@ def _round_down(values, out):  # pragma: no cover - compiled
 
 
 class StagedArray:
-    """``A[k, q, x̂]`` for stages k = 0..H, stored only for the DFA states in ``rows``.
+    """``A[k, q, x̂]`` for stages k = 0..H, stored only for the DFA states that need a row at k.
 
     Parameters
     ----------
     n_stages, n_states, n_cells : int
         Logical shape ``(n_stages, n_states, n_cells)``.
-    rows : sequence of int
-        DFA states whose rows are stored (the others are constant).
+    rows : sequence of int, or sequence of ``n_stages`` sequences of int
+        DFA states whose rows are stored: the same at every stage, or one set per
+        stage (a bounded operator's counter states are reached at one time each,
+        docs/method.md §6.1). The others are the constant ``fill``.
     fill : sequence of float or int, length ``n_states``
         The constant of every row that is not stored (ignored for stored rows).
     dtype : numpy dtype
         Storage type of the stored rows.
-    data : ndarray of shape (n_stages, len(rows), n_cells), optional
-        Initial storage (from a saved file); zeros if omitted.
+    data : ndarray of shape (n_slots, n_cells), optional
+        Initial storage (from a saved file), the stored rows stage after stage in
+        state order; zeros if omitted.
 
     Notes
     -----
-    Indexing with one integer gives that stage as a full ``(n_states, n_cells)`` array
-    (float64 for floating storage); any other index, and ``np.asarray``, materialise the
-    whole logical array, which is what small grids and tests want.
+    ``row_of[k, q]`` is the row of ``data`` holding state q at stage k, -1 where the
+    row is the constant ``fill[q]``. Indexing with one integer gives that stage as a
+    full ``(n_states, n_cells)`` array (float64 for floating storage); any other index,
+    and ``np.asarray``, materialise the whole logical array, which is what small
+    grids and tests want.
     """
 
-    def __init__(self, n_stages: int, n_states: int, n_cells: int, rows: Sequence[int], fill, dtype,
+    def __init__(self, n_stages: int, n_states: int, n_cells: int, rows, fill, dtype,
                  data: np.ndarray | None = None):
-        self.rows = np.asarray(sorted(int(r) for r in rows), dtype=np.int64)
         self.fill = np.asarray(fill)
         if self.fill.shape != (n_states,):
             raise ModelError(f"fill must have one entry per DFA state ({n_states}), got shape {self.fill.shape}",
                              argument="fill")
-        if self.rows.size and (self.rows.min() < 0 or self.rows.max() >= n_states):
-            raise ModelError(f"rows must be DFA states in [0, {n_states}), got {self.rows.tolist()}",
-                             argument="rows")
         self.shape = (int(n_stages), int(n_states), int(n_cells))
-        self.row_of = np.full(n_states, -1, dtype=np.int64)
-        self.row_of[self.rows] = np.arange(self.rows.size)
-        storage = (self.shape[0], self.rows.size, self.shape[2])
+        per_stage = [rows] * self.shape[0] if all(np.ndim(r) == 0 for r in rows) else list(rows)
+        if len(per_stage) != self.shape[0]:
+            raise ModelError(f"rows must be one set of DFA states or one per stage ({n_stages}), got "
+                             f"{len(per_stage)} sets", argument="rows")
+        self.row_of = np.full((self.shape[0], n_states), -1, dtype=np.int64)
+        slot = 0
+        for k, stage_rows in enumerate(per_stage):
+            stage_rows = sorted({int(r) for r in stage_rows})
+            if stage_rows and (stage_rows[0] < 0 or stage_rows[-1] >= n_states):
+                raise ModelError(f"rows must be DFA states in [0, {n_states}), got {stage_rows}", argument="rows")
+            self.row_of[k, stage_rows] = np.arange(slot, slot + len(stage_rows))
+            slot += len(stage_rows)
+        storage = (slot, self.shape[2])
         if data is None:
             data = np.zeros(storage, dtype=dtype)
         elif data.shape != storage:
@@ -108,6 +118,16 @@ class StagedArray:
     def __len__(self) -> int:
         return self.shape[0]
 
+    def stored(self, k: int) -> np.ndarray:
+        """The DFA states with a stored row at stage k.
+
+        Parameters
+        ----------
+        k : int
+            Stage (steps to go).
+        """
+        return np.flatnonzero(self.row_of[k] >= 0)
+
     def stage(self, k: int) -> np.ndarray:
         """Stage k as a full ``(n_states, n_cells)`` array.
 
@@ -118,7 +138,8 @@ class StagedArray:
         """
         out = np.empty(self.shape[1:], dtype=self.dtype)
         out[:] = self.fill[:, None]
-        out[self.rows] = self.data[k]
+        states = self.stored(k)
+        out[states] = self.data[self.row_of[k, states]]
         return out
 
     def take(self, k: int, states, cells) -> np.ndarray:
@@ -134,10 +155,10 @@ class StagedArray:
             Cells.
         """
         states, cells = np.asarray(states, dtype=np.int64), np.asarray(cells, dtype=np.int64)
-        j = self.row_of[states]
+        j = self.row_of[k, states]
         stored = j >= 0
         out = self.fill[states].astype(self.dtype)
-        out[stored] = self.data[k, j[stored], cells[stored]]
+        out[stored] = self.data[j[stored], cells[stored]]
         return out
 
     def row(self, k: int, q: int) -> np.ndarray:
@@ -150,10 +171,10 @@ class StagedArray:
         q : int
             DFA state.
         """
-        j = self.row_of[q]
+        j = self.row_of[k, q]
         if j < 0:
-            raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
-        return self.data[k, j]
+            raise ModelError(f"DFA state {q} has a constant row at stage {k} and is not stored", argument="q")
+        return self.data[j]
 
     def set_row(self, k: int, q: int, row: np.ndarray) -> None:
         """Store state q's row of stage k, rounded down to the storage type.
@@ -167,12 +188,10 @@ class StagedArray:
         row : ndarray of shape (n_cells,)
             The values to store.
         """
-        j = self.row_of[q]
-        if j < 0:
-            raise ModelError(f"DFA state {q} has a constant row and is not stored", argument="q")
+        target = self.row(k, q)
         row = np.asarray(row)
         lossy = np.issubdtype(self.data.dtype, np.floating) and self.data.dtype != row.dtype
-        self.data[k, j] = round_down(row, self.data.dtype.type) if lossy else row
+        target[:] = round_down(row, self.data.dtype.type) if lossy else row
 
     def __getitem__(self, key):
         if isinstance(key, (int, np.integer)):
@@ -191,7 +210,7 @@ class StagedArray:
         name : str
             Prefix of the keys.
         """
-        return {f"{name}_data": self.data, f"{name}_rows": self.rows, f"{name}_fill": self.fill,
+        return {f"{name}_data": self.data, f"{name}_row_of": self.row_of, f"{name}_fill": self.fill,
                 f"{name}_shape": np.asarray(self.shape)}
 
     @classmethod
@@ -211,11 +230,19 @@ class StagedArray:
             return None
         data = arrays[f"{name}_data"]
         n_stages, n_states, n_cells = (int(v) for v in arrays[f"{name}_shape"])
-        return cls(n_stages, n_states, n_cells, arrays[f"{name}_rows"], arrays[f"{name}_fill"], data.dtype,
-                   data=data)
+        if f"{name}_rows" in arrays:  # the same rows at every stage, stored (stages, rows, cells)
+            rows = arrays[f"{name}_rows"].tolist()
+            data = data.reshape(-1, n_cells)
+        else:
+            row_of = arrays[f"{name}_row_of"]
+            rows = [np.flatnonzero(r >= 0).tolist() for r in row_of]
+        out = cls(n_stages, n_states, n_cells, rows, arrays[f"{name}_fill"], data.dtype, data=data)
+        if f"{name}_row_of" in arrays and not np.array_equal(out.row_of, arrays[f"{name}_row_of"]):
+            raise ModelError(f"the stored rows of {name!r} are not in stage and state order", argument="arrays")
+        return out
 
     def __repr__(self) -> str:
-        return (f"StagedArray(shape={self.shape}, stored rows={self.rows.tolist()}, "
+        return (f"StagedArray(shape={self.shape}, {self.data.shape[0]} stored rows, "
                 f"storage={self.data.dtype}, {self.nbytes / 2**20:.1f} MiB)")
 
 

@@ -13,6 +13,7 @@ from tqdm.auto import tqdm
 
 from ..abstraction.abstraction import GridAbstraction
 from ..abstraction.grid import Grid
+from ..abstraction.labels import live_box
 from ..abstraction.memory import AUTO_FLOAT32_BYTES
 from ..abstraction.related import RelatedCells
 from ..coupling.growing import GrowingRelation
@@ -518,11 +519,12 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         # the output-error bound of a reduction holds for its horizon only (docs/method.md §5.8)
         raise ModelError(f"the relation's reduction bounds the output error for {reduction.horizon} steps; the "
                          f"synthesis needs a horizon of at most that, got {algo.horizon}", argument="relation")
+    if growing:
+        _check_domain(relation, dfa, ab.system.regions, algo.hold)
     inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
 
     def groups_for(precision):
-        labelling = ab.labelling(precision, dfa.atoms)
-        return {q: labelling.successor_table(dfa.transitions, q) for q in inner}
+        return _SuccessorGroups(ab.labelling(precision, dfa.atoms), dfa.transitions, inner)
 
     if growing:
         # step t's successors carry the labels of R_{t+1}
@@ -561,6 +563,22 @@ def solve(problem: SynthesisProblem, algorithm: RobustValueIteration | None = No
         interface=relation.interface,
         reduction=getattr(relation, "reduction", None),
     )
+
+
+def _check_domain(relation: GrowingRelation, dfa: DFA, regions, hold: bool) -> None:
+    """Refuse a relation that holds only in a domain for a specification whose runs may go on outside it."""
+    domain = relation.domain
+    if domain is None:
+        return
+    if hold:
+        raise ModelError("the growing relation holds only while the state stays in its domain, and with hold the "
+                         "state must stay in X after acceptance as well: build it without a domain",
+                         argument="relation")
+    live = live_box(dfa, regions)
+    if live is None or not live.is_subset_of(domain):
+        raise ModelError(f"the growing relation holds only while the state stays in {domain!r}, but runs of this "
+                         f"specification go on outside it (their box: {live!r}); build the relation with this "
+                         "specification's domain (subsim.abstraction.labels.live_box)", argument="relation")
 
 
 def _arrays_file(path: Path, meta: dict) -> Path:
@@ -603,6 +621,26 @@ def _policy_dtype(n_choices: int):
     return np.int64
 
 
+class _SuccessorGroups:
+    """Each varying DFA state's successor groups under one labelling, built the first time a step asks.
+
+    A finite-horizon synthesis asks only for the states live at each time (docs/method.md §6.1).
+    """
+
+    def __init__(self, labelling, transitions: np.ndarray, states):
+        self.labelling, self.transitions = labelling, transitions
+        self.states = frozenset(int(q) for q in states)
+        self._tables = {}
+
+    def __contains__(self, q) -> bool:
+        return q in self.states
+
+    def __getitem__(self, q: int):
+        if q not in self._tables:
+            self._tables[q] = self.labelling.successor_table(self.transitions, q)
+        return self._tables[q]
+
+
 class _StepGroups:
     """The successor groups of each step's labels, built when the step needs them.
 
@@ -623,10 +661,10 @@ class _StepGroups:
         return self._groups
 
 
-def _value_storage(option: str, n_stages: int, n_rows: int, n_cells: int):
+def _value_storage(option: str, n_values: int):
     """The storage type of the per-stage values: float32 under "auto" once float64 would pass the threshold."""
     if option == "auto":
-        return np.float32 if n_stages * n_rows * n_cells * 8 > AUTO_FLOAT32_BYTES else np.float64
+        return np.float32 if n_values * 8 > AUTO_FLOAT32_BYTES else np.float64
     return np.dtype(option).type
 
 
@@ -687,13 +725,16 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     H, N = algo.horizon, bellman.n_cells
     inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
     stored = inner + ([dfa.accepting] if algo.hold else [])
+    # stage k is time H − k: only the states a run can be in then need a row (docs/method.md §6.1)
+    live = dfa.live_states(H)
+    rows = [[q for q in stored if q in live[H - k]] for k in range(H + 1)]
     fill = np.zeros(dfa.n_states)
     fill[dfa.accepting] = 1.0
-    value = StagedArray(H + 1, dfa.n_states, N, stored, fill,
-                        _value_storage(algo.value_storage, H + 1, len(stored), N))
-    policy = StagedArray(H + 1, dfa.n_states, N, stored, np.zeros(dfa.n_states, dtype=np.int8),
+    value = StagedArray(H + 1, dfa.n_states, N, rows, fill,
+                        _value_storage(algo.value_storage, sum(map(len, rows)) * N))
+    policy = StagedArray(H + 1, dfa.n_states, N, rows, np.zeros(dfa.n_states, dtype=np.int8),
                          _policy_dtype(bellman.n_choices))
-    for q in stored:
+    for q in rows[0]:
         value.set_row(0, q, fill[q] * np.ones(N))
     start = time.perf_counter()
     bar = _progress_bar(H, f"synthesis horizon {H}", algo)
@@ -704,15 +745,13 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
         groups = steps[t + 1]
         # the previous stage as stored (rounded down if float32), read in place: the new stage
         # is computed from exactly the values the controller will compare, so it stays a
-        # sub-solution
-        previous = value.data[k - 1]
-        # each stage written in place, rounded down to the storage type by the step itself
-        for q in groups:
-            bellman(successor_worst(previous, *groups[q], value.row_of, value.fill), choice=policy.row(k, q),
-                    out=value.row(k, q))
-        if algo.hold:
-            bellman(value.row(k - 1, dfa.accepting).astype(np.float64), choice=policy.row(k, dfa.accepting),
-                    out=value.row(k, dfa.accepting))
+        # sub-solution; a live state's successors are live at t + 1, so each has its row
+        for q in rows[k]:
+            if q == dfa.accepting:
+                bellman(value.row(k - 1, q).astype(np.float64), choice=policy.row(k, q), out=value.row(k, q))
+            else:
+                bellman(successor_worst(value.data, *groups[q], value.row_of[k - 1], value.fill),
+                        choice=policy.row(k, q), out=value.row(k, q))
         bar.update(1)
     bar.close()
     return value, policy, [SCCReport(stored, H, 0.0, True, time.perf_counter() - start)]
