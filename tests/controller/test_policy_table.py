@@ -58,3 +58,20 @@ def test_a_table_too_long_or_a_stage_outside_the_horizon_is_refused_before_writi
     assert one["stages"] == [4]
     with open(tmp_path / "first.csv") as fh:
         assert sum(1 for _ in fh) == 1 + len(one["dfa_states"]) * controller.grid.n_cells
+
+
+def test_a_bounded_operator_exports_the_states_live_at_each_stage(tmp_path):
+    system = LinearSystem(0.8 * np.eye(2), np.eye(2), GaussianMixture([1.0], [[0.0, 0.0]], 0.04 * np.eye(2)),
+                          Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]), regions={"safe": Box([-1.5, -1.5], [1.5, 1.5])})
+    inputs = abstract_inputs(system, (3, 3))
+    relation, _ = relation_for(system, Grid(system.state_space, (12, 12)), inputs, 1, 0.6)
+    dfa = to_dfa("G[0,3] safe", system.atoms)
+    result = synthesize(abstract(system, (12, 12), inputs), dfa, relation, horizon=3, progress=False)
+    export_policy(RefinedController.from_result(result), tmp_path / "p")
+    with open(tmp_path / "p.csv") as fh:
+        body = list(csv.reader(fh))[1:]
+    live = dfa.live_states(3)
+    seen = {(int(r[0]), int(r[1])) for r in body}
+    # one varying state per stage (the counter's) of the DFA's four, and none at time 3: every run is decided
+    assert seen == {(k, q) for k in range(4) for q in live[3 - k] if q not in (dfa.accepting, dfa.rejecting)}
+    assert dfa.n_varying_states == 4 and len(seen) == 3 and len(body) == 3 * 144

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from subsim import GaussianMixture
+from subsim.errors import ProblemFileError
 from subsim.problem.file import load_problem
 from subsim.problem import run
 
@@ -109,3 +110,14 @@ def test_bounds_learned_with_drifting_noise_hold_on_the_true_system(tmp_path, go
     parts = summary["theta_from_data"]["confidence_parts"]
     assert any("Student-t" in p for p in parts) and any("BIC" in p for p in parts)
     assert any("covariances" in p for p in parts)
+
+
+def test_a_commented_header_is_read_and_a_true_system_with_other_states_is_refused(tmp_path):
+    path = _write(tmp_path, "[[0, 0.3]]", transitions=400)
+    csv_file = tmp_path / "transitions.csv"
+    csv_file.write_text("# " + csv_file.read_text())  # numpy.savetxt's header
+    assert load_problem(path).parameter_sets["Theta"].contains({"a": 0.9, "b": 0.5})
+    (tmp_path / "true.toml").write_text((tmp_path / "true.toml").read_text().replace('states = ["x"]', 'states = ["y"]')
+                                        .replace('x = "0.9*x + 0.5*u"', 'y = "0.9*y + 0.5*u"'))
+    with pytest.raises(ProblemFileError, match="same, in the same order"):
+        load_problem(path)

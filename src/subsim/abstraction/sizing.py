@@ -126,12 +126,12 @@ class GridChoice:
 
     def describe(self) -> str:
         """One line for the log: the grid, what limited it and its estimated cost."""
-        text = (f"grid {list(self.counts)} chosen ({self.cells_per_scale:.0f} cells across the resolution scale "
-                f"{np.round(self.scale, 4).tolist()}; limited by {self.limited_by}; estimated "
-                f"{self.memory / 2**20:.0f} MiB and {self.seconds:.0f} s for {self.syntheses} syntheses)")
+        text = (f"grid {list(self.counts)} chosen ({self.cells_per_scale:.1f} cells across the resolution scale "
+                f"{np.round(self.scale, 4).tolist()}; limited by {self.limited_by}; sized for at most "
+                f"{self.syntheses} syntheses: {self.memory / 2**20:.0f} MiB and {self.seconds:.0f} s)")
         if self.too_coarse:
-            text += (f"; WARNING: fewer than {MIN_CELLS_PER_SCALE} cells across the scale, the bound will be "
-                     "poor: raise the budget or narrow the state space")
+            text += (f"; WARNING: fewer than {MIN_CELLS_PER_SCALE} cells across the scale, the bound may be "
+                     "poor: if it is, raise the budget or narrow the state space")
         return text
 
     def to_dict(self) -> dict:

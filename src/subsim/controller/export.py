@@ -3,8 +3,9 @@
 ``export_policy`` writes ``PATH.csv`` (one row per stage, DFA state and grid cell: the cell's
 centre, its abstract input and its value) and ``PATH.json`` (the grid, the DFA, the horizon,
 the relation, the interface, the model class the bounds hold for, and how to apply it).
-Rows are written only for the DFA states whose values vary over the grid; the accepting
-state (value 1) and the rejecting sinks (value 0) need no policy.
+Rows are written only for the DFA states whose values vary over the grid, at the stages a run
+can be in them (docs/method.md §6.1); the accepting state (value 1) and the rejecting sinks
+(value 0) need no policy.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..io import atomic_path, header, write_json
+from ..synthesis.staged import StagedArray
 from .reduced import ReducedController
 from .refined import RefinedController
 
@@ -33,10 +35,10 @@ USAGE = ("At step t (t steps taken) use the rows with steps_to_go = horizon - t 
          "lower bound on the probability of satisfying the specification within the horizon.")
 
 
-def _varying_states(ctl: RefinedController) -> list[int]:
-    stored = getattr(ctl.value, "rows", None)
-    if stored is not None:
-        return [int(q) for q in stored]
+def _varying_states(ctl: RefinedController, k: int | None) -> list[int]:
+    """The DFA states with a row at stage k: those stored (live then, docs/method.md §6.1), or all but the accepting."""
+    if isinstance(ctl.value, StagedArray):
+        return [int(q) for q in ctl.value.stored(k)]
     return [q for q in range(np.asarray(ctl.value).shape[-2]) if q != ctl.accepting]
 
 
@@ -79,12 +81,12 @@ def export_policy(controller: RefinedController, path: str | Path, *, stages=Non
         bad = [k for k in ks if not 0 <= k <= H]
         if bad:
             raise ModelError(f"stages must lie in [0, {H}] (steps to go), got {bad}", argument="stages")
-    states = _varying_states(ctl)
-    n_rows = len(ks) * len(states) * ctl.grid.n_cells
+    states = {k: _varying_states(ctl, k) for k in ks}
+    n_rows = sum(map(len, states.values())) * ctl.grid.n_cells
     if n_rows > max_rows:
         raise ModelError(f"the table would have {n_rows} rows (> {max_rows}): export fewer stages (e.g. the first, "
                          f"stages=[{H}]) or raise max_rows", argument="stages")
-    meta = _metadata(ctl, ks, states)
+    meta = _metadata(ctl, ks, sorted(set().union(*states.values())))
     if tube is not None:
         meta["reduction"] = {"usage": REDUCED_USAGE, **tube.to_dict()}
     centers = ctl.grid.centers()
@@ -96,7 +98,7 @@ def export_policy(controller: RefinedController, path: str | Path, *, stages=Non
             if tube is not None:
                 value = tube.bound(value)  # the reduction's δ is paid once, from the bound
             policy = np.asarray(ctl.policy if k is None else ctl.policy[k])
-            for q in states:
+            for q in states[k]:
                 u = ctl.inputs[policy[q]]
                 block = np.column_stack([np.arange(ctl.grid.n_cells), centers, u, value[q]])
                 lead = ["" if k is None else k, q]

@@ -89,6 +89,35 @@ def _reduction_lines(nominal) -> list[str]:
             f"except with probability delta = {tube.delta:g}; the grid's epsilon adds to it"]
 
 
+def _live_note(dfa, horizon) -> str:
+    """How many varying DFA states the synthesis updates per step, where fewer than all (docs/method.md §6.1)."""
+    live = dfa.varying_per_step(horizon)
+    return "" if live >= dfa.n_varying_states else f" ({live:.3g} varying state(s) live per step of {dfa.n_varying_states})"
+
+
+def _window_note(dfa, horizon) -> list[str]:
+    """A warning where the formula's bounded windows run past the horizon (the bound is then for the horizon)."""
+    decided = dfa.decided_by()
+    if horizon is None or decided is None or decided <= horizon:
+        return []
+    return [f"  WARNING: the formula's windows run to step {decided}, beyond the horizon of {horizon} steps: the "
+            f"bound is the probability of satisfying it within {horizon} steps (a lower bound of the formula's); "
+            f"set horizon = {decided} to cover it"]
+
+
+def _learned_noise(case: Problem) -> list[str]:
+    """The mixture learned from ``[data]``: its components at the box's nominal point (the boxes are in Θ above)."""
+    if not case.theta_source:
+        return []
+    noise = case.system.noise
+    nominal = case.system.parameters.nominal
+    weights, means = noise.weights_at(nominal), noise.means_at(nominal)
+    parts = [f"weight {w:.3g}, mean {np.round(mu, 4).tolist()}, std {np.round(np.sqrt(np.diag(cov)), 4).tolist()}"
+             for w, mu, cov in zip(weights, means, noise.covariances)]
+    return [f"  noise learned from {case.theta_source['transitions']} transitions of {case.theta_source['csv']}: "
+            f"{len(parts)} component(s): " + "; ".join(parts)]
+
+
 def _growing_note(model, case: Problem) -> str:
     """Whether a growing relation applies to the file's model and share, and in which form (docs/method.md §5.5, §5.7)."""
     try:
@@ -146,8 +175,10 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     kind = ("uncertain, Θ = " + ", ".join(f"{k}: {v!r}" for k, v in case.parameter_sets.items())) if uncertain \
         else ("linear" if isinstance(nominal, LinearSystem) else "known nonlinear (symbolic)")
     lines = [f"{case.name}: {nominal.n_states} states, {nominal.n_inputs} inputs, {kind}",
-             f"  specification {case.spec!r}: {dfa.n_states} DFA states, guarantee over {case.horizon} steps",
+             f"  specification {case.spec!r}: {dfa.n_states} DFA states{_live_note(dfa, case.horizon)}, guarantee "
+             f"over {case.horizon} steps",
              f"  grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, s = {case.subcells}"]
+    lines[2:2] = _window_note(dfa, case.horizon) + _learned_noise(case)
     if choice is not None:
         lines.append(f"  {choice.describe()}")
     lines += _reduction_lines(nominal) + _coarse_cells(nominal, grid) + _truth_outside(case)

@@ -48,6 +48,8 @@ def read_transitions(path: Path, states, inputs) -> tuple[np.ndarray, np.ndarray
     if len(rows) < 2:
         raise ValueError(f"the CSV {str(path)!r} needs a header row and at least one transition")
     header = [h.strip() for h in rows[0]]
+    if header and header[0].startswith("#"):  # numpy.savetxt's header comes commented unless comments=""
+        header[0] = header[0].lstrip("#").strip()
     wanted = list(states) + list(inputs) + [f"next_{s}" for s in states]
     missing = [c for c in wanted if c not in header]
     if missing:

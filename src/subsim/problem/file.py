@@ -162,6 +162,11 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
         if isinstance(ref, NetworkProblem):
             val.fail("system", f"{reference} is a network; the true system of a monolithic problem is monolithic")
         ref_model = ref.system
+        ref_names = _model_names(ref_path)
+        if ref_names != (list(model.states), list(model.inputs)):
+            val.fail("system", f"{reference} has states {ref_names[0]} and inputs {ref_names[1]}; this file has "
+                               f"{list(model.states)} and {list(model.inputs)}: the true system must have the same, "
+                               "in the same order")
         truth = ref_model.at(ref.true_theta) if isinstance(ref_model, UncertainSystem) else ref_model
         truth.name = f"{ref.name} at its [validation] true parameters"
         true_system = truth
@@ -556,14 +561,21 @@ def _refuse_unused(table: Table, params: dict, dynamics: SymbolicDynamics, noise
         table.fail(unused[0], f"parameter {unused[0]!r} is declared but neither the dynamics nor the noise uses it")
 
 
+def _model_names(path: Path) -> tuple[list, list]:
+    """The ``states`` and ``inputs`` a (monolithic) problem file names."""
+    with open(path, "rb") as fh:
+        data = tomllib.load(fh)
+    return list(data.get("states", [])), list(data.get("inputs", []))
+
+
 def _refuse_state_nonlinear(table: Table, dynamics: SymbolicDynamics, states) -> None:
     """Refuse a parameter that multiplies a term not affine in the state (c·sin x, c·x²): no coupling bounds it."""
     bad = dynamics.state_nonlinear_parameters()
     if bad:
         row, name = bad[0]
         table.fail(states[row], f"parameter {name!r} multiplies a term that is not affine in the state; subsim bounds "
-                                "an uncertain parameter only where it enters affinely in x (c·x, c·u or c "
-                                f"alone, docs/problem-files.md): give {name} a known value, or move it to such a term")
+                                "an uncertain parameter only where it enters affinely in x (c·x, c·u, c·u·x "
+                                f"or c alone, docs/problem-files.md): give {name} a known value, or move it to such a term")
 
 
 def _parameters(table: Table) -> tuple[dict, ParameterBox | None]:

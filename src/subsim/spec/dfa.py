@@ -250,6 +250,19 @@ class DFA:
         moves = self._transitions[varying]
         return [int(s) for s in np.flatnonzero(np.any(np.isin(moves, varying), axis=0))]
 
+    def decided_by(self) -> int | None:
+        """The first time by which every run is accepted or rejected, whatever the labels (None: no such time).
+
+        A formula of bounded operators only is decided by its longest window (``G[0,10] p``: time
+        10). Searched up to ``2 · n_states`` steps: a DFA whose runs can stay undecided that long
+        can stay undecided for ever.
+        """
+        fixed = {self._accepting, self._rejecting}
+        for t, live in enumerate(self.live_states(2 * self.n_states)):
+            if not live - fixed:
+                return t
+        return None
+
     def varying_per_step(self, horizon: int | None) -> float:
         """Mean number of varying states live at the times a synthesis updates (t = 0..H − 1).
 
