@@ -127,16 +127,17 @@ def test_growing_relation_does_not_use_epsilon():
 def test_memory_line(name):
     case = dataclasses.replace(CASES[name], grid=(120, 90), horizon=25)
     nominal = case.system.nominal
+    dfa = to_dfa(case.spec, nominal.atoms)
     need = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
-                           n_dfa_states=to_dfa(case.spec, nominal.atoms).n_states, horizon=25)
+                           n_dfa_states=dfa.n_states, horizon=25, varying_dfa_states=dfa.varying_per_step(25))
     text = line(check_problem(case), "memory estimate")
     assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, ")
     # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto"), its
     # correlation sized by the sampled span of the means and a growing relation's δ one number per step
     copies = 2 if case.relation == "auto" else 1
     likely = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
-                             n_dfa_states=to_dfa(case.spec, nominal.atoms).n_states, horizon=25,
-                             pair_delta=case.relation != "growing", sampled=True)
+                             n_dfa_states=dfa.n_states, horizon=25, pair_delta=case.relation != "growing",
+                             sampled=True, varying_dfa_states=dfa.varying_per_step(25))
     assert likely <= need
     assert f"peak about {RUN_BASE_MIB + copies * likely / 2**20:.0f} MiB for the whole run" in text
 
@@ -242,9 +243,10 @@ def test_network_memory_lines():
         design = case.designs[name]
         levels = np.broadcast_to(np.atleast_1d(design.internal_levels), (len(sub.internal),))
         n_inputs = int(np.prod(design.input_levels) * np.prod(levels))
+        dfa = to_dfa(sub.spec, sub.nominal.atoms)
         needs.append(estimate_memory(sub.nominal, design.grid, n_inputs, subcells=design.subcells,
-                                     n_dfa_states=to_dfa(sub.spec, sub.nominal.atoms).n_states, horizon=case.horizon,
-                                     pair_delta=False))
+                                     n_dfa_states=dfa.n_states, horizon=case.horizon, pair_delta=False,
+                                     varying_dfa_states=dfa.varying_per_step(case.horizon)))
         assert text.startswith(f"memory estimate: {needs[-1] / 2**20:.0f} MiB;")
     # the whole run keeps every subsystem's controller
     assert lines[2].startswith(f"memory estimate: peak about {RUN_BASE_MIB + sum(needs) / 2**20:.0f} MiB for the whole run")
