@@ -85,12 +85,19 @@ def test_a_bad_budget_names_its_argument(kw, argument):
 
 
 def test_the_synthesis_estimate_pays_for_the_fft_points():
-    """SECONDS_PER_SCORE per (cell, input, step, row) and SECONDS_PER_FFT_POINT per FFT point, step and row."""
-    from subsim.abstraction.sizing import SECONDS_PER_FFT_POINT, SECONDS_PER_PAIR, SECONDS_PER_SCORE
+    """SECONDS_PER_SCORE per (cell, input, step, row), SECONDS_PER_CELL_UPDATE per cell and SECONDS_PER_FFT_POINT
+    per FFT point, step and row; the last two by half again per doubling of the cells past CACHE_CELLS."""
+    from subsim.abstraction.sizing import (CACHE_CELLS, SECONDS_PER_CELL_UPDATE, SECONDS_PER_FFT_POINT,
+                                           SECONDS_PER_PAIR, SECONDS_PER_SCORE)
 
     got = synthesis_seconds(1000, 4, 10, 2, fft_points=5000)
-    assert got == pytest.approx(1000 * 4 * SECONDS_PER_PAIR + 20 * (4000 * SECONDS_PER_SCORE + 5000 * SECONDS_PER_FFT_POINT))
+    assert got == pytest.approx(1000 * 4 * SECONDS_PER_PAIR + 20 * (4000 * SECONDS_PER_SCORE + 1000 * SECONDS_PER_CELL_UPDATE
+                                                                   + 5000 * SECONDS_PER_FFT_POINT))
     assert synthesis_seconds(1000, 4, 10, 2) == pytest.approx(synthesis_seconds(1000, 4, 10, 2, fft_points=1000))
+    N = 4 * CACHE_CELLS  # two doublings past the caches: twice the per-cell and per-point rates
+    big = synthesis_seconds(N, 3, 1, 1, fft_points=N)
+    assert big == pytest.approx(N * 3 * (SECONDS_PER_PAIR + SECONDS_PER_SCORE)
+                                + 2.0 * N * (SECONDS_PER_CELL_UPDATE + SECONDS_PER_FFT_POINT))
 
 
 def test_the_sampled_span_is_within_the_bound_and_tight_for_a_contraction():

@@ -20,7 +20,7 @@ from .memory import available_memory, correlation_points, estimate_memory
 
 __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "coupling_seconds", "run_seconds",
            "choose_grid",
-           "SECONDS_PER_SCORE", "SECONDS_PER_FFT_POINT", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
+           "SECONDS_PER_SCORE", "SECONDS_PER_FFT_POINT", "SECONDS_PER_CELL_UPDATE", "CACHE_CELLS", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
            "CELLS_PER_SCALE",
            "MIN_CELLS_PER_SCALE"]
 
@@ -32,6 +32,15 @@ __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "cou
 #: padding, which a per-cell rate alone misses.
 SECONDS_PER_SCORE = 3.2e-9
 SECONDS_PER_FFT_POINT = 1.9e-8
+#: Seconds per (cell, step, varying DFA state) that the Bellman step pays whatever the inputs (the
+#: worst successor, storing the value and the choice, a growing relation's labels of the step):
+#: measured 16–34 ns per cell for 3 inputs on 64 k to 6.4 M cells (benchmarks/user/, 2026-12-23),
+#: where the per-score rate alone gave 10 ns.
+SECONDS_PER_CELL_UPDATE = 1.5e-8
+#: Cells beyond which a step's memory traffic no longer fits the caches: the per-cell and per-point
+#: rates grow by half for each doubling past it (the user files on 4.7–8.6 M cells took 1.3–2.7 times
+#: the flat rates).
+CACHE_CELLS = 2**21
 #: Seconds per (cell, input) of the abstraction on the same machine.
 SECONDS_PER_PAIR = 5e-8
 #: Seconds per cell of one stationary relation whose δ varies per cell (an uncertain or
@@ -162,6 +171,10 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
                       fft_points: int | None = None) -> float:
     """Estimated seconds of one abstraction and synthesis on the CI machine.
 
+    Per update (step and live varying DFA state): :data:`SECONDS_PER_SCORE` per (cell, input),
+    :data:`SECONDS_PER_CELL_UPDATE` per cell and :data:`SECONDS_PER_FFT_POINT` per FFT point,
+    the last two growing by half per doubling of the cells past :data:`CACHE_CELLS`.
+
     Parameters
     ----------
     n_cells, n_inputs : int
@@ -177,8 +190,10 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
     """
     points = n_cells if fft_points is None else int(fft_points)
     updates = horizon * max(varying_dfa_states, 1.0)
-    return n_cells * n_inputs * SECONDS_PER_PAIR + updates * (n_cells * n_inputs * SECONDS_PER_SCORE
-                                                              + points * SECONDS_PER_FFT_POINT)
+    slower = 1.0 + 0.5 * max(0.0, float(np.log2(max(n_cells, 1) / CACHE_CELLS)))
+    per_update = n_cells * n_inputs * SECONDS_PER_SCORE + slower * (n_cells * SECONDS_PER_CELL_UPDATE
+                                                                     + points * SECONDS_PER_FFT_POINT)
+    return n_cells * n_inputs * SECONDS_PER_PAIR + updates * per_update
 
 
 def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:

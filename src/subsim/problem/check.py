@@ -10,7 +10,8 @@ from ..abstraction.memory import available_memory, correlation_points, estimate_
 from ..abstraction.grid import Grid
 from ..abstraction.sizing import RUN_BASE_SECONDS, monte_carlo_seconds, run_peak_mib, run_seconds, synthesis_seconds
 from ..threads import processes_for
-from .plan import feedback_share, growing_applies, growing_form_for, growing_syntheses, make_plan, run_cost
+from .plan import (feedback_share, growing_applies, growing_form_for, growing_syntheses, make_plan, run_cost,
+                   stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
@@ -205,7 +206,8 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does
     need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
     available = available_memory()
-    copies = 2 if case.relation == "auto" else 1
+    plan, kind = _run_plan(case, model, grid)
+    copies = 2 if kind == "auto" else 1  # "auto" keeps the growing design's abstraction while it designs the other
     # the likely peak: the cells the means occupy, sampled, and a growing relation's δ one number per step
     likely = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
                              horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True,
@@ -214,19 +216,30 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
                  f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
                     else ""))
-    lines.append(_time_line(case, model, grid, n_inputs, dfa))
+    lines.append(_time_line(plan, kind, case, model, grid, n_inputs, dfa))
     return "\n".join(lines)
 
 
-def _time_line(case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
-    """The whole run's estimated time: its design searches, syntheses and relations (as the plan counts them)
-    and its Monte Carlo checks (every initial state, set, construction and vertex of Θ)."""
+def _run_plan(case: Problem, model, grid: Grid):
+    """The run's plan on this grid (or why there is none), and the relations it designs: "auto" (both kinds),
+    "growing" (a stationary design over the budget is skipped, :func:`stationary_over_budget`) or "stationary"."""
     try:
         plan = make_plan(case, grid=tuple(grid.counts), progress=False)
     except SubsimError as exc:
-        return f"  time estimate: none ({exc})"
+        return exc, case.relation
+    if plan.relation != "auto":
+        return plan, plan.relation
+    if not growing_applies(model, plan.feedback):
+        return plan, "stationary"
+    return plan, "growing" if stationary_over_budget(plan, model) else "auto"
+
+
+def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
+    """The whole run's estimated time: its design searches, syntheses and relations (as the plan counts them)
+    and its Monte Carlo checks (every initial state, set, construction and vertex of Θ)."""
+    if isinstance(plan, SubsimError):
+        return f"  time estimate: none ({plan})"
     n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
-    kind = plan.relation if plan.relation != "auto" or growing_applies(model, plan.feedback) else "stationary"
     # the growing search synthesises one candidate per distinct gain: count them on this grid
     searched = growing_syntheses(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
         if kind in ("growing", "auto") else None

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..abstraction.grid import Grid
-from ..abstraction.memory import check_memory
-from ..abstraction.sizing import Budget, GridChoice, choose_grid
+from ..abstraction.memory import check_memory, correlation_points
+from ..abstraction.sizing import Budget, GridChoice, choose_grid, run_seconds
 from ..coupling.cancelled import exact_interface
 from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS
@@ -361,6 +361,28 @@ def growing_form_for(model, share) -> str:
             return growing_form(model, growing_shares(model.nominal)[-1]) + " (with a feedback share)"
         except ModelError:
             raise exc from None
+
+
+def stationary_over_budget(plan: Plan, model) -> str | None:
+    """Why ``relation = "auto"`` skips the stationary design after the growing one: its estimated cost
+    exceeds the time budget (None where it fits).
+
+    Parameters
+    ----------
+    plan : Plan
+    model : System or UncertainSystem
+        The set's model.
+    """
+    syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
+                                          plan.problem.coupling_regions)
+    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
+                          plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
+                          regions=regions,
+                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
+    if seconds <= plan.budget.seconds:
+        return None
+    return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "
+            "(raise budget_seconds to try it)")
 
 
 def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions,

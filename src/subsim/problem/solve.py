@@ -17,15 +17,13 @@ import numpy as np
 
 from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid
-from ..abstraction.memory import correlation_points
-from ..abstraction.sizing import run_seconds
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
 from ..coupling.report import CouplingReport
 from ..errors import InfeasibleCouplingError, ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, epsilon_text, search_growing
 from ..synthesis.value_iteration import synthesize
-from .plan import NetworkPlan, Plan, make_plan, run_cost
+from .plan import NetworkPlan, Plan, make_plan, stationary_over_budget
 from .problem import NetworkProblem, Problem
 from .solution import SetSolution, Solution
 from .solve_network import solve_network
@@ -136,7 +134,7 @@ def _auto_design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _De
     tried, designs = [], []
     for kind, build in (("growing", _growing_design), ("stationary", _stationary_design)):
         t = time.perf_counter()
-        skip = _over_budget(plan, model) if kind == "stationary" and designs else None
+        skip = stationary_over_budget(plan, model) if kind == "stationary" and designs else None
         if skip:
             tried.append({"relation": kind, "applies": True, "skipped": skip, "seconds": 0.0})
             plan.log(f"{name}: stationary relation not tried: {skip}")
@@ -168,19 +166,6 @@ def _auto_design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _De
         # the comparisons of the plan run at the stationary design's ε
         best.epsilon = stationary[0].epsilon
     return best
-
-
-def _over_budget(plan: Plan, model) -> str | None:
-    """Why a stationary design is not worth trying after a growing one: its estimated cost exceeds the budget."""
-    syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
-                                          plan.problem.coupling_regions)
-    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
-                          plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds, regions=regions,
-                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
-    if seconds <= plan.budget.seconds:
-        return None
-    return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "
-            "(raise budget_seconds to try it)")
 
 
 def _stationary_design(plan: Plan, grid: Grid, name: str, model, timings: dict, *, searched: bool = False) -> _Design:
