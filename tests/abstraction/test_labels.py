@@ -65,3 +65,13 @@ def test_the_live_box_bounds_the_outputs_where_undecided_runs_go_on(formula, exp
         inner = [q for q in range(dfa.n_states) if q not in (dfa.accepting, dfa.rejecting)]
         for letter in set(range(dfa.n_letters)) - set(dfa.continuing_letters()):
             assert all(dfa.transitions[q, letter] in (dfa.rejecting, dfa.accepting) for q in inner)
+
+
+def test_a_precision_per_axis_must_have_one_entry_per_output_axis():
+    from subsim.errors import ModelError
+
+    grid = Grid(Box([0, 0], [1, 1]), (4, 4))
+    axes = [(d, grid.axis_centers(d)) for d in range(2)]
+    with pytest.raises(ModelError, match="one per output axis") as info:
+        RobustLabelling.on_axes({"a": Box([0, 0], [0.5, 0.5])}, axes, (4, 4), [0.1, 0.1, 0.1])
+    assert info.value.argument == "epsilon"

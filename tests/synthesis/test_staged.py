@@ -86,3 +86,21 @@ def test_files_with_the_same_rows_at_every_stage_still_load():
     np.testing.assert_array_equal(full[:, 0], data[:, 0])
     np.testing.assert_array_equal(full[:, 2], data[:, 1])
     assert np.all(full[:, 1] == 0.5)
+
+
+def test_hold_reads_no_accepting_value_of_1_where_the_accepting_state_is_not_live():
+    from subsim import Box, GaussianMixture, LinearSystem, abstract, to_dfa
+    from subsim.coupling.relation import Relation
+    from subsim.synthesis import synthesize
+
+    system = LinearSystem(0.9 * np.eye(2), 0.5 * np.eye(2), GaussianMixture([1.0], [[0, 0]], 0.05 * np.eye(2)),
+                          Box([-2, -2], [2, 2]), Box([-1, -1], [1, 1]), regions={"a": Box([1, -0.5], [2, 0.5])})
+    ab = abstract(system, (10, 9), 3)
+    dfa = to_dfa("F[2,4] a", system.atoms)
+    res = synthesize(ab, dfa, Relation(0.1, np.eye(2), 0.0), horizon=6, hold=True, progress=False,
+                     allow_uncertified=True)
+    live = dfa.live_states(6)
+    for k in range(7):
+        if dfa.accepting not in live[6 - k]:
+            assert np.all(res.value[k][dfa.accepting] == 0.0)  # not the 1 of an accepting state without hold
+    assert np.all(res.value[0][dfa.accepting] == 1.0)

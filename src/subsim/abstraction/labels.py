@@ -7,6 +7,7 @@ from itertools import product
 
 import numpy as np
 
+from ..errors import ModelError
 from ..geometry import Box, Region, as_region
 
 __all__ = ["RobustLabelling", "live_box"]
@@ -76,6 +77,9 @@ class RobustLabelling:
         self = cls.__new__(cls)
         self.atoms = tuple(regions)
         eps = np.asarray(epsilon, dtype=float)
+        if eps.ndim > 1 or (eps.ndim == 1 and eps.size != len(axes)):
+            raise ModelError(f"epsilon must be one number or one per output axis ({len(axes)}), got shape {eps.shape}",
+                             argument="epsilon")
         self.epsilon = float(eps) if eps.ndim == 0 else eps
         status = []
         for region in regions.values():
@@ -91,9 +95,10 @@ class RobustLabelling:
 
     def _signatures(self, status: list, n_cells: int) -> None:
         """Each cell's signature (its atoms' codes) from the per-atom status, and each signature's letters."""
-        codes = np.zeros(n_cells, dtype=np.int32)
+        wide = np.int32 if 3 ** len(status) < np.iinfo(np.int32).max else np.int64
+        codes = np.zeros(n_cells, dtype=wide)
         for a, st in enumerate(status):
-            codes += st.astype(np.int32) * 3**a
+            codes += st.astype(wide) * wide(3**a)
         # the codes are small (< 3**atoms): count them instead of sorting N of them
         self.signatures = np.flatnonzero(np.bincount(codes, minlength=1))
         small = np.int16 if self.signatures.size <= np.iinfo(np.int16).max else np.int32

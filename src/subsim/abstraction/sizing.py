@@ -10,6 +10,8 @@ same factor, so the shape of the grid stays the shape of the problem.
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +21,7 @@ from ..models.system import System
 from .memory import available_memory, correlation_points, estimate_memory
 
 __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "coupling_seconds", "run_seconds",
-           "choose_grid",
+           "choose_grid", "pair_seconds",
            "SECONDS_PER_SCORE", "SECONDS_PER_FFT_POINT", "SECONDS_PER_CELL_UPDATE", "CACHE_CELLS", "SECONDS_PER_PAIR", "SECONDS_PER_COUPLING_CELL", "SECONDS_PER_REGION",
            "CELLS_PER_SCALE",
            "MIN_CELLS_PER_SCALE"]
@@ -60,6 +62,8 @@ RUN_BASE_MIB = 270.0
 #: Carlo workers, the figures (bas-7d.toml and bas-4d-reduced.toml: 2.7 and 3.7 s in all, 1 s of it
 #: abstraction and synthesis).
 RUN_BASE_SECONDS = 2.0
+#: The same for a network run, which has no design search to set up (cyclic-pair: 0.8–1.2 s in all).
+RUN_BASE_SECONDS_NETWORK = 1.0
 #: Cells across the resolution scale of an axis on the finest grid chosen (the tuned shipped
 #: files have 25 to 90 across their narrowest region).
 CELLS_PER_SCALE = 80
@@ -168,7 +172,7 @@ def resolution_scale(system: System) -> np.ndarray:
 
 
 def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float,
-                      fft_points: int | None = None) -> float:
+                      fft_points: int | None = None, pair_seconds: float = SECONDS_PER_PAIR) -> float:
     """Estimated seconds of one abstraction and synthesis on the CI machine.
 
     Per update (step and live varying DFA state): :data:`SECONDS_PER_SCORE` per (cell, input),
@@ -187,13 +191,43 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
     fft_points : int, optional
         Points of one correlation's FFTs, every sub-cell offset's
         (:func:`~subsim.abstraction.memory.correlation_points`); ``n_cells`` if omitted.
+    pair_seconds : float, default SECONDS_PER_PAIR
+        Seconds of abstraction per (cell, input) (:func:`pair_seconds`).
     """
     points = n_cells if fft_points is None else int(fft_points)
     updates = horizon * max(varying_dfa_states, 1.0)
     slower = 1.0 + 0.5 * max(0.0, float(np.log2(max(n_cells, 1) / CACHE_CELLS)))
     per_update = n_cells * n_inputs * SECONDS_PER_SCORE + slower * (n_cells * SECONDS_PER_CELL_UPDATE
                                                                      + points * SECONDS_PER_FFT_POINT)
-    return n_cells * n_inputs * SECONDS_PER_PAIR + updates * per_update
+    return n_cells * n_inputs * pair_seconds + updates * per_update
+
+
+def pair_seconds(system: System, samples: int = 4096) -> float:
+    """Seconds of abstraction per (cell, input) for this model: :data:`SECONDS_PER_PAIR`, plus, where the
+    dynamics are not affine, their own cost per evaluation, timed on ``samples`` random pairs of X × U.
+
+    An affine model's means are one matrix product per chunk; a symbolic one's are evaluated pair by pair,
+    and their cost varies tenfold (a unicycle's ``tan``/``atan`` against a polynomial).
+
+    Parameters
+    ----------
+    system : System
+        The nominal model.
+    samples : int, default 4096
+        Pairs timed (best of two; a few milliseconds).
+    """
+    if system.affine_form() is not None:
+        return SECONDS_PER_PAIR
+    rng = np.random.default_rng(0)
+    X, U = system.state_space, system.input_space
+    x = X.lower + rng.random((samples, X.dim)) * X.widths
+    u = U.lower + rng.random((samples, U.dim)) * U.widths
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        system.mean(x, u)
+        best = min(best, time.perf_counter() - start)
+    return SECONDS_PER_PAIR + best / samples
 
 
 def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
@@ -212,18 +246,19 @@ def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
 
 
 def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float, *, syntheses: int,
-                coupling_builds: int, regions: int = 0, fft_points: int | None = None) -> float:
+                coupling_builds: int, regions: int = 0, fft_points: int | None = None,
+                pair_seconds: float = SECONDS_PER_PAIR) -> float:
     """Estimated seconds of a run's syntheses and stationary relations on one grid.
 
     Parameters
     ----------
-    n_cells, n_inputs, horizon, varying_dfa_states, fft_points
+    n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds
         As for :func:`synthesis_seconds`.
     syntheses, coupling_builds, regions : int
         As for :func:`choose_grid`.
     """
-    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points) + \
-        coupling_seconds(n_cells, coupling_builds, regions)
+    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points,
+                                         pair_seconds) + coupling_seconds(n_cells, coupling_builds, regions)
 
 
 def run_peak_mib(abstraction_bytes: int, copies: int = 1) -> float:
@@ -305,6 +340,7 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
     seconds_left = max(budget.seconds - fixed, 0.25 * budget.seconds)
     scale = resolution_scale(system)
     ratio = system.state_space.widths / scale
+    per_pair = pair_seconds(system)
 
     def counts_at(lam: float) -> tuple[int, ...]:
         return tuple(int(c) for c in np.maximum(np.ceil(lam * CELLS_PER_SCALE * ratio), 2))
@@ -313,7 +349,7 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
                                           horizon=horizon, varying_dfa_states=varying_dfa_states)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
-                                   syntheses=syntheses, coupling_builds=coupling_builds,
+                                   syntheses=syntheses, coupling_builds=coupling_builds, pair_seconds=per_pair,
                                    fft_points=correlation_points(system, counts, subcells, sampled=True))
 
     memory, seconds = cost(counts_at(1.0))

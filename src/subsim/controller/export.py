@@ -31,8 +31,10 @@ USAGE = ("At step t (t steps taken) use the rows with steps_to_go = horizon - t 
          "file: (x - x̂)ᵀ D (x - x̂) <= epsilon², or the boxes/parallelotopes of step t), take the one with the "
          "largest value for the current DFA state q, apply u = û + K (x - x̂) (plus the interface's correction "
          "G⁺(f0(x̂) - f0(x)) where one is given), and after the step set q = transitions[q][letter of the new "
-         "output] (letter bit i: the output lies in region i). The value at the first state is the guaranteed "
-         "lower bound on the probability of satisfying the specification within the horizon.")
+         "output] (letter bit i: the output lies in region i). Start with q = transitions[initial][letter of the "
+         "first output]: rows exist only for the DFA states a run can be in at each stage. The value there, at "
+         "the first state, is the guaranteed lower bound on the probability of satisfying the specification "
+         "within the horizon.")
 
 
 def _varying_states(ctl: RefinedController, k: int | None) -> list[int]:

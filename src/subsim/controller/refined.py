@@ -88,6 +88,9 @@ class RefinedController:
                 or self.value.shape[-1] != grid.n_cells):
             raise ModelError("value and policy must have shape (n_dfa_states, n_cells) or "
                              "(H + 1, n_dfa_states, n_cells)", argument="value")
+        if isinstance(self.value, StagedArray) and isinstance(self.policy, StagedArray) and not np.array_equal(
+                self.value.row_of >= 0, self.policy.row_of >= 0):
+            raise ModelError("value and policy store rows for different (stage, DFA state) pairs", argument="policy")
         if self.transitions.shape != (self.value.shape[-2], 2 ** len(self.regions)):
             raise ModelError(
                 "transitions must have shape (n_dfa_states, 2**n_atoms)", argument="transitions"
@@ -201,7 +204,8 @@ class RefinedController:
         return None if self.value.ndim == 2 else self.value.shape[0] - 1
 
     def _steps_to_go(self, t: int) -> int | None:
-        """Steps to go at time t (None for a stationary controller); past the horizon, the last stage."""
+        """Steps to go at time t (None for a stationary controller); past the horizon, the last stage
+        (whose rows are those of the states live at time H − 1: past H nothing is guaranteed)."""
         return None if self.value.ndim == 2 else int(np.clip(self.horizon - t, 1, self.horizon))
 
     def _values(self, k: int | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..abstraction.memory import available_memory, correlation_points, estimate_memory
 from ..abstraction.grid import Grid
-from ..abstraction.sizing import RUN_BASE_SECONDS, monte_carlo_seconds, run_peak_mib, run_seconds, synthesis_seconds
+from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
+                                 run_peak_mib, run_seconds, synthesis_seconds)
 from ..threads import processes_for
 from .plan import (feedback_share, growing_applies, growing_form_for, growing_syntheses, make_plan, run_cost,
                    stationary_over_budget)
@@ -138,7 +139,8 @@ def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, 
     need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
                            horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
     return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.varying_per_step(horizon),
-                                   correlation_points(nominal, grid.counts, subcells, sampled=True))
+                                   correlation_points(nominal, grid.counts, subcells, sampled=True),
+                                   pair_seconds(nominal))
 
 
 def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> str:
@@ -246,7 +248,7 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int,
     syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
                                           case.coupling_regions, growing_syntheses=searched)
     design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.varying_per_step(plan.horizon), syntheses=syntheses,
-                         coupling_builds=builds, regions=regions,
+                         coupling_builds=builds, regions=regions, pair_seconds=pair_seconds(model.nominal),
                          fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True))
     vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0
     per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
@@ -327,7 +329,7 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
         lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")
         lines.append(f"    memory estimate: {need / 2**20:.0f} MiB; time estimate: about {seconds:.0f} s per set")
     checks = _network_checks_seconds(case)
-    lines.append(f"  time estimate: about {RUN_BASE_SECONDS + total + checks:.0f} s for the whole run: {total:.0f} s "
+    lines.append(f"  time estimate: about {RUN_BASE_SECONDS_NETWORK + total + checks:.0f} s for the whole run: {total:.0f} s "
                  "for abstractions and "
                  f"syntheses of {len(case.sets)} set(s)" + (" and the comparison run" if case.compare_couplings else "")
                  + f", {checks:.0f} s for the Monte Carlo checks (on one core); the couplings come on top")

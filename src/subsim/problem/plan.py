@@ -15,7 +15,7 @@ import numpy as np
 
 from ..abstraction.grid import Grid
 from ..abstraction.memory import check_memory, correlation_points
-from ..abstraction.sizing import Budget, GridChoice, choose_grid, run_seconds
+from ..abstraction.sizing import Budget, GridChoice, choose_grid, pair_seconds, run_seconds
 from ..coupling.cancelled import exact_interface
 from ..coupling.growing import growing_form
 from ..coupling.relate import COUPLINGS
@@ -377,7 +377,7 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
                                           plan.problem.coupling_regions)
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
                           plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
-                          regions=regions,
+                          regions=regions, pair_seconds=pair_seconds(model.nominal),
                           fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
     if seconds <= plan.budget.seconds:
         return None

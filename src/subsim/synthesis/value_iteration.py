@@ -728,14 +728,17 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
     # stage k is time H − k: only the states a run can be in then need a row (docs/method.md §6.1)
     live = dfa.live_states(H)
     rows = [[q for q in stored if q in live[H - k]] for k in range(H + 1)]
-    fill = np.zeros(dfa.n_states)
-    fill[dfa.accepting] = 1.0
+    terminal = np.zeros(dfa.n_states)
+    terminal[dfa.accepting] = 1.0
+    # a row that is not stored reads as its constant: 1 for the accepting state, unless hold stores it
+    # (its value is below 1 then, and a stage where it is not live reads 0, a lower bound too)
+    fill = terminal * (not algo.hold)
     value = StagedArray(H + 1, dfa.n_states, N, rows, fill,
                         _value_storage(algo.value_storage, sum(map(len, rows)) * N))
     policy = StagedArray(H + 1, dfa.n_states, N, rows, np.zeros(dfa.n_states, dtype=np.int8),
                          _policy_dtype(bellman.n_choices))
     for q in rows[0]:
-        value.set_row(0, q, fill[q] * np.ones(N))
+        value.set_row(0, q, terminal[q] * np.ones(N))
     start = time.perf_counter()
     bar = _progress_bar(H, f"synthesis horizon {H}", algo)
     for k in range(1, H + 1):
