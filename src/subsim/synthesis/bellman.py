@@ -40,17 +40,25 @@ def _step(corr, gather, delta, adversarial, value, choice):  # pragma: no cover 
         # +inf with -inf gives NaN): one add per score, where a second comparison next to
         # ``v < worst`` made the loop up to 3x slower (the min stops being a select)
         total = 0.0
-        for c in range(n_choices):
-            worst = np.inf
-            for a in range(adversarial):
-                j = c * adversarial + a
-                v = corr[gather[i, j]] - delta[i, j]
+        if adversarial == 1:  # no adversary: one score per choice, a loop the compiler keeps tight
+            for c in range(n_choices):
+                v = corr[gather[i, c]] - delta[i, c]
                 total += v
-                if v < worst:
-                    worst = v
-            if worst > best:
-                best = worst
-                arg = c
+                if v > best:
+                    best = v
+                    arg = c
+        else:
+            for c in range(n_choices):
+                worst = np.inf
+                for a in range(adversarial):
+                    j = c * adversarial + a
+                    v = corr[gather[i, j]] - delta[i, j]
+                    total += v
+                    if v < worst:
+                        worst = v
+                if worst > best:
+                    best = worst
+                    arg = c
         if total < np.inf:
             v = min(max(best, 0.0), 1.0)
             # stored in the output's type rounded down (float32 storage: docs/soundness.md)
