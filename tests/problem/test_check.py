@@ -95,9 +95,13 @@ def test_joint_and_transitive_reports_differ():
     assert transitive_floor < joint_floor
     # epsilon = "auto": no verdict on a file value
     assert "feasible)" not in j
-    # the other lines do not depend on the construction
-    assert [ln for ln in joint.splitlines() if "feasible epsilon" not in ln and "available now" not in ln] == \
-        [ln for ln in transitive.splitlines() if "feasible epsilon" not in ln and "available now" not in ln]
+    # the other lines do not depend on the construction (the time line times the model's evaluation, so it
+    # varies from call to call: its words are compared, not its figures)
+    def others(report):
+        return [re.sub(r"\d+", "N", ln) if "time estimate" in ln else ln for ln in report.splitlines()
+                if "feasible epsilon" not in ln and "available now" not in ln]
+
+    assert others(joint) == others(transitive)
 
 
 def test_uncertain_case_sets_and_runs():
