@@ -214,7 +214,7 @@ def live_box(dfa, regions: Mapping[str, Region]) -> Box | None:
     -----
     docs/method.md §5.5: a relation only has to hold while the run is undecided, so its
     parametric deviation and Jacobian enclosures may be taken over this box instead of
-    all of X (docs/soundness.md, "Relations that grow").
+    all of X (docs/soundness.md, "Relations that hold only where the run goes on").
     """
     corners = []
     for letter in dfa.continuing_letters():

@@ -745,7 +745,8 @@ def _bounded(bellman: _Bellman, dfa: DFA, steps, algo: RobustValueIteration, ste
         t = H - k
         if step_delta is not None:
             bellman.delta = float(step_delta[t])
-        groups = steps[t + 1]
+        # the labels of t + 1 only where a varying state is live at t (a decided run needs none)
+        groups = steps[t + 1] if any(q != dfa.accepting for q in rows[k]) else None
         # the previous stage as stored (rounded down if float32), read in place: the new stage
         # is computed from exactly the values the controller will compare, so it stays a
         # sub-solution; a live state's successors are live at t + 1, so each has its row
