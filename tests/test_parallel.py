@@ -123,3 +123,54 @@ def test_forked_monte_carlo_workers_run_blas_on_one_thread():
 
     for blas, numba_threads in run_tasks(None, _blas_threads, [(), ()], processes=2):
         assert all(n == 1 for n in blas) and numba_threads == 1
+
+
+def _after_sum(name, inputs):
+    return name + ":" + "+".join(inputs)
+
+
+@pytest.mark.parametrize("on_cluster", [False, True])
+def test_tasks_run_as_ready_see_the_results_they_wait_for(on_cluster):
+    from subsim.parallel import run_as_ready
+
+    after = {"c": ["a"], "d": ["c", "b"]}
+    names = ["b", "a", "c", "d", "e"]
+    results: dict = {}
+    ends: list = []
+
+    def finish(name, result):
+        ends.append(name)
+        results[name] = result
+
+    def arguments(name):
+        assert all(p in results for p in after.get(name, ())), name  # asked only once its inputs are done
+        return (name, [results[p] for p in after.get(name, ())])
+
+    if not on_cluster:
+        run_as_ready(None, _after_sum, names, after, arguments, finish)
+        assert ends == names
+    else:
+        distributed = pytest.importorskip("distributed")
+        with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                      dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+            run_as_ready(client, _after_sum, names, after, arguments, finish)
+        # one thread: the task with the longest chain waiting on it goes first (a: c, then d)
+        assert ends[0] == "a"
+    assert results == {"a": "a:", "b": "b:", "c": "c:a:", "d": "d:c:a:+b:", "e": "e:"}
+
+
+def _fails_on(name):
+    if name == "bad":
+        raise ValueError("the task named bad")
+    return name
+
+
+def test_a_failing_task_run_as_ready_raises_on_a_cluster():
+    distributed = pytest.importorskip("distributed")
+    from subsim.parallel import run_as_ready
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        with pytest.raises(ValueError, match="the task named bad"):
+            run_as_ready(client, _fails_on, ["ok", "bad", "later"], {"later": ["bad"]}, lambda n: (n,),
+                         lambda n, r: None)

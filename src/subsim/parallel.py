@@ -5,6 +5,8 @@ Monte Carlo checks at the vertices of Θ. :func:`run_tasks` runs a list of such 
 a ``dask.distributed`` client when one is given, on forked worker processes of this one when
 ``processes > 1`` (Linux), and in this process otherwise, with the same results every way (every
 task carries its own inputs and seed, and the results come back in the tasks' order).
+:func:`run_as_ready` runs tasks whose inputs come from other tasks (a cascade's growing
+relations), each as soon as what it waits for is done.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -21,7 +23,7 @@ from threadpoolctl import threadpool_limits
 from .errors import SubsimError
 from .threads import ENV, override_threads, set_threads
 
-__all__ = ["as_client", "run_tasks"]
+__all__ = ["as_client", "run_as_ready", "run_tasks"]
 
 #: Seconds to wait for a scheduler before giving up.
 CONNECT_TIMEOUT_S = 10
@@ -101,6 +103,71 @@ def run_tasks(client, function: Callable, arguments: Sequence[tuple], shared: tu
     common = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
     futures = [client.submit(_on_worker, function, *common, *args, pure=False) for args in arguments]
     return client.gather(futures)
+
+
+def run_as_ready(client, function: Callable, names: Sequence[str], after: Mapping[str, Sequence[str]],
+                 arguments: Callable[[str], tuple], finish: Callable[[str, object], None], shared: tuple = ()) -> None:
+    """Run ``function(*shared, *arguments(name))`` for every name once the names it waits for have finished.
+
+    Parameters
+    ----------
+    client : dask.distributed.Client or None
+        Where to run (None: one task at a time, here, in the order of ``names``).
+    function : callable
+        The task; picklable for a cluster.
+    names : sequence of str
+        The tasks, in an order where each comes after those it waits for.
+    after : mapping of str to sequence of str
+        The names each task waits for (missing: none).
+    arguments : callable
+        The arguments of a task, called when it is ready (after ``finish`` of all it waits for).
+    finish : callable
+        Called with a task's name and result, in this process, as each task ends.
+    shared : tuple, default ()
+        Leading arguments common to every task, sent to a cluster's workers once.
+
+    Notes
+    -----
+    On a cluster, the client keeps no more tasks in flight than the workers have threads and
+    hands a free thread the ready task with the longest chain of tasks waiting on it (then the
+    earliest in ``names``): a task that others wait for is never queued behind one that none
+    does, which the scheduler's own queue on each worker does not promise. A result comes back
+    as soon as its task ends, while the others run.
+    """
+    waiting = list(names)
+    chain = _chains(waiting, after)
+    if client is None:
+        for name in waiting:
+            finish(name, function(*shared, *arguments(name)))
+        return
+    from distributed import wait
+
+    client = as_client(client)
+    common = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
+    running: dict = {}
+    try:
+        while waiting or running:
+            ready = sorted((n for n in waiting if all(p not in waiting and p not in running.values()
+                                                    for p in after.get(n, ()))),
+                           key=lambda n: -chain[n])
+            slots = max(1, sum(client.nthreads().values())) - len(running)
+            for name in ready[:max(slots, 0)]:
+                running[client.submit(_on_worker, function, *common, *arguments(name), pure=False)] = name
+                waiting.remove(name)
+            for future in wait(list(running), return_when="FIRST_COMPLETED").done:
+                finish(running.pop(future), future.result())
+    finally:
+        if running:
+            client.cancel(list(running))
+
+
+def _chains(names: list[str], after: Mapping[str, Sequence[str]]) -> dict[str, int]:
+    """For each task, the length of the longest chain of tasks that wait on it, directly or not."""
+    chain = dict.fromkeys(names, 0)
+    for name in reversed(names):
+        for before in after.get(name, ()):
+            chain[before] = max(chain[before], chain[name] + 1)
+    return chain
 
 
 def _on_worker(function: Callable, *args):

@@ -337,3 +337,14 @@ def test_parameters_multiplying_terms_nonlinear_in_the_state_are_found():
     assert f.state_nonlinear_parameters() == [(1, "c"), (2, "d")]
     assert f.offset_structure() == "general"
     assert SymbolicDynamics(["x1 + a*x1"], ["x1"], [], ["a"]).state_nonlinear_parameters() == []
+
+
+def test_a_model_pickles_and_evaluates_the_same_where_it_is_loaded():
+    import pickle
+
+    f = SymbolicDynamics(["x1 + 0.1*sin(x2)*theta + u1", "0.9*x2 - x1*u1"], states=["x1", "x2"], inputs=["u1"],
+                         parameters=["theta"])
+    g = pickle.loads(pickle.dumps(f))
+    x, u, theta = np.array([[0.3, -1.2], [2.0, 0.5]]), np.array([[0.4], [-1.0]]), {"theta": 0.7}
+    np.testing.assert_array_equal(g(x, u, theta), f(x, u, theta))
+    np.testing.assert_array_equal(g.jacobian(x, u, theta), f.jacobian(x, u, theta))

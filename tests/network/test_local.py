@@ -152,7 +152,9 @@ def test_reduced_platoon_with_both_constructions_is_sound(tmp_path):
 def test_dask_cluster_gives_the_serial_results():
     distributed = pytest.importorskip("distributed")
     net = cascade()
+    # the leader's growing relation makes the follower wait for its precision
     designs = {n: BASE_LOCAL for n in net.subsystems}
+    designs[net.order()[0]] = dataclasses.replace(BASE_LOCAL, relation="growing")
     serial = synthesize_network(net, designs, horizon=6)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
@@ -160,6 +162,7 @@ def test_dask_cluster_gives_the_serial_results():
     for n in net.subsystems:
         np.testing.assert_array_equal(serial.locals[n].result.value, parallel.locals[n].result.value)
         np.testing.assert_array_equal(serial.locals[n].result.policy, parallel.locals[n].result.policy)
+    assert serial.locals[net.order()[1]].relation.epsilon == parallel.locals[net.order()[1]].relation.epsilon
 
 
 def test_cluster_errors_name_the_fix(monkeypatch):

@@ -137,11 +137,24 @@ class SymbolicDynamics:
         self._ijac = sympy.ImmutableMatrix(
             self.expressions.jacobian(sympy.Matrix(self._u)) if self._u else sympy.zeros(self.n, 0)
         )
+        self._compile()
+
+    def _compile(self) -> None:
         args = self._x + self._u + self._p
         self._f_num = sympy.lambdify(args, list(self.expressions), modules="numpy")
         self._jac_num = sympy.lambdify(args, list(self._jac), modules="numpy")
         self._ijac_num = (sympy.lambdify(args, list(self._ijac), modules="numpy")
                           if self._u else None)
+
+    # The generated functions are rebuilt from the expressions where the object is loaded: plain
+    # pickle cannot send them, and cloudpickle searched every loaded module for each (0.4 s for
+    # the 8-car platoon before its first Dask task, docs/benchmarks.md "Dask").
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_f_num", "_jac_num", "_ijac_num")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._compile()
 
     # ------------------------------------------------------------------ construction
 

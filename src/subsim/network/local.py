@@ -28,7 +28,7 @@ from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
 from ..errors import InfeasibleCouplingError, ModelError
-from ..parallel import as_client, run_tasks
+from ..parallel import run_as_ready
 from ..geometry import Box
 from ..models.system import System
 from ..models.uncertain import UncertainSystem
@@ -501,10 +501,10 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     horizon : int
     progress : bool, default False
     client : dask.distributed.Client or str, optional
-        A Dask client or scheduler address: the local syntheses that are ready (every
-        predecessor with a growing relation done, since its precision widens the
-        successor's bounds) run as parallel tasks, wave by wave. Without one they run in
-        this process, with identical results (``pip install 'subsim[distributed]'``).
+        A Dask client or scheduler address: each local synthesis runs as a task as soon as
+        every predecessor with a growing relation is done (its precision widens the
+        successor's bounds). Without one they run in this process, with identical results
+        (``pip install 'subsim[distributed]'``).
     points : sequence of dict of str to array_like, optional
         Initial network states (a state per subsystem), where a design with
         ``feedback="auto"`` compares its shares.
@@ -516,21 +516,17 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
     if growing and network.is_cyclic:
         raise ModelError(f"growing relations ({growing}) need a cascaded network: a predecessor's precision is "
                          "known only after its synthesis", argument="designs")
-    client = as_client(client)
     eps = {n: designs[n].epsilon for n in network.subsystems}
     results: dict[str, LocalResult] = {}
-    remaining = list(network.order())
-    while remaining:
-        ready = [n for n in remaining
-                 if all(p in results or designs[p].relation != "growing" for p in network.predecessors(n))]
-        # the network is sent once per wave, not with every task: its submission alone took 0.4 s a task
-        done = run_tasks(client, _local_task, [(n, designs[n], horizon, dict(eps), progress,
-                                                 None if points is None else [p[n] for p in points]) for n in ready],
-                         shared=(network,))
-        for n, result in zip(ready, done):
-            results[n] = result
-            if designs[n].relation == "growing":  # successors see the largest precision over the horizon
-                eps[n] = tuple(result.output_precision)
-        remaining = [n for n in remaining if n not in results]
+
+    def finish(name: str, result: LocalResult) -> None:
+        results[name] = result
+        if designs[name].relation == "growing":  # successors see the largest precision over the horizon
+            eps[name] = tuple(result.output_precision)
+
+    run_as_ready(client, _local_task, network.order(),
+                 {n: [p for p in network.predecessors(n) if designs[p].relation == "growing"] for n in network.subsystems},
+                 lambda n: (n, designs[n], horizon, dict(eps), progress, None if points is None else [p[n] for p in points]),
+                 finish, shared=(network,))
     results = {n: results[n] for n in network.order()}
     return NetworkResult(network, results, horizon)
