@@ -8,7 +8,7 @@ from subsim.abstraction import Grid
 from subsim.abstraction.grid import InputSet
 from subsim.controller import RefinedController
 from subsim.controller.simulate import monte_carlo
-from subsim.coupling.growing import growing_relation
+from subsim.coupling.growing import growing_form, growing_relation
 from subsim.errors import ModelError
 from subsim.models.uncertain import ParametricMixture
 from subsim.synthesis.design import abstract_inputs
@@ -155,15 +155,22 @@ def test_a_state_jacobian_that_depends_on_the_input_enters_as_a_spread():
 
 
 def _check_boxes_against_sampled_errors(model, grid, inputs, rel, rng, samples=300):
-    """``|f(x̂ + e, û) − snap(f(x̂, û))| ≤ h_{t+1}`` for sampled cells, inputs and corners e of the box h_t."""
+    """``|f(x̂ + e, û + K e) − snap(f(x̂, û))| ≤ h_{t+1}`` for sampled cells, inputs and corners e of the box h_t.
+
+    With a gain, ``|K e|`` must also stay within the relation's feedback bounds.
+    """
     centers = grid.centers()
     n = model.n_states
+    K = np.zeros((model.n_inputs, n)) if rel.K is None else rel.K
+    bounds = rel.certified_for.feedback if rel.K is not None else None
     for t in range(rel.horizon):
         h, h_next = rel.halfwidths[t], rel.halfwidths[t + 1]
         for _ in range(samples):
             xh, uh = centers[rng.integers(len(centers))], inputs[rng.integers(len(inputs))]
             e = rng.choice([-1.0, 1.0], size=n) * h * rng.uniform(0.5, 1.0)
-            mean, mean_hat = model.mean((xh + e)[None], uh[None])[0], model.mean(xh[None], uh[None])[0]
+            if bounds is not None:
+                assert np.all(np.abs(K @ e) <= np.asarray(bounds) * (1 + 1e-9))
+            mean, mean_hat = model.mean((xh + e)[None], (uh + K @ e)[None])[0], model.mean(xh[None], uh[None])[0]
             if np.all((mean_hat >= grid.box.lower) & (mean_hat <= grid.box.upper)):
                 snapped = centers[grid.locate(mean_hat[None])[0]]
                 assert np.all(np.abs(mean - snapped) <= h_next), (t, mean - snapped, h_next)
@@ -171,7 +178,6 @@ def _check_boxes_against_sampled_errors(model, grid, inputs, rel, rng, samples=3
 
 def test_a_state_dependent_jacobian_is_enclosed_over_x_grown_by_the_boxes():
     from subsim import GaussianMixture, System
-    from subsim.coupling.growing import growing_form
 
     noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.01])
     # the sine is in the row the input does not reach: no interface cancels it
@@ -222,7 +228,7 @@ def test_an_enclosure_whose_boxes_do_not_settle_is_refused():
         growing_relation(model, grid, abstract_inputs(model, (5,), None), 1, 30)
 
 
-def test_an_input_nonlinear_model_needs_a_state_jacobian_free_of_the_state_and_no_feedback():
+def test_an_input_nonlinear_model_without_a_cancelling_interface_is_enclosed_in_both_jacobians():
     from subsim import GaussianMixture, System
 
     noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.1])
@@ -232,8 +238,11 @@ def test_an_input_nonlinear_model_needs_a_state_jacobian_free_of_the_state_and_n
     inputs = abstract_inputs(robot, (3, 3), None)
     rel = growing_relation(robot, grid, inputs, 1, 3)
     assert np.allclose(np.diff(rel.halfwidths, axis=0), grid.widths)  # A = I: the boxes grow by one residual
-    with pytest.raises(ModelError, match="without feedback"):
-        growing_relation(robot, grid, abstract_inputs(robot, (3, 3), (0.1, 0.1)), 1, 3, feedback=(0.1, 0.1))
+    # with feedback, ∂f/∂u is enclosed too (u·cos u2 has no constant input matrix to cancel with)
+    assert "∂f/∂u" in growing_form(robot, (0.1, 0.1))
+    shrunk = abstract_inputs(robot, (3, 3), (0.1, 0.1))
+    fed = growing_relation(robot, grid, shrunk, 1, 3, feedback=(0.1, 0.1))
+    _check_boxes_against_sampled_errors(robot, grid, shrunk, fed, np.random.default_rng(3))
     # a state-dependent Jacobian without feedback: enclosed over X grown by the boxes
     pendulum = System(SymbolicDynamics(["x1 + 0.1*x2", "x2 - 0.1*sin(x1) + u1*cos(u2)"], ["x1", "x2"],
                                        ["u1", "u2"]), noise, robot.state_space, robot.input_space)
@@ -385,3 +394,46 @@ def test_a_domain_bounds_the_deviation_where_undecided_runs_stay():
         synthesize(ab, to_dfa("F[0,5] goal", model.atoms), tight, horizon=5, progress=False, model=model)
     with pytest.raises(ModelError, match="hold"):
         synthesize(ab, dfa, tight, horizon=5, hold=True, progress=False, model=model)
+
+
+def _bilinear_rooms():
+    """Two rooms, a heater in the first whose effect depends on its temperature (room-temperature-3d's form)."""
+    from subsim import GaussianMixture, System
+
+    noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.02])
+    return System(SymbolicDynamics(["(0.578 - 0.05*u1)*x1 + 0.4*x2 + 2.5*u1 - 0.022", "0.4*x1 + 0.578*x2 - 0.022"],
+                                   ["x1", "x2"], ["u1"]), noise, Box([19, 19], [21, 21]), Box([0], [1]),
+                  regions={"safe": Box([19, 19], [21, 21])})
+
+
+def test_a_bilinear_heater_with_feedback_keeps_the_boxes_small_and_the_bound_sound():
+
+    model = _bilinear_rooms()
+    grid = Grid(model.state_space, (60, 60))
+    free = growing_relation(model, grid, abstract_inputs(model, (6,), None), 1, 6)
+    share = (0.05,)
+    inputs = abstract_inputs(model, (6,), share)
+    rel = growing_relation(model, grid, inputs, 1, 6, feedback=share)
+    assert "∂f/∂u" in growing_form(model, share)
+    # the heated room's box stays below a fifth of the one without feedback; the other follows it down
+    assert rel.K is not None and rel.halfwidths[-1, 0] < 0.2 * free.halfwidths[-1, 0]
+    assert rel.halfwidths[-1, 1] < 0.6 * free.halfwidths[-1, 1]
+    _check_boxes_against_sampled_errors(model, grid, inputs, rel, np.random.default_rng(11), samples=400)
+    ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
+    res = synthesize(ab, to_dfa("G[0,6] safe", model.atoms), rel, horizon=rel.horizon, progress=False)
+    x0 = np.array([20.3, 20.6])
+    bound = float(res.lower_bound(x0))
+    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=600, horizon=rel.horizon,
+                      rng=np.random.default_rng(12))
+    assert 0.3 < bound <= est.ci95[1]
+
+
+def test_feedback_on_an_input_jacobian_that_cannot_be_bounded_is_refused():
+    from subsim import GaussianMixture, System
+
+    noise = GaussianMixture([1.0], [[0.0]], [np.eye(1) * 0.01])
+    # ∂f/∂u = 1/x has a pole in X: no enclosure, so no relation with feedback
+    model = System(SymbolicDynamics(["0.5*x1 + u1/x1"], ["x1"], ["u1"]), noise, Box([-1], [1]), Box([0], [1]))
+    grid = Grid(model.state_space, (20,))
+    with pytest.raises(ModelError, match="interval enclosures"):
+        growing_relation(model, grid, abstract_inputs(model, (3,), (0.1,)), 1, 3, feedback=(0.1,))

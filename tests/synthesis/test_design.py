@@ -211,18 +211,24 @@ def test_choose_design_with_an_output_map():
 
 def test_the_growing_search_falls_back_to_no_feedback_when_no_share_fits():
     from subsim import SymbolicDynamics, System
-    from subsim.synthesis.design import GROWING_SHARES, search_growing
+    from subsim.synthesis.design import GROWING_SHARES, growing_shares, search_growing
 
-    # the input enters nonlinearly: the relation takes no feedback, and no share of GROWING_SHARES fits
-    robot = System(SymbolicDynamics(["x1 + u1*cos(u2)", "x2 + u1*sin(u2)"], ["x1", "x2"], ["u1", "u2"]),
-                   GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.1]), Box([-5, -5], [5, 5]),
-                   Box([-1, -1], [1, 1]), regions={"goal": Box([2, 2], [4, 4])})
-    dfa = to_dfa("F goal", robot.atoms)
-    found = search_growing(robot, dfa, (40, 40), (3, 3), [[0.0, 0.0]], horizon=4)
+    # ∂f/∂u = 1/(4√u) has no finite enclosure over U = [0, 1]: no share of GROWING_SHARES fits
+    noise = GaussianMixture([1.0], [[0.0, 0.0]], [np.eye(2) * 0.1])
+    pump = System(SymbolicDynamics(["x1 + 0.5*sqrt(u1)", "x2 + 0.5*sqrt(u2)"], ["x1", "x2"], ["u1", "u2"]),
+                  noise, Box([-5, -5], [5, 5]), Box([0, 0], [1, 1]), regions={"goal": Box([2, 2], [4, 4])})
+    dfa = to_dfa("F goal", pump.atoms)
+    found = search_growing(pump, dfa, (40, 40), (3, 3), [[0.0, 0.0]], horizon=4)
     assert found.share is None
     errors = [r for r in found.rows if "error" in r]
     assert len(errors) == len(GROWING_SHARES)
     assert all(r["feedback"] is None for r in found.rows if "bound" in r)
+    # an input that enters through cos and sin: ∂f/∂u is bounded, so every share is tried
+    robot = System(SymbolicDynamics(["x1 + u1*cos(u2)", "x2 + u1*sin(u2)"], ["x1", "x2"], ["u1", "u2"]),
+                   noise, Box([-5, -5], [5, 5]), Box([-1, -1], [1, 1]), regions={"goal": Box([2, 2], [4, 4])})
+    found = search_growing(robot, to_dfa("F goal", robot.atoms), (40, 40), (3, 3), [[0.0, 0.0]], horizon=4)
+    assert not any("error" in r for r in found.rows)
+    assert {tuple(r["feedback"]) for r in found.rows} == {tuple(s) for s in growing_shares(robot)}
     # an explicit share list gets no fallback
     with pytest.raises(ModelError):
-        search_growing(robot, dfa, (40, 40), (3, 3), [[0.0, 0.0]], horizon=4, feedbacks=[(0.1, 0.1), (0.2, 0.2)])
+        search_growing(pump, dfa, (40, 40), (3, 3), [[0.0, 0.0]], horizon=4, feedbacks=[(0.1, 0.1), (0.2, 0.2)])

@@ -382,14 +382,17 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
     every box it leads to: start from the initial box, and grow the margin to the largest box
     until the boxes fit inside it; refuse when they do not within :data:`_MARGIN_ROUNDS`.
     """
-    state_dependent = _enclosed_form(form, nominal, uncertain, kmax, internal) and \
-        not nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1])
+    # with feedback ∂f/∂u enters too, and it may depend on x (u·x terms): the margin then matters
+    state_dependent = _enclosed_form(form, nominal, uncertain, internal) and (
+        bool(np.any(kmax)) or not nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]))
     margin = np.asarray(h0, dtype=float) if state_dependent else None
     for _ in range(_MARGIN_ROUNDS):
-        A, B, spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin, grid, pts, domain)
+        A, B, spread, input_spread = _linear_part(form, nominal, uncertain, kmax, internal, n, m, margin, grid, pts,
+                                                  domain)
         b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
                                                   spread, domain)
+        dB = np.maximum(dB, input_spread[:, ext])
         K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
         found = [_Boxes(K, None, h, h, sup),
                  *_transformed_candidates(A, B[:, ext], b, dev_const, dJ, dB, None, h0, H, kmax, widths)]
@@ -569,12 +572,19 @@ def growing_form(model, feedback=None) -> str:
         if uncertain:
             vertex_model(model, need_gain=True)
         return "the cancelling interface of docs/method.md §5.7 (f = f0(x) + G u)"
-    if _enclosed_form(None, nominal, uncertain, kmax, []):
-        if nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]):
+    if _enclosed_form(None, nominal, uncertain, []):
+        feedback = kmax is not None and bool(np.any(kmax > 0))
+        if not feedback and nominal.symbolic[0].free_of_state_in_jacobian(nominal.symbolic[1]):
             return "a state Jacobian free of x, without feedback (f = A(u) x + g(u))"
         X, U = nominal.state_space, nominal.input_space
-        lo, hi = nominal.symbolic[0].jacobian_enclosure(X.lower, X.upper, U.lower, U.upper, nominal.symbolic[1])
-        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+        bounds = [nominal.symbolic[0].jacobian_enclosure(X.lower, X.upper, U.lower, U.upper, nominal.symbolic[1])]
+        if feedback:
+            bounds.append(nominal.symbolic[0].input_jacobian_enclosure(X.lower, X.upper, U.lower, U.upper,
+                                                                       nominal.symbolic[1]))
+        if all(np.all(np.isfinite(a)) for pair in bounds for a in pair):
+            if feedback:
+                return ("interval enclosures of ∂f/∂x and ∂f/∂u over X grown by the boxes, with the interface "
+                        "u = û + K e (the boxes must settle within the horizon)")
             return ("an interval enclosure of a state-dependent Jacobian over X grown by the boxes, without "
                     "feedback (the boxes must settle within the horizon)")
     _linear_part(None, nominal, uncertain, kmax, [], nominal.n_states, nominal.n_inputs)  # raises with the reason
@@ -731,33 +741,35 @@ def _nominal_affine_form(model, uncertain: bool, nominal):
     return nominal.affine_form()
 
 
-def _enclosed_form(form, nominal, uncertain: bool, kmax, internal: list) -> bool:
-    """Whether the error dynamics are ``J e`` with J in an interval enclosure of ``∂f/∂x``.
+def _enclosed_form(form, nominal, uncertain: bool, internal: list) -> bool:
+    """Whether the error dynamics are ``J e`` with J in interval enclosures of the Jacobians.
 
-    For known symbolic dynamics without feedback or internal inputs that are not affine in
-    (x, u): with u = û the error is ``e⁺ = f(x, û) − f(x̂, û)``, row by row ``∇f_i(ξ_i, û)·e``
-    with ξ_i on the segment from x̂ to x (the mean value theorem).
+    For known symbolic dynamics without internal inputs that are not affine in (x, u): with
+    ``u = û + K e`` the error is ``e⁺ = f(x, û + K e) − f(x̂, û)``, row by row
+    ``∇ₓf_i(ξ_i, ζ_i)·e + ∇ᵤf_i(ξ_i, ζ_i)·K e`` with (ξ_i, ζ_i) on the segment from (x̂, û)
+    to (x, û + K e) (the mean value theorem; K = 0 without feedback).
     """
-    return form is None and not uncertain and nominal.symbolic is not None and not np.any(kmax) \
-        and not len(internal)
+    return form is None and not uncertain and nominal.symbolic is not None and not len(internal)
 
 
 def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m: int, margin=None, grid=None,
                  pts=None, domain: Box | None = None):
-    """``(A, B, spread)``: the linear part of the error dynamics and the spread of ``∂f/∂x`` around it.
+    """``(A, B, spread, input_spread)``: the linear part of the error dynamics and the spreads around it.
 
-    The spread is zero except for the enclosed form (:func:`_enclosed_form`): ``J`` lies in
-    the interval enclosure of ∂f/∂x over the points the segments can reach, times U; its
-    midpoint is the linear part, the half-width enters the recursion like a parametric
-    deviation. Where ∂f/∂x is free of x (``f = A(u) x + g(u)``) that enclosure is over X × U
-    whatever the boxes; otherwise it is over X grown by ``margin`` (at least the largest
-    box of the horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates. The
-    enclosure holds only for abstract inputs inside U and cell centres inside X: a grid
+    The spreads are zero except for the enclosed form (:func:`_enclosed_form`): ``∂f/∂x`` and
+    ``∂f/∂u`` lie in their interval enclosures over the points the segments can reach; the
+    midpoints are the linear part, the half-widths enter the recursion like a parametric
+    deviation (``spread`` times |e|, ``input_spread`` times |K e|). Where ∂f/∂x is free of x
+    and there is no feedback (``f = A(u) x + g(u)``) the enclosure is over X × U whatever the
+    boxes; otherwise it is over X grown by ``margin`` (at least the largest box of the
+    horizon: x̂ lies in X and |x − x̂| ≤ h_t), which the caller iterates. The inputs are U,
+    grown to the abstract inputs ± the feedback bounds (the inputs the interface applies).
+    The enclosure holds only for abstract inputs inside U and cell centres inside X: a grid
     over a larger box widens the domain to it, and inputs outside U are refused. With a
     ``domain`` (x stays in it) ξ lies in X cut to the domain, grown by the margin.
     """
-    spread = np.zeros((n, n))
-    if _enclosed_form(form, nominal, uncertain, kmax, internal):
+    spread, input_spread = np.zeros((n, n)), np.zeros((n, m))
+    if _enclosed_form(form, nominal, uncertain, internal):
         sym, theta = nominal.symbolic
         X, U = nominal.state_space, nominal.input_space
         if pts is not None and not np.all(U.contains(np.asarray(pts, dtype=float))):
@@ -770,17 +782,27 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
         if domain is not None:
             cut = _within(Box(lower, upper), domain)
             lower, upper = cut.lower, cut.upper
-        lo, hi = sym.jacobian_enclosure(lower - pad, upper + pad, U.lower, U.upper, theta)
-        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-            mid = 0.5 * (lo + hi)
+        u_lower, u_upper = U.lower, U.upper
+        if pts is not None and kmax is not None:  # no internal inputs: kmax has one bound per input
+            u_lower = np.minimum(u_lower, np.asarray(pts).min(axis=0) - kmax)
+            u_upper = np.maximum(u_upper, np.asarray(pts).max(axis=0) + kmax)
+        lo, hi = sym.jacobian_enclosure(lower - pad, upper + pad, u_lower, u_upper, theta)
+        feedback = kmax is not None and bool(np.any(kmax > 0)) and m > 0
+        if feedback:
+            ulo, uhi = sym.input_jacobian_enclosure(lower - pad, upper + pad, u_lower, u_upper, theta)
+        else:
+            ulo = uhi = np.zeros((n, m))
+        if all(np.all(np.isfinite(a)) for a in (lo, hi, ulo, uhi)):
+            mid, umid = 0.5 * (lo + hi), 0.5 * (ulo + uhi)
             spread = np.maximum(hi - mid, mid - lo) * (1 + _OUTWARD)
-            form = (mid, np.zeros((n, m)), None)
+            input_spread = np.maximum(uhi - umid, umid - ulo) * (1 + _OUTWARD)
+            form = (mid, umid, None)
     if form is None:
         raise ModelError("growing relations need dynamics affine in (x, u) at the nominal parameters; or, with "
                          "feedback, dynamics affine in the input with a constant input matrix, f = f0(x) + G u (the "
-                         "cancelling interface); or, without feedback, known symbolic dynamics whose state "
-                         "Jacobian has a finite interval enclosure over X and U", argument="model")
-    return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), spread
+                         "cancelling interface); or known symbolic dynamics whose Jacobians (in x, and in u with "
+                         "feedback) have finite interval enclosures over X and U", argument="model")
+    return np.asarray(form[0], dtype=float), np.asarray(form[1], dtype=float), spread, input_spread
 
 
 def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:

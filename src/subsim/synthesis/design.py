@@ -565,7 +565,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     for share in growing_shares(nominal, feedbacks):
         attempt(share)
     if best is None and feedbacks is None:
-        # no share fits any form (an input-nonlinear model's relation takes no feedback): try without one
+        # no share fits any form (an interface that needs more than the largest, an input Jacobian without
+        # a finite enclosure): try without one
         attempt(None)
     if best is None:
         raise refused
