@@ -145,13 +145,17 @@ def test_a_state_jacobian_that_depends_on_the_input_enters_as_a_spread():
                 (mean_hat >= grid.box.lower) & (mean_hat <= grid.box.upper)) else None
             if snapped is not None:
                 assert np.all(np.abs(mean - snapped) <= h_next), (t, mean - snapped, h_next)
+    bound, est = _bound_and_estimate(model, grid, inputs, rel, "G[0,5] safe", [20.0, 20.0], rng)
+    assert 0.5 < bound <= est.ci95[1]
+
+
+def _bound_and_estimate(model, grid, inputs, rel, formula, x0, rng, runs=600):
+    """The synthesis' bound at ``x0`` on ``rel`` and the Monte Carlo estimate of its refined controller."""
     ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
-    res = synthesize(ab, to_dfa("G[0,5] safe", model.atoms), rel, horizon=rel.horizon, progress=False)
-    x0 = np.array([20.0, 20.0])
-    bound = float(res.lower_bound(x0))
-    assert bound > 0.5
-    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=600, horizon=rel.horizon, rng=rng)
-    assert bound <= est.ci95[1]
+    res = synthesize(ab, to_dfa(formula, model.atoms), rel, horizon=rel.horizon, progress=False)
+    x0 = np.asarray(x0, dtype=float)
+    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=runs, horizon=rel.horizon, rng=rng)
+    return float(res.lower_bound(x0)), est
 
 
 def _check_boxes_against_sampled_errors(model, grid, inputs, rel, rng, samples=300):
@@ -191,13 +195,8 @@ def test_a_state_dependent_jacobian_is_enclosed_over_x_grown_by_the_boxes():
     # the boxes grow by the residual and by ∂f1/∂x2 = 0.2 cos(x2) times the x2 box, at most 0.2
     steps = np.diff(rel.halfwidths, axis=0)
     assert np.all(steps[:, 0] <= grid.widths[0] + 0.2 * rel.halfwidths[:-1, 1] + 1e-9)
-    ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
-    res = synthesize(ab, to_dfa("F goal", model.atoms), rel, horizon=rel.horizon, progress=False)
-    x0 = np.array([0.0, 1.5])
-    bound = float(res.lower_bound(x0))
-    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=600, horizon=rel.horizon,
-                      rng=np.random.default_rng(6))
-    assert bound > 0.5 and bound <= est.ci95[1]
+    bound, est = _bound_and_estimate(model, grid, inputs, rel, "F goal", [0.0, 1.5], np.random.default_rng(6))
+    assert 0.5 < bound <= est.ci95[1]
 
 
 def test_the_enclosure_covers_a_larger_grid_and_refuses_inputs_outside_u():
@@ -419,12 +418,7 @@ def test_a_bilinear_heater_with_feedback_keeps_the_boxes_small_and_the_bound_sou
     assert rel.K is not None and rel.halfwidths[-1, 0] < 0.2 * free.halfwidths[-1, 0]
     assert rel.halfwidths[-1, 1] < 0.6 * free.halfwidths[-1, 1]
     _check_boxes_against_sampled_errors(model, grid, inputs, rel, np.random.default_rng(11), samples=400)
-    ab = abstract(model, grid.counts, InputSet(inputs), horizon=rel.horizon)
-    res = synthesize(ab, to_dfa("G[0,6] safe", model.atoms), rel, horizon=rel.horizon, progress=False)
-    x0 = np.array([20.3, 20.6])
-    bound = float(res.lower_bound(x0))
-    est = monte_carlo(model, RefinedController.from_result(res), x0, runs=600, horizon=rel.horizon,
-                      rng=np.random.default_rng(12))
+    bound, est = _bound_and_estimate(model, grid, inputs, rel, "G[0,6] safe", [20.3, 20.6], np.random.default_rng(12))
     assert 0.3 < bound <= est.ci95[1]
 
 
