@@ -76,6 +76,22 @@ def test_region_lmis_are_a_fixed_cost_the_grid_does_not_pay_for():
     assert coupling_seconds(0, 2, 40) == pytest.approx(8.0)
 
 
+def test_syntheses_on_one_abstraction_pay_for_its_means_once():
+    from subsim.abstraction.sizing import SECONDS_PER_PAIR
+
+    cells, inputs, pair = 10**5, 9, 4 * SECONDS_PER_PAIR
+    one = synthesis_seconds(cells, inputs, 6, 1, pair_seconds=pair)
+    each = run_seconds(cells, inputs, 6, 1, syntheses=5, coupling_builds=0, pair_seconds=pair)
+    shared = run_seconds(cells, inputs, 6, 1, syntheses=5, coupling_builds=0, pair_seconds=pair, abstractions=1)
+    assert each == pytest.approx(5 * one)
+    assert shared == pytest.approx(5 * one - 4 * cells * inputs * pair)
+    # a budget fits a finer grid when the candidates share their abstraction
+    sys = system(0.05, 0.2)
+    budget = Budget(seconds=5.0, memory=2**40)
+    assert np.prod(choose(sys, budget=budget, syntheses=5, abstractions=1).counts) > \
+        np.prod(choose(sys, budget=budget, syntheses=5).counts)
+
+
 @pytest.mark.parametrize("kw, argument", [(dict(seconds=0.0), "budget_seconds"), (dict(seconds=float("nan")),
                                            "budget_seconds"), (dict(memory=-5), "budget_mib")])
 def test_a_bad_budget_names_its_argument(kw, argument):

@@ -247,18 +247,20 @@ def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
 
 def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float, *, syntheses: int,
                 coupling_builds: int, regions: int = 0, fft_points: int | None = None,
-                pair_seconds: float = SECONDS_PER_PAIR) -> float:
+                pair_seconds: float = SECONDS_PER_PAIR, abstractions: int | None = None) -> float:
     """Estimated seconds of a run's syntheses and stationary relations on one grid.
 
     Parameters
     ----------
     n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds
         As for :func:`synthesis_seconds`.
-    syntheses, coupling_builds, regions : int
+    syntheses, coupling_builds, regions, abstractions : int
         As for :func:`choose_grid`.
     """
-    return syntheses * synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points,
-                                         pair_seconds) + coupling_seconds(n_cells, coupling_builds, regions)
+    one = synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds)
+    build = n_cells * n_inputs * pair_seconds  # the means of every (cell, input): once per abstraction
+    built = syntheses if abstractions is None else min(int(abstractions), syntheses)
+    return syntheses * one - (syntheses - built) * build + coupling_seconds(n_cells, coupling_builds, regions)
 
 
 def run_peak_mib(abstraction_bytes: int, copies: int = 1) -> float:
@@ -289,7 +291,7 @@ def monte_carlo_seconds(run_steps: int, cores: int) -> float:
 
 def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: float,
                 subcells: int = 1, syntheses: int = 1, coupling_builds: int = 0, regions: int = 0,
-                copies: int = 1, budget: Budget | None = None) -> GridChoice:
+                copies: int = 1, budget: Budget | None = None, abstractions: int | None = None) -> GridChoice:
     """The finest grid, in the problem's proportions, whose estimated cost fits the budget.
 
     Parameters
@@ -315,6 +317,9 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
     copies : int, default 1
         Abstractions alive at once (two when ``relation="auto"`` designs both kinds).
     budget : Budget, optional
+    abstractions : int, optional
+        How many abstractions those syntheses are made on (default one each): a growing
+        search builds one per feedback share and synthesises every candidate gain on it.
 
     Returns
     -------
@@ -350,7 +355,8 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
                                           horizon=horizon, varying_dfa_states=varying_dfa_states)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
                                    syntheses=syntheses, coupling_builds=coupling_builds, pair_seconds=per_pair,
-                                   fft_points=correlation_points(system, counts, subcells, sampled=True))
+                                   fft_points=correlation_points(system, counts, subcells, sampled=True),
+                                   abstractions=abstractions)
 
     memory, seconds = cost(counts_at(1.0))
     limited_by = "resolution"

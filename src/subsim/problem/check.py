@@ -11,7 +11,7 @@ from ..abstraction.grid import Grid
 from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
                                  run_peak_mib, run_seconds, synthesis_seconds)
 from ..threads import processes_for
-from .plan import (feedback_share, growing_applies, growing_form_for, growing_syntheses, make_plan, run_cost,
+from .plan import (feedback_share, growing_applies, growing_form_for, growing_search_size, make_plan, run_cost,
                    stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
@@ -243,19 +243,20 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int,
         return f"  time estimate: none ({plan})"
     n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
     # the growing search synthesises one candidate per distinct gain: count them on this grid
-    searched = growing_syntheses(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
+    searched = growing_search_size(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
         if kind in ("growing", "auto") else None
-    syntheses, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
-                                          case.coupling_regions, growing_syntheses=searched)
+    syntheses, abstractions, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
+                                                        case.coupling_regions, growing_search=searched)
     design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.varying_per_step(plan.horizon), syntheses=syntheses,
                          coupling_builds=builds, regions=regions, pair_seconds=pair_seconds(model.nominal),
-                         fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True))
+                         fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True),
+                         abstractions=abstractions)
     vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0
     per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
     cores = processes_for(per_point)
     checks = monte_carlo_seconds(len(plan.points) * per_point, cores)
     return (f"  time estimate: about {RUN_BASE_SECONDS + design + checks:.0f} s for the whole run: {design:.0f} s for "
-            f"{syntheses} synthesis(es) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte "
+            f"{syntheses} synthesis(es) on {abstractions} abstraction(s) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte "
             f"Carlo checks ({len(plan.points)} initial state(s) x {plan.mc_runs} runs at the truth"
             + (f" and {plan.vertex_runs} at each of {vertices} vertices" if vertices else "")
             + f", on {cores} core(s)), {RUN_BASE_SECONDS:.0f} s of set-up and figures; writing the results comes "

@@ -373,8 +373,8 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
     model : System or UncertainSystem
         The set's model.
     """
-    syntheses, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
-                                          plan.problem.coupling_regions)
+    syntheses, _, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
+                                             plan.problem.coupling_regions)
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
                           plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
                           regions=regions, pair_seconds=pair_seconds(model.nominal),
@@ -386,8 +386,8 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
 
 
 def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions,
-             growing_syntheses: int | None = None) -> tuple[int, int, int]:
-    """Syntheses and stationary relations (with a per-cell δ) a run performs, design searches included.
+             growing_search: tuple[int, int] | None = None) -> tuple[int, int, int, int]:
+    """Syntheses, abstractions and stationary relations (with a per-cell δ) a run performs, design searches included.
 
     Parameters
     ----------
@@ -403,9 +403,10 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
         Stationary constructions run for comparison per set.
     coupling_regions : sequence of int or None
         The problem's coupling regions (counted for a nonlinear model's stationary relation).
-    growing_syntheses : int, optional
-        The syntheses of one set's growing search where they are known
-        (:func:`growing_syntheses`); otherwise :data:`GROWING_FINALISTS` per share tried.
+    growing_search : tuple of int, optional
+        The syntheses and abstractions of one set's growing search where they are known
+        (:func:`growing_search_size`); otherwise :data:`GROWING_FINALISTS` syntheses on one
+        abstraction per share tried.
 
     Notes
     -----
@@ -417,10 +418,12 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     Returns
     -------
     tuple of int
-        ``(syntheses, coupling_builds, regions)`` for :func:`~subsim.abstraction.sizing.choose_grid`.
+        ``(syntheses, abstractions, coupling_builds, regions)`` for
+        :func:`~subsim.abstraction.sizing.choose_grid`.
     """
-    growing = ((len(GROWING_SHARES) if share == "auto" else 1) * GROWING_FINALISTS if growing_syntheses is None
-               else int(growing_syntheses))
+    shares = len(GROWING_SHARES) if share == "auto" else 1
+    growing, growing_built = (shares * GROWING_FINALISTS, shares) if growing_search is None \
+        else (int(growing_search[0]), int(growing_search[1]))
     searched = epsilon == "auto" or share == "auto"
     candidates = (len(FEEDBACK_SHARES) if share == "auto" else 1) * (len(EPSILON_FACTORS) if epsilon == "auto"
                                                                       else 1)
@@ -429,16 +432,20 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
     # with "auto" the growing search always runs; the stationary one only where its cost fits (solve says)
     builds = (candidates + 1 if searched else 1) if kind == "stationary" else 0
     one = {"growing": growing, "stationary": stationary, "auto": growing + stationary}[kind]
+    # every stationary synthesis counts its own abstraction; a growing search one per share
+    built = {"growing": growing_built, "stationary": stationary, "auto": growing_built + stationary}[kind]
     # a known model the cancelling interface makes linear has one LMI and a scalar δ, like a linear one
     linear = isinstance(model.nominal, LinearSystem) or _cancels(model, share)
     per_cell = isinstance(model, UncertainSystem) or not linear
     regions = 0 if linear or kind != "stationary" else int(np.prod(coupling_regions or (1,)))
-    return n_sets * (one + n_compared), n_sets * (builds + n_compared) * per_cell, regions
+    return (n_sets * (one + n_compared), n_sets * (built + n_compared), n_sets * (builds + n_compared) * per_cell,
+            regions)
 
 
-def growing_syntheses(model, grid: Grid, input_levels, subcells: int, horizon: int, share) -> int:
-    """The syntheses one set's growing search makes on ``grid``: one per distinct gain, at most
-    :data:`GROWING_FINALISTS`, for every share it tries (:func:`~subsim.synthesis.design.search_growing`).
+def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon: int, share) -> tuple[int, int]:
+    """``(syntheses, abstractions)`` of one set's growing search on ``grid``: one synthesis per distinct
+    gain, at most :data:`GROWING_FINALISTS`, on one abstraction for every share it tries
+    (:func:`~subsim.synthesis.design.search_growing`).
 
     Computing the candidates' boxes takes a fraction of a second to a few seconds; a share the
     interface does not fit counts none (the search skips it), and a search no share fits
@@ -453,13 +460,16 @@ def growing_syntheses(model, grid: Grid, input_levels, subcells: int, horizon: i
     share : tuple, None or "auto"
         The plan's feedback setting.
     """
-    total = 0
+    total = shares = 0
     for sh in growing_shares(model.nominal, None if share == "auto" else [share]):
         try:
             total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh)[2])
+            shares += 1
         except ModelError:
             continue
-    return total if total else (1 if share == "auto" else 0)
+    if total:
+        return total, shares
+    return (1, 1) if share == "auto" else (0, 0)
 
 
 def _cancels(model, share) -> bool:
@@ -479,13 +489,14 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     if kind == "auto" and not growing_applies(model, share):
         # the stationary relation is then the only candidate, and all of its cost is the run's
         kind = "stationary"
-    syntheses, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
-                                          problem.coupling_regions)
+    syntheses, abstractions, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
+                                                        problem.coupling_regions)
     # "auto" holds the growing design's abstraction while it designs the stationary one
     copies = 2 if kind == "auto" else 1
     return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon, n_dfa_states=dfa.n_states,
                        varying_dfa_states=dfa.varying_per_step(horizon), subcells=subcells, syntheses=syntheses,
-                       coupling_builds=builds, regions=regions, copies=copies, budget=budget)
+                       coupling_builds=builds, regions=regions, copies=copies, budget=budget,
+                       abstractions=abstractions)
 
 
 def _budget(budget, problem: Problem) -> Budget:
