@@ -17,6 +17,10 @@ with b the abstraction's residual (plus the internal-input levels) and ``d̄(h)`
 box bound of the parametric deviation over Θ and ``R_t``. The coupling loses only the
 component weights' mismatch, ``δ = 1 − Σ_k min(π_k^min, π̂_k)`` (0 when the weights are
 known). The labels at step t use ``h_t`` (exact for boxes).
+
+A model that is not affine in (x, u) takes the cancelling interface of §5.7 where its input
+matrix is constant, and otherwise the interval enclosures of its Jacobians: ``Â`` and ``B̂``
+are then their midpoints and their radii join ``d̄`` (``_linear_part``).
 """
 
 from __future__ import annotations
@@ -263,7 +267,8 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
         Dynamics affine in (x, u) at θ̂ (symbolic for an UncertainSystem; a LinearSystem, or
         a System whose symbolic dynamics are affine with a constant term), or affine in the
         input with a constant input matrix, ``f = f₀(x) + G u`` (then with the cancelling
-        interface), output y = x.
+        interface), or known symbolic dynamics whose Jacobians have finite interval
+        enclosures (∂f/∂x, and ∂f/∂u with feedback); output y = x.
     grid : Grid
     inputs : InputSet, or array_like of shape (U, m)
         Abstract input vectors (internal levels included).
@@ -407,8 +412,9 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
             return [c for c in found if np.all(c.outer.max(axis=0) <= margin)], b, dev_const
         margin = np.maximum(margin, 1.25 * reach)
     raise ModelError(f"the boxes of the Jacobian enclosure grow without bound within the horizon of {H} steps: "
-                     "over X grown by the boxes, ∂f/∂x spreads too far for them to settle; use a shorter horizon, "
-                     "a finer grid or a stationary relation", argument="horizon")
+                     "over X grown by the boxes, ∂f/∂x (and ∂f/∂u with feedback) spreads too far for them to settle; "
+                     "use a shorter horizon, a finer grid, another feedback share or a stationary relation",
+                     argument="horizon")
 
 
 @dataclass(frozen=True, eq=False)
@@ -784,8 +790,10 @@ def _linear_part(form, nominal, uncertain: bool, kmax, internal: list, n: int, m
             lower, upper = cut.lower, cut.upper
         u_lower, u_upper = U.lower, U.upper
         if pts is not None and kmax is not None:  # no internal inputs: kmax has one bound per input
-            u_lower = np.minimum(u_lower, np.asarray(pts).min(axis=0) - kmax)
-            u_upper = np.maximum(u_upper, np.asarray(pts).max(axis=0) + kmax)
+            # the gain is accepted with |K e| up to k (1 + 1e-12): the box covers that slack too
+            reach = np.asarray(kmax, dtype=float) * (1 + 1e-9)
+            u_lower = np.minimum(u_lower, np.asarray(pts).min(axis=0) - reach)
+            u_upper = np.maximum(u_upper, np.asarray(pts).max(axis=0) + reach)
         lo, hi = sym.jacobian_enclosure(lower - pad, upper + pad, u_lower, u_upper, theta)
         feedback = kmax is not None and bool(np.any(kmax > 0)) and m > 0
         if feedback:
@@ -815,15 +823,15 @@ def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
 
 
 def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
-                          h_int, A, B, input_spread, domain: Box | None = None):
+                          h_int, A, B, state_spread, domain: Box | None = None):
     """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
-    parts linear in |e| and in |Ke| (the input spread alone for a known model).
+    parts linear in |e| and in |Ke| (for a known model: the spread of ∂f/∂x around A, and none).
 
     Without a domain the deviation is taken at x̂ (every cell centre) and its change to x,
     ``(A_θ − Â) e``, enters as ``dJ |e|``. With one it is taken at x itself, over the domain
     (x stays in it while the relation matters), and ``dJ`` keeps only the input spread.
     """
-    dev_const, dJ, dB = np.zeros(n), input_spread, np.zeros((n, len(ext)))
+    dev_const, dJ, dB = np.zeros(n), state_spread, np.zeros((n, len(ext)))
     if not uncertain:
         return dev_const, dJ, dB
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1) if domain is None \

@@ -338,8 +338,8 @@ def growing_applies(model, share) -> bool:
 def growing_form_for(model, share) -> str:
     """The form of the growing relation for a feedback setting, in words (:func:`growing_form`).
 
-    "auto" is judged as the search does: without feedback, and else with the largest share it
-    tries (the cancelling interface needs one).
+    "auto" is judged as the search does: with the largest share it tries (the cancelling
+    interface needs one; a model without it gets ``u = û + K e``), and else without feedback.
 
     Parameters
     ----------
@@ -355,12 +355,9 @@ def growing_form_for(model, share) -> str:
     if share != "auto":
         return growing_form(model, share)
     try:
+        return growing_form(model, growing_shares(model.nominal)[-1]) + " (with a feedback share)"
+    except ModelError:
         return growing_form(model, None)
-    except ModelError as exc:
-        try:
-            return growing_form(model, growing_shares(model.nominal)[-1]) + " (with a feedback share)"
-        except ModelError:
-            raise exc from None
 
 
 def stationary_over_budget(plan: Plan, model) -> str | None:
