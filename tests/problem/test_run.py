@@ -16,8 +16,8 @@ def test_growing_relation_for_a_monolithic_case(tmp_path):
     fixed = run(case, tmp_path / "s", epsilon=0.3, feedback=0.1, **settings)
     assert grown["coupling"] == "growing" and grown["delta_max"] == 0.0
     rows = grown["sets"]["known"]["feedback_candidates"]
-    # every share of the search, each interface synthesised: the chosen one has the best mean bound
-    assert len({tuple(r["feedback"]) for r in rows}) == 3
+    # every share of the search and no feedback, each interface synthesised: the chosen one has the best mean bound
+    assert len({None if r["feedback"] is None else tuple(r["feedback"]) for r in rows}) == 4
     best = max(r["bound"] for r in rows if "bound" in r)
     assert abs(best - sum(p["lower_bound"] for p in grown["points"]) / len(grown["points"])) < 1e-12
     for g, f in zip(grown["points"], fixed["points"]):

@@ -228,7 +228,8 @@ def test_the_growing_search_falls_back_to_no_feedback_when_no_share_fits():
                    noise, Box([-5, -5], [5, 5]), Box([-1, -1], [1, 1]), regions={"goal": Box([2, 2], [4, 4])})
     found = search_growing(robot, to_dfa("F goal", robot.atoms), (40, 40), (3, 3), [[0.0, 0.0]], horizon=4)
     assert not any("error" in r for r in found.rows)
-    assert {tuple(r["feedback"]) for r in found.rows} == {tuple(s) for s in growing_shares(robot)}
+    tried = {None if r["feedback"] is None else tuple(r["feedback"]) for r in found.rows}
+    assert tried == {tuple(s) for s in growing_shares(robot)} | {None}
     # an explicit share list gets no fallback
     with pytest.raises(ModelError):
         search_growing(pump, dfa, (40, 40), (3, 3), [[0.0, 0.0]], horizon=4, feedbacks=[(0.1, 0.1), (0.2, 0.2)])

@@ -587,13 +587,15 @@ def fit_noise_mixture(residuals, *, max_components: int = 4, rng=None, bootstrap
     -----
     The box is approximate in several ways, and its level should be read as nominal:
 
-    - the percentile bootstrap is an asymptotic method; its coverage approaches
-      1 − α as N grows, and can fall short for small N or poorly separated
-      components (overlapping components make the weights and means weakly
-      identifiable, and the matching of components then ambiguous). For two
-      well-separated 1-D components (π = (0.3, 0.7), μ = (−1, 1.5), σ = 0.3) the 95 %
-      box held the truth in 92 % of 150 data sets of N = 150 and 94 % at N = 600
-      (B = 200; 93 % at N = 150 with B = 1000);
+    - the bootstrap is an asymptotic method; its coverage approaches 1 − α as N grows,
+      and can fall short for small N or poorly separated components (overlapping
+      components make the weights and means weakly identifiable, and the matching of
+      components then ambiguous). Each interval is centred on the estimate with the
+      half-width of the farther percentile (the union of the percentile and the basic
+      bootstrap intervals), wider than either where the bootstrap distribution is skewed.
+      With the percentile interval alone, for two well-separated 1-D components
+      (π = (0.3, 0.7), μ = (−1, 1.5), σ = 0.3) the 95 % box held the truth in 92 % of 150
+      data sets of N = 150 and 94 % at N = 600 (B = 200; 93 % at N = 150 with B = 1000);
     - the box is conditional on the chosen K, which is itself estimated;
     - the covariances are not boxed: they are fixed at the estimate, because the
       mixture coupling of docs/method.md §5.1 pairs components with equal covariances;
@@ -731,13 +733,11 @@ def _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init, p
             mu_samples[b] = model.means_[perm]
 
     level = alpha / m_boxed
-    w_lo, w_hi = np.quantile(w_samples, [level / 2, 1 - level / 2], axis=0)
-    mu_lo, mu_hi = np.quantile(mu_samples, [level / 2, 1 - level / 2], axis=0)
-    w_lo = np.clip(np.minimum(w_lo, w_hat), 0.0, 1.0)
-    w_hi = np.clip(np.maximum(w_hi, w_hat), 0.0, 1.0)
+    w_lo, w_hi = _symmetric_interval(w_samples, w_hat, level)
+    mu_lo, mu_hi = _symmetric_interval(mu_samples, mu_hat, level)
+    w_lo, w_hi = np.clip(w_lo, 0.0, 1.0), np.clip(w_hi, 0.0, 1.0)
     if k_best == 1:
         w_lo = w_hi = w_hat = np.ones(1)
-    mu_lo, mu_hi = np.minimum(mu_lo, mu_hat), np.maximum(mu_hi, mu_hat)
 
     free = [f"{prefix}w{k}" for k in range(k_best - 1)]
     w_names = free + (["1 - " + " - ".join(free)] if free else [1.0])
@@ -759,6 +759,19 @@ def _fit_mixture(data, candidates, cov_type, covariance, conf, n_boot, n_init, p
         covariance=covariance, weight_samples=w_samples, mean_samples=mu_samples,
         n_unconverged=n_unconverged,
     )
+
+
+def _symmetric_interval(samples: np.ndarray, estimate: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """``estimate ± r``, r the farther of the two percentiles ``level/2`` and ``1 − level/2`` of ``samples``.
+
+    The union of the percentile interval and the basic one (its mirror image about the
+    estimate): each is first-order right, and they err on opposite sides when the bootstrap
+    distribution is skewed or off-centre, so the union keeps the better of the two (the
+    coverage study of docs/benchmarks.md, "Θ learned from data").
+    """
+    lo, hi = np.quantile(samples, [level / 2, 1 - level / 2], axis=0)
+    r = np.maximum(np.maximum(estimate - lo, hi - estimate), 0.0)
+    return estimate - r, estimate + r
 
 
 def _seed(gen: np.random.Generator) -> int:

@@ -166,7 +166,7 @@ def learn_theta(dynamics: SymbolicDynamics, x, u, x_next, *, confidence: float, 
     info["noise"] = {"level": 1 - alpha / 2, "approximate": True, "components": int(mix.K),
                      "bic": {str(k): v for k, v in mix.bic.items()}}
     parts += [
-        "noise weights and means: percentile bootstrap" + (" of the whole fit (least squares repeated on every "
+        "noise weights and means: bootstrap (percentile and basic intervals joined)" + (" of the whole fit (least squares repeated on every "
                                                            "resample)" if names else "")
         + ", Bonferroni over the boxed quantities: approximate (asymptotic; measured coverage in "
           "docs/benchmarks.md)",

@@ -418,7 +418,7 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
         ``(syntheses, abstractions, coupling_builds, regions)`` for
         :func:`~subsim.abstraction.sizing.choose_grid`.
     """
-    shares = len(GROWING_SHARES) if share == "auto" else 1
+    shares = len(GROWING_SHARES) + 1 if share == "auto" else 1  # "auto" tries no feedback too
     growing, growing_built = (shares * GROWING_FINALISTS, shares) if growing_search is None \
         else (int(growing_search[0]), int(growing_search[1]))
     searched = epsilon == "auto" or share == "auto"
@@ -445,8 +445,7 @@ def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon:
     (:func:`~subsim.synthesis.design.search_growing`).
 
     Computing the candidates' boxes takes a fraction of a second to a few seconds; a share the
-    interface does not fit counts none (the search skips it), and a search no share fits
-    counts the one it then makes without feedback.
+    interface does not fit counts none (the search skips it). "auto" tries no feedback too.
 
     Parameters
     ----------
@@ -458,15 +457,14 @@ def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon:
         The plan's feedback setting.
     """
     total = shares = 0
-    for sh in growing_shares(model.nominal, None if share == "auto" else [share]):
+    tried = growing_shares(model.nominal) + [None] if share == "auto" else [share]
+    for sh in tried:
         try:
             total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh)[2])
             shares += 1
         except ModelError:
             continue
-    if total:
-        return total, shares
-    return (1, 1) if share == "auto" else (0, 0)
+    return total, shares
 
 
 def _cancels(model, share) -> bool:

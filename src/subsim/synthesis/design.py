@@ -514,8 +514,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
     subcells : int, default 1
     feedbacks : sequence, optional
         Candidate feedback shares (default :data:`GROWING_SHARES` of each input's
-        half-range, and no feedback if none of them fits); a share the interface does not
-        fit in is skipped, and said in the rows.
+        half-range, and no feedback); a share the interface does not fit in is skipped,
+        and said in the rows.
     region_widths : array_like of shape (n,), optional
     finalists : int, default :data:`GROWING_FINALISTS`
         Candidates synthesised per share, one per distinct gain.
@@ -564,9 +564,9 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
 
     for share in growing_shares(nominal, feedbacks):
         attempt(share)
-    if best is None and feedbacks is None:
-        # no share fits any form (an interface that needs more than the largest, an input Jacobian without
-        # a finite enclosure): try without one
+    if feedbacks is None:
+        # without feedback too: a gain need not pay for the input range it takes (the autonomous vehicle's
+        # ∂f/∂u spans 0 over U, so its best gain is 0 on a narrower input set), and no share may fit at all
         attempt(None)
     if best is None:
         raise refused
