@@ -140,9 +140,9 @@ def run_as_ready(client, function: Callable, names: Sequence[str], after: Mappin
         for name in waiting:
             finish(name, function(*shared, *arguments(name)))
         return
+    client = as_client(client)  # before the import: without dask, the error says how to install it
     from distributed import wait
 
-    client = as_client(client)
     common = client.scatter(list(shared), broadcast=True, hash=False) if shared else []
     running: dict = {}
     try:
