@@ -289,3 +289,15 @@ def test_an_automatic_grid_and_relation_are_described():
     report = check_problem(case)
     assert line(report, "grid [").startswith("grid [") and "chosen" in line(report, "grid [")
     assert "relation auto:" in report
+
+
+def test_an_auto_relation_whose_growing_search_fits_no_share_counts_the_stationary_design():
+    from subsim import load_problem
+
+    pendulum = load_problem(Path(__file__).resolve().parents[2] / "benchmarks" / "user" / "cold" / "pendulum.toml")
+    # the cancelling interface needs more than 1 of the torque range [-8, 8] on this grid: the run designs
+    # the stationary relation, whose per-cell delta the estimate must then count
+    case = dataclasses.replace(pendulum, grid=(200, 100), input_levels=(5,), feedback=(0.05,), relation="auto")
+    time_line = line(check_problem(case), "time estimate")
+    assert " 0 synthesis(es)" not in time_line
+    assert re.search(r"[1-9][0-9]* relation\(s\) with a per-cell delta", time_line), time_line

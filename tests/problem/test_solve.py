@@ -95,6 +95,25 @@ def test_relation_auto_skips_a_stationary_search_over_the_budget_and_says_so():
         assert solution.runs[name].coupling == "growing"
 
 
+def test_relation_auto_designs_a_stationary_relation_over_the_budget_when_no_growing_one_applies(capsys,
+                                                                                                  monkeypatch):
+    import importlib
+
+    from subsim.abstraction.sizing import Budget
+
+    solve_module = importlib.import_module("subsim.problem.solve")
+
+    def refused(*args, **kwargs):
+        raise ModelError("no share fits", argument="feedback")
+
+    monkeypatch.setattr(solve_module, "_growing_design", refused)
+    solution = solve(lti(), **{**SETTINGS, "relation": "auto", "progress": True, "budget": Budget(seconds=1e-3)})
+    out = capsys.readouterr().out
+    assert "WARNING: the growing relation does not apply, so the stationary one is designed" in out
+    assert "over the time budget" in out
+    assert solution.runs["known"].coupling != "growing"
+
+
 def test_an_automatic_grid_is_the_plan_grid_and_in_the_summary(tmp_path):
     from subsim.abstraction.sizing import Budget
 

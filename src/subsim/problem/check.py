@@ -245,6 +245,9 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int,
     # the growing search synthesises one candidate per distinct gain: count them on this grid
     searched = growing_search_size(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
         if kind in ("growing", "auto") else None
+    if searched is not None and searched[0] == 0 and plan.relation == "auto":
+        # no share fits: the growing search synthesises nothing, and the run designs the stationary relation
+        kind, searched = "stationary", None
     syntheses, abstractions, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
                                                         case.coupling_regions, growing_search=searched)
     design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.varying_per_step(plan.horizon), syntheses=syntheses,

@@ -134,11 +134,15 @@ def _auto_design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _De
     tried, designs = [], []
     for kind, build in (("growing", _growing_design), ("stationary", _stationary_design)):
         t = time.perf_counter()
-        skip = stationary_over_budget(plan, model) if kind == "stationary" and designs else None
-        if skip:
-            tried.append({"relation": kind, "applies": True, "skipped": skip, "seconds": 0.0})
-            plan.log(f"{name}: stationary relation not tried: {skip}")
+        over = stationary_over_budget(plan, model) if kind == "stationary" else None
+        if over and designs:
+            tried.append({"relation": kind, "applies": True, "skipped": over, "seconds": 0.0})
+            plan.log(f"{name}: stationary relation not tried: {over}")
             continue
+        if over:
+            # the only kind left: it runs, but the user is told it will take longer than the budget
+            plan.log(f"{name}: WARNING: the growing relation does not apply, so the stationary one is designed "
+                     f"although {over}")
         try:
             design = build(plan, name, model, timings) if kind == "growing" else build(plan, grid, name, model,
                                                                                         timings, searched=True)
