@@ -137,3 +137,27 @@ def test_relation_and_grid_auto_are_accepted_and_anything_else_is_named():
         with pytest.raises(ModelError) as err:
             make_plan(lti(), progress=False, **options)
         assert err.value.argument == argument
+
+
+def test_an_automatic_grid_is_sized_for_the_syntheses_the_growing_search_makes(monkeypatch):
+    import importlib
+
+    from subsim.abstraction.grid import Grid
+    from subsim.abstraction.sizing import Budget
+    from subsim.problem.plan import growing_search_size, run_cost
+
+    budget = Budget(seconds=5.0)
+    plan = make_plan(lti(), grid="auto", relation="growing", feedback="auto", budget=budget, progress=False)
+    choice = plan.grid_choice
+    model = plan.problem.system
+    search = growing_search_size(model, Grid(model.nominal.state_space, choice.counts), plan.problem.input_levels,
+                                 plan.problem.subcells, plan.horizon, "auto")
+    # fewer syntheses than the default count (four shares with five gains each): the grid gets their time
+    default = run_cost("growing", plan.epsilon, "auto", model, 1, 0, None)[0]
+    assert 0 < search[0] < default and choice.syntheses == search[0]
+    assert choice.seconds <= budget.seconds
+    # sized for the default count instead (the search's own count unknown), the grid is coarser
+    monkeypatch.setattr(importlib.import_module("subsim.problem.plan"), "growing_search_size", lambda *a: (0, 0))
+    coarse = make_plan(lti(), grid="auto", relation="growing", feedback="auto", budget=budget,
+                       progress=False).grid_choice
+    assert coarse.syntheses == default and np.prod(choice.counts) > np.prod(coarse.counts)

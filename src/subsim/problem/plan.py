@@ -484,14 +484,34 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     if kind == "auto" and not growing_applies(model, share):
         # the stationary relation is then the only candidate, and all of its cost is the run's
         kind = "stationary"
-    syntheses, abstractions, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
-                                                        problem.coupling_regions)
     # "auto" holds the growing design's abstraction while it designs the stationary one
     copies = 2 if kind == "auto" else 1
-    return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon, n_dfa_states=dfa.n_states,
-                       varying_dfa_states=dfa.varying_per_step(horizon), subcells=subcells, syntheses=syntheses,
-                       coupling_builds=builds, regions=regions, copies=copies, budget=budget,
-                       abstractions=abstractions)
+
+    def fitted(search) -> GridChoice:
+        syntheses, abstractions, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
+                                                            problem.coupling_regions, growing_search=search)
+        return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon,
+                           n_dfa_states=dfa.n_states, varying_dfa_states=dfa.varying_per_step(horizon),
+                           subcells=subcells, syntheses=syntheses, coupling_builds=builds, regions=regions,
+                           copies=copies, budget=budget, abstractions=abstractions)
+
+    choice = fitted(None)
+    if kind not in ("growing", "auto"):
+        return choice
+    # the default count assumes every share and five gains each; the search often makes far fewer syntheses
+    # (distinct gains, shares that fit): size the grid for those, and keep the finer grid only where the
+    # search makes no more of them there than were counted
+    def searched(counts):
+        return growing_search_size(model, Grid(model.nominal.state_space, counts), problem.input_levels, subcells,
+                                   horizon, share)
+
+    search = searched(choice.counts)
+    if not search[0]:
+        return choice
+    finer = fitted(search)
+    if tuple(finer.counts) != tuple(choice.counts) and searched(finer.counts)[0] <= search[0]:
+        return finer
+    return choice
 
 
 def _budget(budget, problem: Problem) -> Budget:
