@@ -412,8 +412,8 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
             return [c for c in found if np.all(c.outer.max(axis=0) <= margin)], b, dev_const
         margin = np.maximum(margin, 1.25 * reach)
     raise ModelError(f"the boxes of the Jacobian enclosure grow without bound within the horizon of {H} steps: "
-                     "over X grown by the boxes, ∂f/∂x (and ∂f/∂u with feedback) spreads too far for them to settle; "
-                     "use a shorter horizon, a finer grid, another feedback share or a stationary relation",
+                     "over X grown by the boxes, ∂f/∂x (and ∂f/∂u with feedback) spreads too far for them to "
+                     "settle; use a shorter horizon, a finer grid, another feedback share or a stationary relation",
                      argument="horizon")
 
 

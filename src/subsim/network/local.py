@@ -524,9 +524,11 @@ def synthesize_network(network: Network, designs: Mapping[str, LocalDesign], *, 
         if designs[name].relation == "growing":  # successors see the largest precision over the horizon
             eps[name] = tuple(result.output_precision)
 
-    run_as_ready(client, _local_task, network.order(),
-                 {n: [p for p in network.predecessors(n) if designs[p].relation == "growing"] for n in network.subsystems},
-                 lambda n: (n, designs[n], horizon, dict(eps), progress, None if points is None else [p[n] for p in points]),
-                 finish, shared=(network,))
+    def arguments(name: str) -> tuple:
+        return name, designs[name], horizon, dict(eps), progress, None if points is None else [p[name] for p in points]
+
+    waits_for = {n: [p for p in network.predecessors(n) if designs[p].relation == "growing"]
+                 for n in network.subsystems}
+    run_as_ready(client, _local_task, network.order(), waits_for, arguments, finish, shared=(network,))
     results = {n: results[n] for n in network.order()}
     return NetworkResult(network, results, horizon)

@@ -259,7 +259,8 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int,
     cores = processes_for(per_point)
     checks = monte_carlo_seconds(len(plan.points) * per_point, cores)
     return (f"  time estimate: about {RUN_BASE_SECONDS + design + checks:.0f} s for the whole run: {design:.0f} s for "
-            f"{syntheses} synthesis(es) on {abstractions} abstraction(s) and {builds} relation(s) with a per-cell delta, {checks:.0f} s for the Monte "
+            f"{syntheses} synthesis(es) on {abstractions} abstraction(s) and {builds} relation(s) with a per-cell "
+            f"delta, {checks:.0f} s for the Monte "
             f"Carlo checks ({len(plan.points)} initial state(s) x {plan.mc_runs} runs at the truth"
             + (f" and {plan.vertex_runs} at each of {vertices} vertices" if vertices else "")
             + f", on {cores} core(s)), {RUN_BASE_SECONDS:.0f} s of set-up and figures; writing the results comes "
