@@ -9,9 +9,9 @@ import numpy as np
 from ..abstraction.memory import available_memory, correlation_points, estimate_memory
 from ..abstraction.grid import Grid
 from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
-                                 run_peak_mib, run_seconds, synthesis_seconds)
+                                 run_peak_mib, synthesis_seconds)
 from ..threads import processes_for
-from .plan import (feedback_share, growing_applies, growing_form_for, growing_search_size, make_plan, run_cost,
+from .plan import (design_seconds, feedback_share, growing_applies, growing_form_for, growing_search_size, make_plan,
                    stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
@@ -218,7 +218,7 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
                  f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
                  + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
                     else ""))
-    lines.append(_time_line(plan, kind, case, model, grid, n_inputs, dfa))
+    lines.append(_time_line(plan, kind, case, model, grid))
     return "\n".join(lines)
 
 
@@ -236,7 +236,7 @@ def _run_plan(case: Problem, model, grid: Grid):
     return plan, "growing" if stationary_over_budget(plan, model) else "auto"
 
 
-def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int, dfa) -> str:
+def _time_line(plan, kind: str, case: Problem, model, grid: Grid) -> str:
     """The whole run's estimated time: its design searches, syntheses and relations (as the plan counts them)
     and its Monte Carlo checks (every initial state, set, construction and vertex of Θ)."""
     if isinstance(plan, SubsimError):
@@ -248,12 +248,7 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid, n_inputs: int,
     if searched is not None and searched[0] == 0 and plan.relation == "auto":
         # no share fits: the growing search synthesises nothing, and the run designs the stationary relation
         kind, searched = "stationary", None
-    syntheses, abstractions, builds, regions = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared,
-                                                        case.coupling_regions, growing_search=searched)
-    design = run_seconds(grid.n_cells, n_inputs, plan.horizon, dfa.varying_per_step(plan.horizon), syntheses=syntheses,
-                         coupling_builds=builds, regions=regions, pair_seconds=pair_seconds(model.nominal),
-                         fft_points=correlation_points(model.nominal, grid.counts, case.subcells, sampled=True),
-                         abstractions=abstractions)
+    design, (syntheses, abstractions, builds, _) = design_seconds(plan, model, kind, n_sets, n_compared, searched)
     vertices = sum(len(m.parameters.vertices()) for m in plan.sets.values()) if plan.uncertain else 0
     per_point = (n_sets * plan.mc_runs + vertices * plan.vertex_runs) * (1 + n_compared) * plan.horizon
     cores = processes_for(per_point)

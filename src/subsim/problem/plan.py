@@ -370,16 +370,42 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
     model : System or UncertainSystem
         The set's model.
     """
-    syntheses, _, builds, regions = run_cost("stationary", plan.epsilon, plan.feedback, model, 1, 0,
-                                             plan.problem.coupling_regions)
-    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
-                          plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
-                          regions=regions, pair_seconds=pair_seconds(model.nominal),
-                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True))
+    seconds = design_seconds(plan, model, "stationary")[0]
     if seconds <= plan.budget.seconds:
         return None
     return (f"its design search is estimated at {seconds:.0f} s, over the time budget of {plan.budget.seconds:.0f} s "
             "(raise budget_seconds to try it)")
+
+
+def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: int = 0,
+                   growing_search: tuple[int, int] | None = None) -> tuple[float, tuple[int, int, int, int]]:
+    """Estimated seconds of the designs and syntheses a run of ``plan`` makes on its grid, and what they count.
+
+    Parameters
+    ----------
+    plan : Plan
+    model : System or UncertainSystem
+        The set's model.
+    kind : {"stationary", "growing", "auto"}
+    n_sets, n_compared : int
+        As for :func:`run_cost`.
+    growing_search : tuple of int, optional
+        As for :func:`run_cost`.
+
+    Returns
+    -------
+    (float, tuple of int)
+        The seconds, and :func:`run_cost`'s ``(syntheses, abstractions, coupling_builds, regions)``.
+    """
+    cost = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared, plan.problem.coupling_regions,
+                    growing_search=growing_search)
+    syntheses, abstractions, builds, regions = cost
+    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
+                          plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
+                          regions=regions, pair_seconds=pair_seconds(model.nominal),
+                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True),
+                          abstractions=abstractions)
+    return seconds, cost
 
 
 def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, coupling_regions,
