@@ -156,3 +156,63 @@ def test_means_all_beyond_reach_give_zero_everywhere():
     op = TransitionOperator(Grid(Box([0], [1]), (10,)), np.full((10, 2, 1), 7.0), gm)
     assert np.all(op.expectation(np.ones(10)) == 0)
     assert op.correlation_size == 2  # one cell and the sentinel
+
+
+def _mixture_operator(noise, offsets=None, subcells=2):
+    rng = np.random.default_rng(0)
+    grid = Grid(Box([0, 0], [1, 1]), [30, 20])
+    means = grid.centers()[:, None, :] * 0.9 + rng.uniform(-0.05, 0.1, (grid.n_cells, 3, 2))
+    return grid, means, TransitionOperator(grid, means, noise, subcells=subcells, mean_offsets=offsets)
+
+
+_TWO = GaussianMixture([0.3, 0.7], [[0.02, 0.0], [0.0, -0.01]], [np.diag([0.04**2, 0.05**2])] * 2)
+
+
+def test_mean_levels_give_the_worst_level_of_each_component_against_dense_matrices():
+    offsets = [np.array([[0, -0.03], [0, 0], [0, 0.03]]), np.array([[-0.02, 0.0], [0.02, 0.01]])]
+    grid, means, op = _mixture_operator(_TWO, offsets)
+    W = np.random.default_rng(1).uniform(0, 1, grid.n_cells)
+    # reference: each (component, level) alone as a one-component mixture, its dense matrix, the minimum
+    reference = np.zeros((grid.n_cells, 3))
+    for k in range(2):
+        worst = np.full((grid.n_cells, 3), np.inf)
+        for o in offsets[k]:
+            single = GaussianMixture([1.0], [_TWO.means[k] + o], [_TWO.covariances[k]])
+            alone = TransitionOperator(grid, means, single, subcells=2)
+            worst = np.minimum(worst, np.stack([alone.sparse_matrix(u) @ W for u in range(3)], axis=1))
+        reference += _TWO.weights[k] * worst
+    got = op.expectation(W)
+    assert np.all(got <= reference + 1e-12)  # a lower bound, up to the other kernels' truncation
+    np.testing.assert_allclose(got, reference, atol=1e-9)
+
+
+def test_one_level_per_component_is_the_mixture_with_moved_means():
+    offsets = [np.array([[0.01, -0.02]]), np.array([[0.0, 0.03]])]
+    grid, means, op = _mixture_operator(_TWO, offsets)
+    moved = _TWO.with_means(_TWO.means + np.concatenate(offsets))
+    _, _, plain = _mixture_operator(moved)
+    W = np.random.default_rng(2).uniform(0, 1, grid.n_cells)
+    np.testing.assert_allclose(op.expectation(W), plain.expectation(W), atol=1e-12)
+    assert op.sparse_matrix(0).nnz == plain.sparse_matrix(0).nnz
+
+
+def test_an_operator_with_several_levels_has_no_matrix_and_bad_levels_are_refused():
+    grid, means, op = _mixture_operator(_TWO, [np.zeros((2, 2)), np.zeros((1, 2))])
+    with pytest.raises(ModelError, match="robust"):
+        op.sparse_matrix(0)
+    with pytest.raises(ModelError, match="one array of levels per noise component"):
+        TransitionOperator(grid, means, _TWO, mean_offsets=[np.zeros((1, 2))])
+    with pytest.raises(ModelError, match="mean_offsets\\[1\\]"):
+        TransitionOperator(grid, means, _TWO, mean_offsets=[np.zeros((1, 2)), np.full((1, 2), np.nan)])
+
+
+def test_the_memory_estimate_counts_one_spectrum_per_level():
+    from subsim.abstraction.memory import estimate_memory
+    system = LinearSystem(0.9 * np.eye(2), np.eye(2), noise=_TWO, state_space=Box([0, 0], [1, 1]),
+                          input_space=Box([-0.1, -0.1], [0.1, 0.1]))
+    offsets = [np.zeros((3, 2)), np.zeros((2, 2))]
+    plain = estimate_memory(system, [30, 20], 3)
+    robust = estimate_memory(system, [30, 20], 3, mean_offsets=offsets)
+    ab = abstract(system, [30, 20], 3, mean_offsets=offsets)
+    assert robust > plain
+    assert ab.operator.memory_bytes() <= robust

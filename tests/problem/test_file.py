@@ -384,6 +384,11 @@ NETWORK_BAD = [
     (("{ lead = [0.0], follow = [0.2] }", "{ lead = [0.0] }"), "initial.states", "states = [{", "one state per"),
     (("{ lead = [0.0], follow = [0.2] }", "{ lead = [0.0], follow = [3.0] }"), "initial.states", "states = [{",
      "outside its state space"),
+    # mean levels: for growing relations, and for noise whose means Θ leaves uncertain
+    (("epsilon = 0.1 }", "epsilon = 0.1, mean_levels = 3 }"), "subsystem[1].abstraction.mean_levels",
+     "mean_levels = 3", "growing relations"),
+    (("epsilon = 0.1 }", 'relation = "growing", mean_levels = 3 }'), "subsystem[1].abstraction.mean_levels",
+     "mean_levels = 3", "every mean of this model's noise is known"),
 ]
 
 

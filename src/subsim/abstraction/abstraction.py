@@ -12,7 +12,7 @@ from ..models.system import System
 from .grid import Grid, InputSet, residual_halfwidths
 from .labels import RobustLabelling
 from .memory import check_memory
-from .operator import TransitionOperator
+from .operator import TransitionOperator, check_mean_offsets
 
 __all__ = ["GridAbstraction", "abstract"]
 
@@ -103,6 +103,7 @@ def abstract(
     horizon: int | None = None,
     pair_delta: bool = True,
     varying_dfa_states: float | None = None,
+    mean_offsets=None,
 ) -> GridAbstraction:
     """Grid a system's state space and build the transition operator.
 
@@ -130,6 +131,9 @@ def abstract(
     varying_dfa_states : float, optional
         Varying DFA states live per step of the synthesis to come
         (:meth:`~subsim.spec.dfa.DFA.varying_per_step`), for the memory estimate.
+    mean_offsets : sequence of ndarray of shape (L_k, n), optional
+        Levels of each noise component's mean (a relation's ``mean_offsets``, docs/method.md
+        §5.9): the operator is then robust over them.
 
     Returns
     -------
@@ -162,10 +166,11 @@ def abstract(
         )
     if not np.all(system.input_space.contains(input_set.points)):
         raise ModelError("some abstract inputs lie outside the input space", argument="inputs")
+    mean_offsets = check_mean_offsets(mean_offsets, system.noise)
     the_grid = Grid(system.state_space, grid)
     check_memory(system, the_grid.counts, len(input_set), subcells=subcells, tail_tolerance=tail_tolerance,
                  n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta,
-                 varying_dfa_states=varying_dfa_states)
+                 varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets)
     centers = the_grid.centers()
     U = len(input_set)
 
@@ -184,6 +189,6 @@ def abstract(
             return system.mean(x, u).reshape(-1, U, system.n_states)
 
     operator = TransitionOperator(
-        the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance
+        the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance, mean_offsets=mean_offsets
     )
     return GridAbstraction(system, the_grid, input_set, operator)

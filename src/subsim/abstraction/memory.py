@@ -53,6 +53,7 @@ def estimate_memory(
     pair_delta: bool = True,
     sampled: bool = False,
     varying_dfa_states: float | None = None,
+    mean_offsets: Sequence[np.ndarray] | None = None,
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
@@ -88,12 +89,16 @@ def estimate_memory(
         Mean number of varying DFA states live per stage of a finite horizon
         (:meth:`~subsim.spec.dfa.DFA.varying_per_step`); the rows stored per stage are these
         and one more. Default: every state but the accepting one.
+    mean_offsets : sequence of ndarray of shape (L_k, n), optional
+        The noise means' levels (:class:`~subsim.abstraction.operator.TransitionOperator`):
+        one spectrum per (component, level) and two more work arrays per correlation block.
     """
     counts = np.asarray(counts, dtype=np.int64)
     N = int(np.prod(counts))
     n = counts.size
     widths = system.state_space.widths / counts
-    band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance))
+    band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance, mean_offsets))
+    kernels = 1 if mean_offsets is None else sum(len(o) for o in mean_offsets)
     padded = counts + 2 * band
     lo, hi, fft_shape = _correlation_shape(system, counts, widths, band, sampled)
     fft_cells = int(np.prod(fft_shape))
@@ -103,8 +108,9 @@ def estimate_memory(
     chunk_pairs = min(pairs, max(n_inputs, MEANS_CHUNK_BYTES // (8 * n)))
     means = 9 * chunk_pairs * n * 8 + chunk_pairs * system.n_inputs * 8
     gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
-    spectra = combos * fft_cells * 8
-    fft_work = combos * int(np.prod(hi - lo + 1)) * 8 + 4 * fft_cells * 8
+    spectra = combos * kernels * fft_cells * 8
+    block = int(np.prod(hi - lo + 1)) * 8
+    fft_work = combos * block + 4 * fft_cells * 8 + (0 if mean_offsets is None else 2 * block)
     # δ per (cell, input), the previous stage, W, the new row
     synthesis = pairs * 8 * bool(pair_delta) + (n_dfa_states + 4) * N * 8
     if horizon is None:
@@ -200,6 +206,7 @@ def check_memory(
     memory_limit: int | None = None,
     pair_delta: bool = True,
     varying_dfa_states: float | None = None,
+    mean_offsets: Sequence[np.ndarray] | None = None,
 ) -> int:
     """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
 
@@ -227,6 +234,8 @@ def check_memory(
         Whether δ is stored per (cell, input) rather than in factored form.
     varying_dfa_states : float, optional
         As for :func:`estimate_memory`.
+    mean_offsets : sequence of ndarray, optional
+        As for :func:`estimate_memory`.
 
     Raises
     ------
@@ -235,7 +244,7 @@ def check_memory(
     limit = int(0.8 * available_memory()) if memory_limit is None else int(memory_limit)
     need = estimate_memory(system, counts, n_inputs, subcells=subcells, tail_tolerance=tail_tolerance,
                            n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta,
-                           varying_dfa_states=varying_dfa_states)
+                           varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets)
     if need > limit:
         raise GridTooLargeError(
             f"grid {tuple(counts)} with {n_inputs} inputs and s={subcells} is too large",

@@ -19,6 +19,7 @@ builds one explicitly only for small grids (export and cross-checks).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from itertools import product
 
 import numba
@@ -30,7 +31,7 @@ from ..threads import parallel_threads
 from ..models.noise import GaussianMixture
 from .grid import Grid
 
-__all__ = ["TransitionOperator", "interval_probability", "kernel_bandwidth"]
+__all__ = ["TransitionOperator", "check_mean_offsets", "interval_probability", "kernel_bandwidth"]
 
 _UNIT_ROUNDOFF = np.finfo(float).eps / 2
 #: Working-set bound for the successor means computed per chunk of cells.
@@ -58,7 +59,8 @@ def interval_probability(lo, hi) -> np.ndarray:
     )
 
 
-def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float) -> tuple[int, ...]:
+def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float,
+                     mean_offsets: Sequence[np.ndarray] | None = None) -> tuple[int, ...]:
     """Kernel half-width ``b_d`` (in cells) per axis so that at most ``tail_tolerance`` is cut.
 
     A successor offset ``o + μ_k + σ_k ξ`` (|o| ≤ g/2) leaves the kernel support
@@ -74,11 +76,48 @@ def kernel_bandwidth(noise: GaussianMixture, widths, tail_tolerance: float) -> t
         Cell widths g per axis.
     tail_tolerance : float
         Mass of every component the truncation may cut.
+    mean_offsets : sequence of ndarray of shape (L_k, n), optional
+        Levels of each component's mean (offsets from its nominal mean): the support then
+        covers every level's component.
     """
     widths = np.asarray(widths, dtype=float)
     z = -special.ndtri(tail_tolerance / (2 * noise.dim))
-    reach = np.max(np.abs(noise.means) + z * noise.stds, axis=0)
+    means, component = _level_means(noise, mean_offsets)
+    reach = np.max(np.abs(means) + z * noise.stds[component], axis=0)
     return tuple(int(b) for b in np.ceil(reach / widths))
+
+
+def _level_means(noise: GaussianMixture, mean_offsets) -> tuple[np.ndarray, np.ndarray]:
+    """Every (component, level) mean, shape (Σ L_k, n), and the component of each (without levels: the means)."""
+    if mean_offsets is None:
+        return noise.means, np.arange(noise.n_components)
+    means = np.concatenate([noise.means[k] + np.asarray(o, float) for k, o in enumerate(mean_offsets)])
+    component = np.concatenate([np.full(len(o), k) for k, o in enumerate(mean_offsets)])
+    return means, component
+
+
+def check_mean_offsets(mean_offsets, noise: GaussianMixture) -> tuple[np.ndarray, ...] | None:
+    """``mean_offsets`` as a tuple of finite float arrays, one (L_k, n) per component, L_k ≥ 1 (None kept).
+
+    Parameters
+    ----------
+    mean_offsets : sequence of array_like, or None
+    noise : GaussianMixture
+        The nominal noise the offsets move.
+    """
+    if mean_offsets is None:
+        return None
+    if len(mean_offsets) != noise.n_components:
+        raise ModelError(f"mean_offsets needs one array of levels per noise component ({noise.n_components}), "
+                         f"got {len(mean_offsets)}", argument="mean_offsets")
+    out = []
+    for k, levels in enumerate(mean_offsets):
+        levels = np.atleast_2d(np.asarray(levels, dtype=float))
+        if levels.ndim != 2 or levels.shape[0] < 1 or levels.shape[1] != noise.dim or not np.all(np.isfinite(levels)):
+            raise ModelError(f"mean_offsets[{k}] must be a finite array of shape (levels, {noise.dim}), found "
+                             f"shape {levels.shape}", argument="mean_offsets")
+        out.append(levels)
+    return tuple(out)
 
 
 #: Parts the snapping splits the means into, each recording the cells its means occupy.
@@ -167,11 +206,16 @@ class TransitionOperator:
     tail_tolerance : float
         Per-step probability mass that may be dropped from the kernel tails
         (it counts as failure).
+    mean_offsets : sequence of ndarray of shape (L_k, n), optional
+        Levels of each noise component's mean, as offsets from its nominal mean: the
+        operator is then the robust one ``Σ_k π_k min_ℓ E_{k,ℓ}[W]`` of an abstraction whose
+        component k may take any of its levels at every step (docs/method.md §5.9).
 
     Notes
     -----
     docs/method.md §4. Cost per application: one forward FFT of the padded grid and
-    ``s**n`` inverse FFTs, plus one gather of ``n_cells * n_inputs`` values.
+    ``s**n`` inverse FFTs (``s**n Σ_k L_k`` with mean levels), plus one gather of
+    ``n_cells * n_inputs`` values.
     """
 
     def __init__(
@@ -182,6 +226,7 @@ class TransitionOperator:
         *,
         subcells: int = 1,
         tail_tolerance: float = 1e-9,
+        mean_offsets: Sequence[np.ndarray] | None = None,
     ):
         if not noise.is_diagonal:
             raise ModelError(
@@ -205,11 +250,13 @@ class TransitionOperator:
         self.noise = noise
         self.subcells = int(subcells)
         self.tail_tolerance = float(tail_tolerance)
+        self.mean_offsets = check_mean_offsets(mean_offsets, noise)
+        self._mixed = self.mean_offsets is None or all(len(o) == 1 for o in self.mean_offsets)
         n = grid.dim
         g = grid.widths
         s = self.subcells
 
-        self.bandwidth = kernel_bandwidth(noise, g, tail_tolerance)
+        self.bandwidth = kernel_bandwidth(noise, g, tail_tolerance, self.mean_offsets)
         # every cell a snapped mean can put mass on the grid from: −b .. N + b − 1 per axis
         full_shape = tuple(c + 2 * b for c, b in zip(grid.counts, self.bandwidth))
         self.offsets = ((np.arange(s) + 0.5) / s - 0.5)[None, :] * g[:, None]  # (n, s)
@@ -306,7 +353,8 @@ class TransitionOperator:
     def axis_kernels(self, d: int) -> np.ndarray:
         """1-D kernels along axis ``d``: array (K, s, 2b+1), entry [k, j, Δ+b].
 
-        ``κ[Δ] = Φ(((Δ+½)g − o_j − μ_k)/σ_k) − Φ(((Δ−½)g − o_j − μ_k)/σ_k)``.
+        ``κ[Δ] = Φ(((Δ+½)g − o_j − μ_k)/σ_k) − Φ(((Δ−½)g − o_j − μ_k)/σ_k)``; with mean
+        levels, one row per (component, level) in component order (``Σ_k L_k`` rows).
 
         Parameters
         ----------
@@ -316,28 +364,39 @@ class TransitionOperator:
         g = self.grid.widths[d]
         b = self.bandwidth[d]
         delta = np.arange(-b, b + 1)
-        mu = self.noise.means[:, d][:, None, None]
-        sd = self.noise.stds[:, d][:, None, None]
+        means, component = _level_means(self.noise, self.mean_offsets)
+        mu = means[:, d][:, None, None]
+        sd = self.noise.stds[component, d][:, None, None]
         o = self.offsets[d][None, :, None]
         lo = ((delta - 0.5) * g - o - mu) / sd
         hi = ((delta + 0.5) * g - o - mu) / sd
         return interval_probability(lo, hi)
 
     def _build_spectra(self):
+        """The kernel spectra and the kernel norms for the round-off guard.
+
+        Without mean levels one mixed spectrum per sub-cell combination (shape (s**n, ...));
+        with them one per combination and (component, level) (shape (s**n, Σ_k L_k, ...)),
+        each of one component's kernel alone, and the guard's norms are the largest of these.
+        """
         n = self.grid.dim
         s = self.subcells
         kernels = [self.axis_kernels(d) for d in range(n)]
+        component = _level_means(self.noise, self.mean_offsets)[1]
+        rows = len(component)
         spectral_shape = list(self.fft_shape)
         spectral_shape[-1] = self.fft_shape[-1] // 2 + 1
-        spectra = np.zeros((self._n_combos, *spectral_shape), dtype=complex)
-        norms = np.zeros((self._n_combos, 2))
+        # one level per component is a mixture with moved means: one spectrum per combination
+        mixed = self._mixed
+        spectra = np.zeros((self._n_combos, *(() if mixed else (rows,)), *spectral_shape), dtype=complex)
+        norms = np.zeros((self._n_combos, rows, 2))
         for c, subs in enumerate(product(range(s), repeat=n)):
-            for k, weight in enumerate(self.noise.weights):
+            for r in range(rows):
                 factors = []
                 norm1 = norm2 = 1.0
                 for d in range(n):
                     # correlation as convolution: reverse the kernel (index b − Δ)
-                    kk = kernels[d][k, subs[d]][::-1]
+                    kk = kernels[d][r, subs[d]][::-1]
                     if d == n - 1:
                         factors.append(fft.rfft(kk, self.fft_shape[d]))
                     else:
@@ -347,9 +406,14 @@ class TransitionOperator:
                 spec = factors[0]
                 for f in factors[1:]:
                     spec = np.multiply.outer(spec, f)
-                spectra[c] += weight * spec
-                norms[c, 0] += weight * norm1
-                norms[c, 1] += weight * norm2
+                if mixed:
+                    weight = self.noise.weights[component[r]]
+                    spectra[c] += weight * spec
+                    norms[c, r] = weight * np.array([norm1, norm2])
+                else:
+                    spectra[c, r] = spec
+                    norms[c, r] = norm1, norm2
+        norms = norms.sum(axis=1) if mixed else norms.max(axis=1)
         return spectra, norms.max(axis=0)
 
     @property
@@ -382,12 +446,33 @@ class TransitionOperator:
         guard = self._roundoff_guard(W)
         last = self._n_combos - 1
         for c in range(self._n_combos):
-            # the last product may overwrite the spectrum of W: one grid-sized array fewer
-            prod = np.multiply(spec, self._spectra[c], out=spec if c == last else None)
-            full = self._inverse(prod)
-            np.subtract(full, guard, out=out[c * self._block : (c + 1) * self._block].reshape(self.padded_shape))
+            block = out[c * self._block : (c + 1) * self._block].reshape(self.padded_shape)
+            if self._mixed:
+                # the last product may overwrite the spectrum of W: one grid-sized array fewer
+                prod = np.multiply(spec, self._spectra[c], out=spec if c == last else None)
+                np.subtract(self._inverse(prod), guard, out=block)
+            else:
+                self._robust_block(spec, c, block)
+                block -= guard
         out[self._sentinel] = 0.0
         return out
+
+    def _robust_block(self, spec: np.ndarray, c: int, block: np.ndarray) -> None:
+        """``Σ_k π_k min_ℓ (W ⋆ κ_{c,k,ℓ})`` into ``block`` (docs/method.md §5.9).
+
+        Each term is off by at most the guard computed from the largest single kernel's
+        norms, so subtracting that guard once from the weighted sum (Σ π_k ≤ 1) leaves every
+        entry at most the exact robust value.
+        """
+        block[...] = 0.0
+        row = 0
+        for k, levels in enumerate(self.mean_offsets):
+            worst = None
+            for _ in range(len(levels)):
+                corr = self._inverse(spec * self._spectra[c, row])
+                worst = corr if worst is None else np.minimum(worst, corr, out=worst)
+                row += 1
+            block += self.noise.weights[k] * worst
 
     # The n-D transforms axis by axis: the forward pass pads an axis only when it is
     # transformed, and the inverse crops each axis to the padded grid right after its
@@ -450,6 +535,10 @@ class TransitionOperator:
             Largest grid accepted (the matrix is dense in its bandwidth).
         """
         N = self.n_cells
+        if not self._mixed:
+            raise ModelError("an operator with mean levels is robust (a minimum over the levels at every step), "
+                             "not one transition matrix per input: export and matrix cross-checks need an "
+                             "abstraction without mean levels", argument="mean_offsets")
         if N > max_cells:
             raise ModelError(
                 f"sparse_matrix is for small grids: {N} cells > max_cells = {max_cells}",
@@ -491,5 +580,6 @@ class TransitionOperator:
     def __repr__(self) -> str:
         return (
             f"TransitionOperator({self.grid.n_cells} cells x {self.n_inputs} inputs, "
-            f"s={self.subcells}, bandwidth={self.bandwidth}, K={self.noise.n_components})"
+            f"s={self.subcells}, bandwidth={self.bandwidth}, K={self.noise.n_components}"
+            + ("" if self.mean_offsets is None else f", mean levels={[len(o) for o in self.mean_offsets]}") + ")"
         )

@@ -218,6 +218,9 @@ class Certification:
     sealed : str or None
         :func:`relation_digest` of the relation the construction issued this certification
         with (:meth:`seal`); None until then.
+    mean_offsets : tuple of ndarray of shape (L_k, n), or None
+        The noise means' levels the abstraction must be robust over (docs/method.md §5.9);
+        None: the nominal means alone.
     """
 
     lower: np.ndarray
@@ -232,6 +235,7 @@ class Certification:
     adversarial: int = 1
     gain: np.ndarray | None = None
     sealed: str | None = None
+    mean_offsets: tuple | None = None
 
     def with_gain(self, K, n: int) -> Certification:
         """The same certification with the interface gain the coupling certified (None: K = 0).
@@ -316,6 +320,16 @@ class Certification:
                    model=identity, covers=model_class(model), feedback=kmax, external=ext,
                    adversarial=_adversarial(pts, ext) if adversarial is None else int(adversarial))
 
+    def with_mean_offsets(self, offsets) -> Certification:
+        """The same certification for an abstraction robust over these mean levels.
+
+        Parameters
+        ----------
+        offsets : sequence of ndarray of shape (L_k, n), or None
+            :attr:`~subsim.coupling.mean_levels.MeanLevels.offsets`.
+        """
+        return replace(self, mean_offsets=None if offsets is None else tuple(np.array(o, float) for o in offsets))
+
     def check(self, abstraction, relation) -> None:
         """Refuse an abstraction, or a relation's numbers, this certification was not issued for.
 
@@ -331,13 +345,27 @@ class Certification:
             Naming the first thing that differs: the relation's sealed numbers, grid box,
             cell counts, sub-cells, the abstract inputs (their values, which components the
             controller sets, the adversarial levels), a part of the nominal model (dynamics,
-            noise, output map, spaces), or the interface feedback.
+            noise, output map, spaces), the noise-mean levels, or the interface feedback.
         """
         self.check_seal(relation)
         self._check_grid(abstraction)
         self._check_inputs(abstraction.inputs)
         self._check_nominal_model(abstraction.system)
+        self._check_mean_levels(abstraction.operator.mean_offsets)
         self._check_gain(relation.K)
+
+    def _check_mean_levels(self, offsets) -> None:
+        """Refuse an abstraction robust over other noise-mean levels than the certified ones (or over none)."""
+        mine = self.mean_offsets
+        same = (offsets is None) == (mine is None) and (mine is None or (
+            len(mine) == len(offsets) and all(a.shape == b.shape and np.array_equal(a, b)
+                                              for a, b in zip(mine, offsets))))
+        if not same:
+            def say(levels):
+                return "the nominal means alone" if levels is None else f"{[len(o) for o in levels]} mean levels"
+            raise ModelError(f"the relation was certified for an abstraction over {say(mine)}, the abstraction has "
+                             f"{say(offsets)}: build it with abstract(..., mean_offsets=relation.mean_offsets)",
+                             argument="relation")
 
     def _check_grid(self, abstraction) -> None:
         """Refuse another cell count, grid box or sub-cell count."""
@@ -443,7 +471,8 @@ class Certification:
                 "covers": self.covers,
                 "feedback": None if self.feedback is None else self.feedback.tolist(),
                 "external": list(self.external), "adversarial": self.adversarial,
-                "gain": None if self.gain is None else self.gain.tolist(), "sealed": self.sealed}
+                "gain": None if self.gain is None else self.gain.tolist(), "sealed": self.sealed,
+                "mean_offsets": None if self.mean_offsets is None else [o.tolist() for o in self.mean_offsets]}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
@@ -468,7 +497,9 @@ class Certification:
                        feedback=None if data.get("feedback") is None else np.asarray(data["feedback"], float),
                        external=tuple(data.get("external", ())), adversarial=int(data.get("adversarial", 1)),
                        gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)),
-                       sealed=data.get("sealed"))
+                       sealed=data.get("sealed"),
+                       mean_offsets=None if data.get("mean_offsets") is None else tuple(
+                           np.atleast_2d(np.asarray(o, float)) for o in data["mean_offsets"]))
         except KeyError as exc:
             raise ModelError(f"certification dictionary lacks the key {exc}", argument="data") from exc
 

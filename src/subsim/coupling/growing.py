@@ -42,6 +42,7 @@ from ..models.uncertain import UncertainSystem
 from .certificate import Certification
 from .interface import CancellingInterface
 from .joint import deviation_hull, split_inputs
+from .mean_levels import MeanLevels
 from .mixture import robust_coupling_delta
 from .parametric import vertex_model
 
@@ -180,6 +181,11 @@ class GrowingRelation:
         return self.halfwidths.shape[0] - 1
 
     @property
+    def mean_offsets(self) -> tuple | None:
+        """The noise-mean levels the abstraction must be robust over (from the certification; docs/method.md §5.9)."""
+        return None if self.certified_for is None else self.certified_for.mean_offsets
+
+    @property
     def n(self) -> int:
         return self.halfwidths.shape[1]
 
@@ -225,7 +231,8 @@ def _recursion(M, b, dev_const, dJ, dB, K_abs_rows, h0, H):
 def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                      input_halfwidths=None, region_widths=None, initial=None,
-                     interface: str = "auto", domain: Box | None = None) -> GrowingRelation:
+                     interface: str = "auto", domain: Box | None = None,
+                     mean_levels: MeanLevels | None = None) -> GrowingRelation:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     The candidate of :func:`growing_candidates` whose boxes grow least; the parameters,
@@ -245,6 +252,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     initial : array_like of shape (n,), optional
     interface : {"auto", "cancel", "none"}, default "auto"
     domain : Box, optional
+    mean_levels : MeanLevels, optional
 
     Returns
     -------
@@ -252,13 +260,14 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     """
     return growing_candidates(model, grid, inputs, subcells, horizon, feedback=feedback, external=external,
                               input_halfwidths=input_halfwidths, region_widths=region_widths, initial=initial,
-                              interface=interface, domain=domain)[0]
+                              interface=interface, domain=domain, mean_levels=mean_levels)[0]
 
 
 def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                        feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                        input_halfwidths=None, region_widths=None, initial=None,
-                       interface: str = "auto", domain: Box | None = None) -> list[GrowingRelation]:
+                       interface: str = "auto", domain: Box | None = None,
+                       mean_levels: MeanLevels | None = None) -> list[GrowingRelation]:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     Parameters
@@ -297,6 +306,12 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
         state is in it, so the parametric deviation is bounded over it at the state itself
         and the Jacobian enclosures over its intersection with X, grown by the boxes. The
         relation records it, and only a synthesis of such a specification may use it.
+    mean_levels : MeanLevels, optional
+        Levels of the uncertain noise means (:func:`~subsim.coupling.mean_levels.mean_levels`):
+        each true component is coupled with the abstract one at the level nearest its mean,
+        so the boxes carry only :attr:`~subsim.coupling.mean_levels.MeanLevels.residual`, and
+        the relation is certified for an abstraction robust over the levels
+        (:attr:`GrowingRelation.mean_offsets`; docs/method.md §5.9).
 
     Returns
     -------
@@ -343,14 +358,15 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     delta_step = float(robust_coupling_delta(np.zeros(nominal.noise.n_components), weight_min, nominal.noise.weights))
     cancel = _cancelling_interface(model, nominal, form, interface, kmax, ext, internal)
     cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
+    cert, residual = _with_mean_levels(cert, mean_levels, uncertain, nominal.noise.n_components, n)
     if domain is not None and (not isinstance(domain, Box) or domain.dim != n):
         raise ModelError(f"domain must be a Box of dimension {n}, got {domain!r}", argument="domain")
     if cancel is None:
         found, b, dev_const = _enclosed_boxes(model, uncertain, nominal, form, grid, subcells, pts, m, n, ext,
-                                              internal, h_int, h0, H, kmax, widths, domain)
+                                              internal, h_int, h0, H, kmax, widths, domain, residual)
     else:
         found, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
-                                               internal, h_int, h0, H, kmax, widths, domain)
+                                               internal, h_int, h0, H, kmax, widths, domain, residual)
     found = sorted((c for c in found if np.all(np.isfinite(c.outer))), key=lambda c: c.cost(widths))
     if not found:
         raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
@@ -366,6 +382,8 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
                 "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
                 **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
                 **({} if domain is None else {"domain": [domain.lower.tolist(), domain.upper.tolist()]}),
+                **({} if mean_levels is None else {"mean_levels": list(mean_levels.counts),
+                                                   "mean_residual": residual.tolist()}),
                 "seconds": time.perf_counter() - start}
         K_rel = boxes.K if np.any(boxes.K) else None
         out.append(cert.with_gain(K_rel, n).seal(GrowingRelation(
@@ -374,13 +392,24 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     return out
 
 
+def _with_mean_levels(cert: Certification, levels, uncertain: bool, n_components: int, n: int):
+    """``(certification, residual)``: certified for the abstraction over the levels, and what the boxes carry
+    of the mean deviations (None without levels: the deviations themselves)."""
+    if levels is None:
+        return cert, None
+    if not isinstance(levels, MeanLevels) or not uncertain or levels.residual.shape != (n_components, n):
+        raise ModelError("mean_levels must be the MeanLevels of this uncertain model (subsim.coupling.mean_levels."
+                         "mean_levels)", argument="mean_levels")
+    return cert.with_mean_offsets(levels.offsets), levels.residual
+
+
 #: Rounds of growing the enclosure's margin to the boxes it gives before a state-dependent
 #: Jacobian is refused as growing without bound.
 _MARGIN_ROUNDS = 8
 
 
 def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells: int, pts, m: int, n: int,
-                    ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None):
+                    ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None, mean_residual):
     """Candidate boxes without the cancelling interface: ``(found, residual, deviation)``.
 
     For a state-dependent Jacobian (:func:`_linear_part`) the enclosure must cover X grown by
@@ -396,7 +425,7 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
                                                   domain)
         b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
-                                                  spread, domain)
+                                                  spread, domain, mean_residual)
         dB = np.maximum(dB, input_spread[:, ext])
         K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
         found = [_Boxes(K, None, h, h, sup),
@@ -622,7 +651,7 @@ def _cancelling_interface(model, nominal, form, interface: str, kmax, ext: list,
     return None
 
 
-def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list):
+def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, mean_residual):
     """``(dev_const, dJ, dB)`` of an uncertain model whose offset γ = f(θ) − f(θ̂) is affine in x.
 
     The structure :func:`~subsim.coupling.parametric.vertex_model` checks makes ``∂γ/∂x`` and
@@ -633,7 +662,7 @@ def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int
         return np.zeros(n), np.zeros((n, n)), np.zeros((n, len(ext)))
     vm = vertex_model(model, need_gain=True)
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
-    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), np.zeros(m))
+    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), np.zeros(m), mean_residual)
     dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
     dyn = model.dynamics
     x0, u0 = model.nominal.state_space.center[None], np.zeros((1, m))
@@ -652,7 +681,8 @@ MARGIN_STEPS = 8
 
 
 def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterface, grid: Grid, subcells: int, pts,
-                     m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None):
+                     m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None,
+                     mean_residual):
     """The boxes of the cancelled error dynamics ``e⁺ = ((I − GG⁺) J(ξ) + G K) e + β + d``.
 
     J(ξ) is enclosed over the state space (cut to the domain) widened by the last box (ξ lies
@@ -663,7 +693,7 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
     Bext = cancel.gain[:, ext]
     P, pinv = cancel.projection, cancel.pinv
     b = residual_halfwidths(grid.widths, subcells)
-    dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext)
+    dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext, mean_residual)
     X, U = _within(nominal.state_space, domain), nominal.input_space
     margin = np.zeros(n)
     for _ in range(MARGIN_STEPS):
@@ -823,7 +853,7 @@ def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
 
 
 def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
-                          h_int, A, B, state_spread, domain: Box | None = None):
+                          h_int, A, B, state_spread, domain: Box | None = None, mean_residual=None):
     """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
     parts linear in |e| and in |Ke| (for a known model: the spread of ∂f/∂x around A, and none).
 
@@ -837,7 +867,7 @@ def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: in
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1) if domain is None \
         else np.array([[domain.lower, domain.upper]])
     spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
-    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int)
+    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int, mean_residual)
     dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
     dyn, box = model.dynamics, model.parameters
     A0, B0 = A, B

@@ -55,7 +55,7 @@ def _box_vertices(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray, error_box: np.ndarray,
-                   input_spread: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   input_spread: np.ndarray, mean_residual: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     r"""Box hull of the parametric deviation ``d_k`` per region, input and noise component.
 
     Parameters
@@ -72,6 +72,10 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
     input_spread : ndarray of shape (m,)
         Bounds on how far the applied input may differ from û per component (the
         feedback share ``|K e|``, plus the half-spacing of internal-input levels).
+    mean_residual : ndarray of shape (K, n), optional
+        With mean levels (:func:`~subsim.coupling.mean_levels.mean_levels`): the bound on
+        each component's mean deviation from its nearest level, which then replaces
+        ``μ_k(θ) − μ̂_k`` (the box of a sum lies in the sum of the boxes).
 
     Returns
     -------
@@ -112,7 +116,7 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
     for theta in vm.vertices or [nominal]:
         th = model.dynamics_theta(theta)
         gamma = dyn(x, u, th).reshape(p, c, U, n) - f_nom
-        shift = model.noise.means_at(theta) - nominal_noise.means  # (K, n)
+        shift = model.noise.means_at(theta) - nominal_noise.means if mean_residual is None else np.zeros((K, n))
         centre = gamma[:, :, :, None, :] + shift[None, None, None]  # (p, c, U, K, n)
         rho = np.zeros((p, U, n))
         if J_nom is not None:
@@ -123,6 +127,8 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
         rho = rho[:, None, :, None, :]
         lower = np.minimum(lower, np.min(centre - rho, axis=1))
         upper = np.maximum(upper, np.max(centre + rho, axis=1))
+    if mean_residual is not None:
+        lower, upper = lower - mean_residual, upper + mean_residual
     return lower, upper
 
 

@@ -24,6 +24,7 @@ from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
 from ..coupling.growing import GrowingRelation
+from ..coupling.mean_levels import mean_levels
 from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
@@ -69,6 +70,10 @@ class LocalDesign:
         One relation for every step, or box relations that grow over the horizon and
         carry the residual instead of paying it (docs/method.md §5.5; ``epsilon`` is then unused,
         and the coupling is the one of :func:`~subsim.coupling.growing.growing_relation`).
+    mean_levels : int or tuple of int, optional
+        Levels per state axis of the uncertain noise means, which the abstraction is then
+        robust over (:func:`~subsim.coupling.mean_levels.mean_levels`, docs/method.md §5.9;
+        growing relations only). None: the means' deviations are carried in the boxes.
     """
 
     grid: tuple[int, ...]
@@ -79,6 +84,7 @@ class LocalDesign:
     feedback: tuple[float, ...] | str | None = None
     coupling: str = "joint"
     relation: str = "stationary"
+    mean_levels: int | tuple[int, ...] | None = None
 
     def output_precision(self, output: int) -> float:
         """The precision ε_i of one output axis (ε itself when scalar).
@@ -290,9 +296,10 @@ def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: in
     controller_points = level_grid(Box(lo, hi), design.input_levels)
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
+    levels = None if design.mean_levels is None else mean_levels(model, design.mean_levels)
     return CouplingSetup(model, Grid(nominal.state_space, design.grid), inputs, design.subcells,
                          feedback=design.feedback, input_halfwidths=half, horizon=horizon,
-                         region_widths=nominal.narrowest_region_widths())
+                         region_widths=nominal.narrowest_region_widths(), mean_levels=levels)
 
 
 def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon: int,
@@ -338,8 +345,10 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     grid, inputs = setup.grid, setup.inputs
     dfa = to_dfa(sub.spec, nominal.atoms)
     pair_delta = design.relation != "growing"
+    offsets = None if setup.mean_levels is None else setup.mean_levels.offsets
     check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
-                 n_dfa_states=dfa.n_states, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
+                 n_dfa_states=dfa.n_states, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
+                 mean_offsets=offsets)
     t0 = time.perf_counter()
     # the joint coupling for an uncertain subsystem; a known one has the gridding coupling alone
     construction = "growing" if design.relation == "growing" else (
@@ -348,7 +357,8 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     seconds = {"coupling": time.perf_counter() - t0}
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,
-                  horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
+                  horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
+                  mean_offsets=getattr(relation, "mean_offsets", None))
     seconds["abstraction"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))

@@ -23,6 +23,7 @@ from .problem import RELATIONS, NetworkProblem, Problem
 from ..abstraction.sizing import DEFAULT_SECONDS, Budget
 from ..errors import ModelError, ProblemFileError, SpecificationError
 from ..models.noise import GaussianMixture
+from ..coupling.mean_levels import mean_levels
 from ..coupling.reduction import DEFAULT_DELTA, reduction_relation
 from ..models.parameters import ParameterBox
 from ..models.reduction import MARGIN, ReducedSystem, reduce_linear, reduced_spaces
@@ -517,7 +518,7 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
     n = len(model.states)
     n_ext = len(model.inputs) - len(internal)
     n_out = _output_matrix(model.system).shape[0]
-    ab.known = ["grid", "inputs", "epsilon", "internal_levels", "subcells", "feedback", "relation"]
+    ab.known = ["grid", "inputs", "epsilon", "internal_levels", "subcells", "feedback", "relation", "mean_levels"]
     relation = ab.get("relation", choice("stationary", "growing"), default="stationary")
 
     def epsilon(v):
@@ -543,9 +544,26 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
         feedback=ab.get("feedback", lambda v: None if v == "none" else (
             v if v == "auto" else tuple(vector(n_ext, "external input")(v)))),
         relation=relation,
+        mean_levels=ab.get("mean_levels", _mean_levels(model, relation)),
     )
     ab.finish()
     return design
+
+
+def _mean_levels(model: _Model, relation: str):
+    """The reader of ``mean_levels``: levels per state axis of the uncertain noise means (growing relations)."""
+    n = len(model.states)
+
+    def convert(v):
+        if relation != "growing":
+            raise ValueError('is for growing relations (relation = "growing") only')
+        out = tuple(int_vector(n, "state")(v))
+        try:
+            mean_levels(model.system, out)  # refused here, naming why, if the noise means are not uncertain
+        except ModelError as exc:
+            raise ValueError(str(exc)) from exc
+        return out
+    return convert
 
 
 def _refuse_unused(table: Table, params: dict, dynamics: SymbolicDynamics, noise: list) -> None:

@@ -1,0 +1,144 @@
+"""Levels of the noise means (docs/method.md §5.9): every mean lies near a level, the boxes carry only
+that distance, the abstraction must be robust over the same levels, and the bounds hold at Θ's vertices."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from subsim import Box, ParameterBox, SymbolicDynamics, UncertainSystem, abstract, to_dfa
+from subsim.abstraction import Grid
+from subsim.abstraction.grid import InputSet
+from subsim.controller import RefinedController
+from subsim.controller.simulate import monte_carlo
+from subsim.coupling.growing import growing_relation
+from subsim.coupling.mean_levels import mean_levels
+from subsim.coupling.relate import CouplingSetup, relate
+from subsim.errors import ModelError
+from subsim.models.uncertain import ParametricMixture
+from subsim.synthesis import synthesize
+from subsim.synthesis.design import abstract_inputs
+
+STDS = np.array([0.05, 0.025])
+
+
+def drifting_car(mean_range=0.01):
+    """s⁺ = s + 0.5 v, v⁺ = 0.9 v + 0.125 m u: both noise components' velocity means uncertain."""
+    dyn = SymbolicDynamics(["s + 0.5*v", "0.9*v + 0.125*m*u"], ["s", "v"], ["u"], ["m"])
+    noise = ParametricMixture([0.3, 0.7], [["a1", "b1"], [0.0, "b2"]], np.diag(STDS) ** 2)
+    r = mean_range
+    box = ParameterBox({"m": (0.98, 1.02), "a1": (0.09, 0.11), "b1": (-r, r), "b2": (-r, r)},
+                       {"m": 1.0, "a1": 0.1, "b1": 0.0, "b2": 0.0})
+    return UncertainSystem(dyn, noise, Box([0, 0.9], [6, 1.1]), Box([0.2], [1.6]), box,
+                           regions={"goal": Box([3.5, 0.9], [4.5, 1.1]), "safe": Box([0.5, 0.92], [4.5, 1.08])})
+
+
+@pytest.fixture(scope="module")
+def setting():
+    model = drifting_car()
+    grid = Grid(model.state_space, (240, 80))
+    share = (0.1,)
+    inputs = abstract_inputs(model.nominal, (8,), share)
+    levels = mean_levels(model, (1, 3))
+    rel = growing_relation(model, grid, inputs, 1, 6, feedback=share, mean_levels=levels)
+    plain = growing_relation(model, grid, inputs, 1, 6, feedback=share)
+    return model, grid, inputs, levels, rel, plain
+
+
+def test_levels_split_each_uncertain_coordinate_and_say_what_is_left():
+    levels = mean_levels(drifting_car(), (1, 3))
+    # component 0: s known to ±0.01 around 0.1 (one level), v in ±0.01 (three); component 1: v only
+    np.testing.assert_allclose(levels.offsets[0], [[0, -2 / 300], [0, 0], [0, 2 / 300]], atol=1e-15)
+    np.testing.assert_allclose(levels.offsets[1], [[0, -2 / 300], [0, 0], [0, 2 / 300]], atol=1e-15)
+    np.testing.assert_allclose(levels.residual, [[0.01, 1 / 300], [0, 1 / 300]], rtol=1e-9, atol=1e-14)
+    assert levels.n_kernels == 6
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.09, 0.11), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.integers(1, 6))
+def test_every_mean_of_theta_lies_within_the_residual_of_its_nearest_level(a1, b1, b2, count):
+    model = drifting_car()
+    levels = mean_levels(model, count)
+    theta = {**model.parameters.nominal, "a1": a1, "b1": b1, "b2": b2}
+    deviation = model.noise.means_at(theta) - model.noise.means_at(model.parameters.nominal)
+    for k, offsets in enumerate(levels.offsets):
+        nearest = offsets[np.argmin(np.max(np.abs(deviation[k] - offsets) / np.maximum(levels.residual[k], 1e-300),
+                                            axis=1))]
+        assert np.all(np.abs(deviation[k] - nearest) <= levels.residual[k])
+
+
+def test_the_boxes_carry_only_the_distance_to_the_nearest_level(setting):
+    model, grid, inputs, levels, rel, plain = setting
+    assert rel.halfwidths[-1, 1] < 0.7 * plain.halfwidths[-1, 1]
+    assert rel.mean_offsets is not None and plain.mean_offsets is None
+    # the recursion contains every error of the coupling with the nearest level
+    rng = np.random.default_rng(3)
+    K = np.zeros((1, 2)) if rel.K is None else rel.K
+    dyn, box = model.dynamics, model.parameters
+    nominal = model.noise.means_at(box.nominal)
+    centers = grid.centers()
+    for t in range(rel.horizon):
+        h, h_next = rel.halfwidths[t], rel.halfwidths[t + 1]
+        for _ in range(300):
+            xh, uh = centers[rng.integers(len(centers))], inputs[rng.integers(len(inputs))]
+            e = rng.uniform(-1, 1, size=2) * h
+            theta = {n: rng.choice([box.lower[n], box.upper[n], rng.uniform(box.lower[n], box.upper[n])])
+                     for n in box.names}
+            k = rng.integers(2)
+            deviation = model.noise.means_at(theta)[k] - nominal[k]
+            level = levels.offsets[k][np.argmin(np.abs(deviation[1] - levels.offsets[k][:, 1]))]
+            x_next_mean = dyn((xh + e)[None], (uh + K @ e)[None], model.dynamics_theta(theta))[0] + deviation
+            xh_next_mean = dyn(xh[None], uh[None], model.dynamics_theta(box.nominal))[0] + level
+            if not np.all((xh_next_mean >= grid.box.lower) & (xh_next_mean <= grid.box.upper)):
+                continue
+            v = rng.normal(size=2) * STDS
+            raw = centers[grid.locate(xh_next_mean[None])[0]] + v
+            if not np.all((raw >= grid.box.lower) & (raw <= grid.box.upper)):
+                continue
+            xh_next = centers[grid.locate(raw[None])[0]]
+            assert np.all(np.abs(x_next_mean + v - xh_next) <= h_next), (t, theta)
+
+
+def test_the_bound_with_levels_holds_at_the_vertices_and_beats_carrying_the_means(setting):
+    model, grid, inputs, levels, rel, plain = setting
+    dfa = to_dfa("safe U goal", model.atoms)
+    x0 = np.array([1.2, 1.0])
+    robust = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon, mean_offsets=rel.mean_offsets)
+    res = synthesize(robust, dfa, rel, horizon=rel.horizon, progress=False)
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon)
+    bound, carried = float(res.lower_bound(x0)), float(synthesize(ab, dfa, plain, horizon=rel.horizon,
+                                                                   progress=False).lower_bound(x0))
+    assert bound > carried + 0.02
+    ctl = RefinedController.from_result(res)
+    rng = np.random.default_rng(5)
+    box = model.parameters
+    for theta in box.vertices(["m", "b1", "b2"]):
+        est = monte_carlo(model.at({**box.nominal, **theta}), ctl, x0, runs=300, horizon=rel.horizon, rng=rng)
+        assert bound <= est.ci95[1], theta
+
+
+def test_an_abstraction_over_other_levels_is_refused(setting):
+    model, grid, inputs, levels, rel, plain = setting
+    dfa = to_dfa("safe U goal", model.atoms)
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon)
+    with pytest.raises(ModelError, match="3, 3\\] mean levels"):
+        synthesize(ab, dfa, rel, horizon=rel.horizon, progress=False)
+    robust = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon, mean_offsets=rel.mean_offsets)
+    with pytest.raises(ModelError, match="nominal means alone"):
+        synthesize(robust, dfa, plain, horizon=rel.horizon, progress=False)
+
+
+def test_levels_are_refused_where_they_do_not_apply(setting):
+    model, grid, inputs, levels, rel, plain = setting
+    with pytest.raises(ModelError, match="uncertain model"):
+        mean_levels(model.nominal, 3)
+    known = UncertainSystem(model.dynamics, ParametricMixture([1.0], [[0.0, 0.0]], np.diag(STDS) ** 2),
+                            model.state_space, model.input_space, ParameterBox({"m": (0.98, 1.02)}, {"m": 1.0}))
+    with pytest.raises(ModelError, match="every mean of this model's noise is known"):
+        mean_levels(known, 3)
+    with pytest.raises(ModelError, match="one per state axis"):
+        mean_levels(model, (1, 2, 3))
+    with pytest.raises(ModelError, match="positive integer"):
+        mean_levels(model, 0)
+    setup = CouplingSetup(model, grid, InputSet(inputs), 1, feedback=(0.1,), mean_levels=levels)
+    with pytest.raises(ModelError, match="only 'growing' relations"):
+        relate(setup, 0.05, "joint")
