@@ -11,6 +11,7 @@ from subsim.abstraction.grid import Grid, residual_halfwidths
 from subsim.abstraction.memory import estimate_memory
 from subsim.abstraction.sizing import RUN_BASE_MIB, monte_carlo_seconds
 from subsim.cases import CASES
+from subsim.coupling.levels import auto_parameter_levels, mean_levels, set_parameter_levels
 from subsim.coupling.relate import floor
 from subsim.errors import ModelError
 from subsim.network.local import local_setup, local_shares
@@ -134,6 +135,11 @@ def test_memory_line(name):
     dfa = to_dfa(case.spec, nominal.atoms)
     need = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
                            n_dfa_states=dfa.n_states, horizon=25, varying_dfa_states=dfa.varying_per_step(25))
+    levels = set_parameter_levels(case.system, auto_parameter_levels(case.system))
+    if levels is not None:  # the growing relation gathers every input once per level of Θ (method §5.9)
+        need = max(need, estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)) * levels.n_levels,
+                                         subcells=case.subcells, n_dfa_states=dfa.n_states, horizon=25,
+                                         pair_delta=False, varying_dfa_states=dfa.varying_per_step(25)))
     text = line(check_problem(case), "memory estimate")
     assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, ")
     # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto"), its
@@ -142,6 +148,10 @@ def test_memory_line(name):
     likely = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
                              n_dfa_states=dfa.n_states, horizon=25, pair_delta=case.relation != "growing",
                              sampled=True, varying_dfa_states=dfa.varying_per_step(25))
+    if levels is not None:
+        likely = max(likely, estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)) * levels.n_levels,
+                                             subcells=case.subcells, n_dfa_states=dfa.n_states, horizon=25,
+                                             pair_delta=False, sampled=True, varying_dfa_states=dfa.varying_per_step(25)))
     assert likely <= need
     assert f"peak about {RUN_BASE_MIB + copies * likely / 2**20:.0f} MiB for the whole run" in text
 
@@ -248,9 +258,11 @@ def test_network_memory_lines():
         levels = np.broadcast_to(np.atleast_1d(design.internal_levels), (len(sub.internal),))
         n_inputs = int(np.prod(design.input_levels) * np.prod(levels))
         dfa = to_dfa(sub.spec, sub.nominal.atoms)
+        # the noise means' levels: one spectrum per component and level (method §5.9)
+        offsets = None if design.mean_levels is None else mean_levels(sub.model, design.mean_levels).offsets
         needs.append(estimate_memory(sub.nominal, design.grid, n_inputs, subcells=design.subcells,
                                      n_dfa_states=dfa.n_states, horizon=case.horizon, pair_delta=False,
-                                     varying_dfa_states=dfa.varying_per_step(case.horizon)))
+                                     varying_dfa_states=dfa.varying_per_step(case.horizon), mean_offsets=offsets))
         assert text.startswith(f"memory estimate: {needs[-1] / 2**20:.0f} MiB;")
     # the whole run keeps every subsystem's controller
     assert lines[2].startswith(f"memory estimate: peak about {RUN_BASE_MIB + sum(needs) / 2**20:.0f} MiB for the whole run")

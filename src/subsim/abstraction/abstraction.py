@@ -30,14 +30,20 @@ class GridAbstraction:
     inputs : InputSet
     operator : TransitionOperator
     subcells : int
+    level_systems : tuple of System or None
+        The models at the centres of Θ's sub-boxes the operator's successor means come from
+        (docs/method.md §5.9); the operator then has ``len(inputs) × len(level_systems)``
+        columns, the levels innermost, which the synthesis takes at their worst.
     """
 
-    def __init__(self, system: System, grid: Grid, inputs: InputSet, operator: TransitionOperator):
+    def __init__(self, system: System, grid: Grid, inputs: InputSet, operator: TransitionOperator,
+                 level_systems=None):
         self.system = system
         self.grid = grid
         self.inputs = inputs
         self.operator = operator
         self.subcells = operator.subcells
+        self.level_systems = None if level_systems is None else tuple(level_systems)
         self.centers = grid.centers()
         self.outputs = system.output(self.centers)
 
@@ -48,6 +54,11 @@ class GridAbstraction:
     @property
     def n_inputs(self) -> int:
         return len(self.inputs)
+
+    @property
+    def n_levels(self) -> int:
+        """Dynamics levels per input (1 without :attr:`level_systems`)."""
+        return 1 if self.level_systems is None else len(self.level_systems)
 
     def residual_halfwidths(self) -> np.ndarray:
         """Half-widths ``(g/2)(1 + 1/s)`` of the projection-plus-snapping residual box (docs/method.md §4)."""
@@ -104,6 +115,7 @@ def abstract(
     pair_delta: bool = True,
     varying_dfa_states: float | None = None,
     mean_offsets=None,
+    level_systems: Sequence[System] | None = None,
 ) -> GridAbstraction:
     """Grid a system's state space and build the transition operator.
 
@@ -134,6 +146,10 @@ def abstract(
     mean_offsets : sequence of ndarray of shape (L_k, n), optional
         Levels of each noise component's mean (a relation's ``mean_offsets``, docs/method.md
         §5.9): the operator is then robust over them.
+    level_systems : sequence of System, optional
+        The model at the centre of each sub-box of Θ (a relation's ``level_points``, docs/method.md
+        §5.9): each input gets one successor mean per level, the worst of which the synthesis
+        takes. ``system`` stays the nominal model (its noise is the operator's).
 
     Returns
     -------
@@ -167,17 +183,47 @@ def abstract(
     if not np.all(system.input_space.contains(input_set.points)):
         raise ModelError("some abstract inputs lie outside the input space", argument="inputs")
     mean_offsets = check_mean_offsets(mean_offsets, system.noise)
+    levels = _check_level_systems(level_systems, system)
     the_grid = Grid(system.state_space, grid)
-    check_memory(system, the_grid.counts, len(input_set), subcells=subcells, tail_tolerance=tail_tolerance,
+    check_memory(system, the_grid.counts, len(input_set) * len(levels), subcells=subcells,
+                 tail_tolerance=tail_tolerance,
                  n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta,
                  varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets)
     centers = the_grid.centers()
-    U = len(input_set)
+    level_means = [_means_of(s, centers, input_set.points) for s in levels]
+    if len(level_means) == 1:
+        means = level_means[0]
+    else:
+        def means(cells: slice) -> np.ndarray:
+            # input j's levels side by side, as columns j·L + ℓ (the synthesis' adversarial order)
+            per_level = np.stack([m(cells) for m in level_means], axis=2)  # (cells, U, L, n)
+            return per_level.reshape(per_level.shape[0], -1, per_level.shape[-1])
 
+    operator = TransitionOperator(
+        the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance, mean_offsets=mean_offsets
+    )
+    return GridAbstraction(system, the_grid, input_set, operator, level_systems=None if level_systems is None else levels)
+
+
+def _check_level_systems(level_systems, system: System) -> list[System]:
+    """The systems whose means the operator gathers: ``level_systems`` (checked), or the nominal alone."""
+    if level_systems is None:
+        return [system]
+    levels = list(level_systems)
+    if not levels or not all(isinstance(s, System) and s.n_states == system.n_states
+                             and s.n_inputs == system.n_inputs for s in levels):
+        raise ModelError("level_systems must be Systems with the nominal model's states and inputs (the model at "
+                         "each level's parameters)", argument="level_systems")
+    return levels
+
+
+def _means_of(system: System, centers: np.ndarray, points: np.ndarray):
+    """The successor means of ``system`` at a slice of the cell centres for every input: a function of the slice."""
+    U = points.shape[0]
     form = system.affine_form()
     if form is not None:
         A, B, c = form
-        shift = input_set.points @ np.asarray(B).T + np.asarray(c)  # (U, n): B û + c for every input
+        shift = points @ np.asarray(B).T + np.asarray(c)  # (U, n): B û + c for every input
 
         def means(cells: slice) -> np.ndarray:
             # affine f: one matrix product per chunk, the inputs' part broadcast (docs/method.md §4.1)
@@ -185,10 +231,6 @@ def abstract(
     else:
         def means(cells: slice) -> np.ndarray:
             x = np.repeat(centers[cells], U, axis=0)
-            u = np.tile(input_set.points, (x.shape[0] // U, 1))
+            u = np.tile(points, (x.shape[0] // U, 1))
             return system.mean(x, u).reshape(-1, U, system.n_states)
-
-    operator = TransitionOperator(
-        the_grid, means, system.noise, subcells=subcells, tail_tolerance=tail_tolerance, mean_offsets=mean_offsets
-    )
-    return GridAbstraction(system, the_grid, input_set, operator)
+    return means

@@ -20,7 +20,7 @@ from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
 from .certificate import Certification
 from .growing import GrowingRelation, growing_relation
-from .mean_levels import MeanLevels, mean_levels
+from .levels import MeanLevels, mean_levels
 from .joint import joint_epsilon_min, joint_relation
 from .relate import relation_for
 from .report import CouplingReport

@@ -221,6 +221,11 @@ class Certification:
     mean_offsets : tuple of ndarray of shape (L_k, n), or None
         The noise means' levels the abstraction must be robust over (docs/method.md §5.9);
         None: the nominal means alone.
+    level_points : tuple of dict of str to float, or None
+        The centres θ_ℓ of the sub-boxes of Θ whose successor means the abstraction must be
+        robust over (docs/method.md §5.9); None: the nominal model's means alone.
+    level_models : tuple of dict or None
+        :func:`model_identity` of the model at each of them, compared exactly.
     """
 
     lower: np.ndarray
@@ -236,6 +241,8 @@ class Certification:
     gain: np.ndarray | None = None
     sealed: str | None = None
     mean_offsets: tuple | None = None
+    level_points: tuple | None = None
+    level_models: tuple | None = None
 
     def with_gain(self, K, n: int) -> Certification:
         """The same certification with the interface gain the coupling certified (None: K = 0).
@@ -262,12 +269,19 @@ class Certification:
         relation : Relation
             The relation the construction certified.
         """
-        sealed = replace(self, sealed=relation_digest(relation))
+        sealed = replace(self, sealed=self._digest(relation))
         if dataclasses.is_dataclass(relation):
             return replace(relation, certified_for=sealed)
         out = copy.copy(relation)
         out.certified_for = sealed
         return out
+
+    def _digest(self, relation) -> str:
+        """The seal: the relation's numbers and the levels it was certified over (their swap is refused too)."""
+        levels = hashlib.sha256(repr((None if self.mean_offsets is None else [o.tolist() for o in self.mean_offsets],
+                                      self.level_points, self.level_models)).encode()).hexdigest()
+        return relation_digest(relation) if self.mean_offsets is None and self.level_points is None \
+            else f"{relation_digest(relation)}:{levels}"
 
     @classmethod
     def of(cls, model, grid, inputs, subcells: int, feedback=None, external=None,
@@ -326,9 +340,22 @@ class Certification:
         Parameters
         ----------
         offsets : sequence of ndarray of shape (L_k, n), or None
-            :attr:`~subsim.coupling.mean_levels.MeanLevels.offsets`.
+            :attr:`~subsim.coupling.levels.MeanLevels.offsets`.
         """
         return replace(self, mean_offsets=None if offsets is None else tuple(np.array(o, float) for o in offsets))
+
+    def with_dynamics_levels(self, points, models) -> Certification:
+        """The same certification for an abstraction robust over the successor means of these models.
+
+        Parameters
+        ----------
+        points : sequence of dict of str to float
+            θ_ℓ (:attr:`~subsim.coupling.levels.ParameterLevels.points`).
+        models : sequence of System
+            The model at each θ_ℓ.
+        """
+        identities = tuple(model_identity(m) for m in models)
+        return replace(self, level_points=tuple(dict(p) for p in points), level_models=identities)
 
     def check(self, abstraction, relation) -> None:
         """Refuse an abstraction, or a relation's numbers, this certification was not issued for.
@@ -352,7 +379,18 @@ class Certification:
         self._check_inputs(abstraction.inputs)
         self._check_nominal_model(abstraction.system)
         self._check_mean_levels(abstraction.operator.mean_offsets)
+        self._check_dynamics_levels(abstraction.level_systems)
         self._check_gain(relation.K)
+
+    def _check_dynamics_levels(self, systems) -> None:
+        """Refuse an abstraction whose successor means come from other models than the certified levels'."""
+        given = None if systems is None else tuple(model_identity(s) for s in systems)
+        if given != self.level_models:
+            def say(levels):
+                return "the nominal model's means alone" if levels is None else f"{len(levels)} dynamics levels"
+            raise ModelError(f"the relation was certified for an abstraction over {say(self.level_models)}, the "
+                             f"abstraction has {say(given)} (or other models at them): build it with abstract(..., "
+                             "level_systems=relation.level_systems(model))", argument="relation")
 
     def _check_mean_levels(self, offsets) -> None:
         """Refuse an abstraction robust over other noise-mean levels than the certified ones (or over none)."""
@@ -442,7 +480,7 @@ class Certification:
         ------
         ModelError
         """
-        if self.sealed is None or relation_digest(relation) != self.sealed:
+        if self.sealed is None or self._digest(relation) != self.sealed:
             raise ModelError(
                 "the relation's numbers (epsilon, D, delta, K, precisions or boxes) are not the ones its "
                 "certification was issued for" + (" (the certification was never sealed)" if self.sealed is None
@@ -472,7 +510,9 @@ class Certification:
                 "feedback": None if self.feedback is None else self.feedback.tolist(),
                 "external": list(self.external), "adversarial": self.adversarial,
                 "gain": None if self.gain is None else self.gain.tolist(), "sealed": self.sealed,
-                "mean_offsets": None if self.mean_offsets is None else [o.tolist() for o in self.mean_offsets]}
+                "mean_offsets": None if self.mean_offsets is None else [o.tolist() for o in self.mean_offsets],
+                "level_points": None if self.level_points is None else [dict(p) for p in self.level_points],
+                "level_models": None if self.level_models is None else [dict(m) for m in self.level_models]}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> Certification:
@@ -499,7 +539,11 @@ class Certification:
                        gain=None if data.get("gain") is None else np.atleast_2d(np.asarray(data["gain"], float)),
                        sealed=data.get("sealed"),
                        mean_offsets=None if data.get("mean_offsets") is None else tuple(
-                           np.atleast_2d(np.asarray(o, float)) for o in data["mean_offsets"]))
+                           np.atleast_2d(np.asarray(o, float)) for o in data["mean_offsets"]),
+                       level_points=None if data.get("level_points") is None else tuple(
+                           dict(p) for p in data["level_points"]),
+                       level_models=None if data.get("level_models") is None else tuple(
+                           dict(m) for m in data["level_models"]))
         except KeyError as exc:
             raise ModelError(f"certification dictionary lacks the key {exc}", argument="data") from exc
 

@@ -42,7 +42,8 @@ from ..models.uncertain import UncertainSystem
 from .certificate import Certification
 from .interface import CancellingInterface
 from .joint import deviation_hull, split_inputs
-from .mean_levels import MeanLevels
+from .levels import MeanLevels, ParameterLevels
+from .levels import mean_levels as levels_of_means, parameter_levels as levels_of_parameters
 from .mixture import robust_coupling_delta
 from .parametric import vertex_model
 
@@ -185,6 +186,17 @@ class GrowingRelation:
         """The noise-mean levels the abstraction must be robust over (from the certification; docs/method.md §5.9)."""
         return None if self.certified_for is None else self.certified_for.mean_offsets
 
+    def level_systems(self, model) -> list | None:
+        """The models at the dynamics levels' centres the abstraction must gather from (None: the nominal alone).
+
+        Parameters
+        ----------
+        model : UncertainSystem
+            The model the relation was built for.
+        """
+        points = None if self.certified_for is None else self.certified_for.level_points
+        return None if points is None else [model.at(p) for p in points]
+
     @property
     def n(self) -> int:
         return self.halfwidths.shape[1]
@@ -232,7 +244,8 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                      feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                      input_halfwidths=None, region_widths=None, initial=None,
                      interface: str = "auto", domain: Box | None = None,
-                     mean_levels: MeanLevels | None = None) -> GrowingRelation:
+                     mean_levels: MeanLevels | None = None,
+                     parameter_levels: ParameterLevels | None = None) -> GrowingRelation:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     The candidate of :func:`growing_candidates` whose boxes grow least; the parameters,
@@ -253,6 +266,7 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     interface : {"auto", "cancel", "none"}, default "auto"
     domain : Box, optional
     mean_levels : MeanLevels, optional
+    parameter_levels : ParameterLevels, optional
 
     Returns
     -------
@@ -260,14 +274,16 @@ def growing_relation(model, grid: Grid, inputs, subcells: int, horizon: int, *,
     """
     return growing_candidates(model, grid, inputs, subcells, horizon, feedback=feedback, external=external,
                               input_halfwidths=input_halfwidths, region_widths=region_widths, initial=initial,
-                              interface=interface, domain=domain, mean_levels=mean_levels)[0]
+                              interface=interface, domain=domain, mean_levels=mean_levels,
+                              parameter_levels=parameter_levels)[0]
 
 
 def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *,
                        feedback: Sequence[float] | None = None, external: Sequence[int] | None = None,
                        input_halfwidths=None, region_widths=None, initial=None,
                        interface: str = "auto", domain: Box | None = None,
-                       mean_levels: MeanLevels | None = None) -> list[GrowingRelation]:
+                       mean_levels: MeanLevels | None = None,
+                       parameter_levels: ParameterLevels | None = None) -> list[GrowingRelation]:
     r"""Growing box relations for an (uncertain) model over a horizon (docs/method.md §5.5, §5.7).
 
     Parameters
@@ -307,11 +323,16 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
         and the Jacobian enclosures over its intersection with X, grown by the boxes. The
         relation records it, and only a synthesis of such a specification may use it.
     mean_levels : MeanLevels, optional
-        Levels of the uncertain noise means (:func:`~subsim.coupling.mean_levels.mean_levels`):
+        Levels of the uncertain noise means (:func:`~subsim.coupling.levels.mean_levels`):
         each true component is coupled with the abstract one at the level nearest its mean,
-        so the boxes carry only :attr:`~subsim.coupling.mean_levels.MeanLevels.residual`, and
+        so the boxes carry only :attr:`~subsim.coupling.levels.MeanLevels.residual`, and
         the relation is certified for an abstraction robust over the levels
         (:attr:`GrowingRelation.mean_offsets`; docs/method.md §5.9).
+    parameter_levels : ParameterLevels, optional
+        Sub-boxes of Θ over dynamics parameters (:func:`~subsim.coupling.levels.parameter_levels`):
+        a true θ is coupled with the abstraction's mean at its sub-box's centre, so the boxes
+        carry the deviation within a sub-box only, and the relation is certified for an
+        abstraction over the models at the centres (:meth:`GrowingRelation.level_systems`).
 
     Returns
     -------
@@ -358,15 +379,15 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     delta_step = float(robust_coupling_delta(np.zeros(nominal.noise.n_components), weight_min, nominal.noise.weights))
     cancel = _cancelling_interface(model, nominal, form, interface, kmax, ext, internal)
     cert = Certification.of(model, grid, pts, subcells, feedback=kmax, external=ext, adversarial=adversarial)
-    cert, residual = _with_mean_levels(cert, mean_levels, uncertain, nominal.noise.n_components, n)
+    cert, split, level_info = _levelled(cert, mean_levels, parameter_levels, model, uncertain)
     if domain is not None and (not isinstance(domain, Box) or domain.dim != n):
         raise ModelError(f"domain must be a Box of dimension {n}, got {domain!r}", argument="domain")
     if cancel is None:
         found, b, dev_const = _enclosed_boxes(model, uncertain, nominal, form, grid, subcells, pts, m, n, ext,
-                                              internal, h_int, h0, H, kmax, widths, domain, residual)
+                                              internal, h_int, h0, H, kmax, widths, domain, split)
     else:
         found, b, dev_const = _cancelled_boxes(model, uncertain, nominal, cancel, grid, subcells, pts, m, n, ext,
-                                               internal, h_int, h0, H, kmax, widths, domain, residual)
+                                               internal, h_int, h0, H, kmax, widths, domain, split)
     found = sorted((c for c in found if np.all(np.isfinite(c.outer))), key=lambda c: c.cost(widths))
     if not found:
         raise ModelError(f"the boxes grow without bound within the horizon of {H} steps (the error dynamics "
@@ -382,8 +403,7 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
                 "feedback_sup": boxes.sup.max(axis=0).tolist() if boxes.sup.size else [],
                 **({} if boxes.transform is None else {"transform": boxes.transform.tolist()}),
                 **({} if domain is None else {"domain": [domain.lower.tolist(), domain.upper.tolist()]}),
-                **({} if mean_levels is None else {"mean_levels": list(mean_levels.counts),
-                                                   "mean_residual": residual.tolist()}),
+                **level_info,
                 "seconds": time.perf_counter() - start}
         K_rel = boxes.K if np.any(boxes.K) else None
         out.append(cert.with_gain(K_rel, n).seal(GrowingRelation(
@@ -392,14 +412,55 @@ def growing_candidates(model, grid: Grid, inputs, subcells: int, horizon: int, *
     return out
 
 
-def _with_mean_levels(cert: Certification, levels, uncertain: bool, n_components: int, n: int):
+@dataclass(frozen=True)
+class _Split:
+    """How the parametric deviation's constant part is split: the mean residual of the mean levels (None:
+    the means' deviations themselves), and the sub-boxes of Θ of the dynamics levels (None: Θ itself)."""
+
+    mean_residual: np.ndarray | None = None
+    boxes: tuple | None = None
+
+    def parts(self, model) -> list:
+        """The models whose deviation about their own nominal point is bounded: Θ's, or each sub-box's."""
+        return [model] if self.boxes is None else [model.with_parameters(b) for b in self.boxes]
+
+
+def _levelled(cert: Certification, means, parameters, model, uncertain: bool):
+    """``(certification, split, info)`` for the mean and dynamics levels (each may be None)."""
+    cert, residual = _with_mean_levels(cert, means, model, uncertain)
+    cert = _with_parameter_levels(cert, parameters, model, uncertain)
+    info = {**({} if means is None else {"mean_levels": list(means.counts), "mean_residual": residual.tolist()}),
+            **({} if parameters is None else {"parameter_levels": dict(parameters.counts)})}
+    return cert, _Split(residual, None if parameters is None else parameters.boxes), info
+
+
+def _with_parameter_levels(cert: Certification, levels, model, uncertain: bool) -> Certification:
+    """Certified for the abstraction over the models at the levels' centres (unchanged without levels)."""
+    if levels is None:
+        return cert
+    # rebuilt from this model's Θ: sub-boxes of another set (a narrower one) would leave θ uncovered
+    if not isinstance(levels, ParameterLevels) or not uncertain or not _same_levels(
+            levels.points, levels_of_parameters(model, levels.counts).points):
+        raise ModelError("parameter_levels must be the ParameterLevels of this uncertain model and its Θ "
+                         "(subsim.coupling.levels.parameter_levels(model, counts))", argument="parameter_levels")
+    return cert.with_dynamics_levels(levels.points, [model.at(p) for p in levels.points])
+
+
+def _same_levels(mine, theirs) -> bool:
+    return len(mine) == len(theirs) and all(dict(a) == dict(b) for a, b in zip(mine, theirs))
+
+
+def _with_mean_levels(cert: Certification, levels, model, uncertain: bool):
     """``(certification, residual)``: certified for the abstraction over the levels, and what the boxes carry
     of the mean deviations (None without levels: the deviations themselves)."""
     if levels is None:
         return cert, None
-    if not isinstance(levels, MeanLevels) or not uncertain or levels.residual.shape != (n_components, n):
-        raise ModelError("mean_levels must be the MeanLevels of this uncertain model (subsim.coupling.mean_levels."
-                         "mean_levels)", argument="mean_levels")
+    # rebuilt from this model's noise and Θ: levels of another set (a narrower one) would leave means uncovered
+    own = levels_of_means(model, levels.counts) if isinstance(levels, MeanLevels) and uncertain else None
+    if own is None or not (np.array_equal(own.residual, levels.residual) and len(own.offsets) == len(levels.offsets)
+                           and all(np.array_equal(a, b) for a, b in zip(own.offsets, levels.offsets))):
+        raise ModelError("mean_levels must be the MeanLevels of this uncertain model and its Θ (subsim.coupling."
+                         "levels.mean_levels(model, counts))", argument="mean_levels")
     return cert.with_mean_offsets(levels.offsets), levels.residual
 
 
@@ -409,7 +470,7 @@ _MARGIN_ROUNDS = 8
 
 
 def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells: int, pts, m: int, n: int,
-                    ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None, mean_residual):
+                    ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None, split: _Split):
     """Candidate boxes without the cancelling interface: ``(found, residual, deviation)``.
 
     For a state-dependent Jacobian (:func:`_linear_part`) the enclosure must cover X grown by
@@ -425,7 +486,7 @@ def _enclosed_boxes(model, uncertain: bool, nominal, form, grid: Grid, subcells:
                                                   domain)
         b = residual_halfwidths(grid.widths, subcells) + np.abs(B[:, internal]) @ h_int[internal]
         dev_const, dJ, dB = _parametric_deviation(model, uncertain, grid, pts, m, n, ext, internal, h_int, A, B,
-                                                  spread, domain, mean_residual)
+                                                  spread, domain, split)
         dB = np.maximum(dB, input_spread[:, ext])
         K, h, sup = _choose_gain(A, B[:, ext], b, dev_const, dJ, dB, h0, H, kmax, widths, len(ext), n)
         found = [_Boxes(K, None, h, h, sup),
@@ -651,19 +712,22 @@ def _cancelling_interface(model, nominal, form, interface: str, kmax, ext: list,
     return None
 
 
-def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, mean_residual):
+def _nonaffine_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, split: _Split):
     """``(dev_const, dJ, dB)`` of an uncertain model whose offset γ = f(θ) − f(θ̂) is affine in x.
 
     The structure :func:`~subsim.coupling.parametric.vertex_model` checks makes ``∂γ/∂x`` and
     ``∂γ/∂u`` constant in (x, u) and extreme at the vertices of Θ: they are read at one
-    point, at every vertex.
+    point, at every vertex. With dynamics levels the constant part is each sub-box's, about
+    its centre (the abstraction's mean there), and the parts in e stay about θ̂.
     """
     if not uncertain:
         return np.zeros(n), np.zeros((n, n)), np.zeros((n, len(ext)))
     vm = vertex_model(model, need_gain=True)
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1)
-    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), np.zeros(m), mean_residual)
-    dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
+    dev_const = np.zeros(n)
+    for part in split.parts(model):
+        lo, hi = deviation_hull(part, hull, pts, np.zeros(n), np.zeros(m), split.mean_residual)
+        dev_const = np.maximum(dev_const, np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2)))
     dyn = model.dynamics
     x0, u0 = model.nominal.state_space.center[None], np.zeros((1, m))
     theta0 = model.dynamics_theta(model.parameters.nominal)
@@ -682,7 +746,7 @@ MARGIN_STEPS = 8
 
 def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterface, grid: Grid, subcells: int, pts,
                      m: int, n: int, ext: list, internal: list, h_int, h0, H: int, kmax, widths, domain: Box | None,
-                     mean_residual):
+                     split: _Split):
     """The boxes of the cancelled error dynamics ``e⁺ = ((I − GG⁺) J(ξ) + G K) e + β + d``.
 
     J(ξ) is enclosed over the state space (cut to the domain) widened by the last box (ξ lies
@@ -693,7 +757,7 @@ def _cancelled_boxes(model, uncertain: bool, nominal, cancel: CancellingInterfac
     Bext = cancel.gain[:, ext]
     P, pinv = cancel.projection, cancel.pinv
     b = residual_halfwidths(grid.widths, subcells)
-    dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext, mean_residual)
+    dev_const, dJ_par, dB = _nonaffine_deviation(model, uncertain, grid, pts, m, n, ext, split)
     X, U = _within(nominal.state_space, domain), nominal.input_space
     margin = np.zeros(n)
     for _ in range(MARGIN_STEPS):
@@ -853,7 +917,7 @@ def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
 
 
 def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
-                          h_int, A, B, state_spread, domain: Box | None = None, mean_residual=None):
+                          h_int, A, B, state_spread, domain: Box | None = None, split: _Split | None = None):
     """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
     parts linear in |e| and in |Ke| (for a known model: the spread of ∂f/∂x around A, and none).
 
@@ -862,15 +926,28 @@ def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: in
     (x stays in it while the relation matters), and ``dJ`` keeps only the input spread.
     """
     dev_const, dJ, dB = np.zeros(n), state_spread, np.zeros((n, len(ext)))
+    split = _Split() if split is None else split
     if not uncertain:
         return dev_const, dJ, dB
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1) if domain is None \
         else np.array([[domain.lower, domain.upper]])
     spread_int = np.where(np.isin(np.arange(m), internal), h_int, 0.0)
-    lo, hi = deviation_hull(model, hull, pts, np.zeros(n), spread_int, mean_residual)
-    dev_const = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
     dyn, box = model.dynamics, model.parameters
     A0, B0 = A, B
+    for part in split.parts(model):
+        lo, hi = deviation_hull(part, hull, pts, np.zeros(n), spread_int, split.mean_residual)
+        dev = np.maximum(np.abs(lo), np.abs(hi)).max(axis=(0, 1, 2))
+        if part is not model:
+            # a sub-box's hull spreads the internal inputs' part about its centre θ_ℓ, and the step from x̂
+            # to x at θ_ℓ (with a domain) is A_ℓ e: both about θ̂ as the recursion needs them
+            f = dyn.affine_form(part.dynamics_theta(part.parameters.nominal))
+            if f is None:
+                raise ModelError("growing relations need dynamics affine in (x, u) at every level of Θ",
+                                 argument="model")
+            dev = dev + np.abs(f[1] - B0) @ spread_int
+            if domain is not None:
+                dJ = np.maximum(dJ, np.abs(f[0] - A0))
+        dev_const = np.maximum(dev_const, dev)
     for theta in box.vertices([p for p in dyn.parameter_names if p in box.uncertain]) or [box.nominal]:
         f = dyn.affine_form(model.dynamics_theta(theta))
         if f is None:

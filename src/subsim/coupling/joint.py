@@ -73,7 +73,7 @@ def deviation_hull(model: UncertainSystem, hulls: np.ndarray, inputs: np.ndarray
         Bounds on how far the applied input may differ from û per component (the
         feedback share ``|K e|``, plus the half-spacing of internal-input levels).
     mean_residual : ndarray of shape (K, n), optional
-        With mean levels (:func:`~subsim.coupling.mean_levels.mean_levels`): the bound on
+        With mean levels (:func:`~subsim.coupling.levels.mean_levels`): the bound on
         each component's mean deviation from its nearest level, which then replaces
         ``μ_k(θ) − μ̂_k`` (the box of a sum lies in the sum of the boxes).
 

@@ -34,7 +34,7 @@ from .gridding import feasible_epsilon_range, gridding_coupling
 from .growing import growing_relation
 from .interface import CancellingInterface
 from .joint import joint_epsilon_min, joint_relation
-from .mean_levels import MeanLevels
+from .levels import MeanLevels, ParameterLevels
 from .nonlinear import nonlinear_epsilon_min, nonlinear_gridding_coupling
 from .parametric import parametric_delta
 from .relation import Relation
@@ -74,7 +74,10 @@ class CouplingSetup:
         The scale a growing relation's growth is weighed against.
     mean_levels : MeanLevels, optional
         Levels of the uncertain noise means the abstraction is robust over (docs/method.md
-        §5.9); only a construction that carries them (``carries_mean_levels``) accepts them.
+        §5.9); only a construction that carries them (``carries_levels``) accepts them.
+    parameter_levels : ParameterLevels, optional
+        Sub-boxes of Θ whose centres' models the abstraction is robust over (docs/method.md
+        §5.9); likewise.
     """
 
     model: System | UncertainSystem
@@ -87,6 +90,7 @@ class CouplingSetup:
     horizon: int | None = None
     region_widths: np.ndarray | None = None
     mean_levels: MeanLevels | None = None
+    parameter_levels: ParameterLevels | None = None
 
     def __post_init__(self):
         if not isinstance(self.inputs, InputSet):
@@ -211,10 +215,10 @@ def relate(setup: CouplingSetup, epsilon, coupling: str, **options) -> tuple[Rel
         # its certificate would say it covers Θ while its δ does not pay for it
         raise ModelError(f"the {coupling!r} construction relates a known system; an uncertain one needs a "
                          "construction that pays for Θ ('transitive', 'joint', 'growing')", argument="coupling")
-    if setup.mean_levels is not None and not getattr(construction, "carries_mean_levels", False):
-        raise ModelError(f"the {coupling!r} construction does not carry noise-mean levels; only 'growing' "
-                         "relations do (docs/method.md §5.9): drop mean_levels or use a growing relation",
-                         argument="mean_levels")
+    for name in ("mean_levels", "parameter_levels"):
+        if getattr(setup, name) is not None and not getattr(construction, "carries_levels", False):
+            raise ModelError(f"the {coupling!r} construction does not carry levels of Θ; only 'growing' relations "
+                             f"do (docs/method.md §5.9): drop {name} or use a growing relation", argument=name)
     relation, report = construction.relate(setup, epsilon, **options)
     tube = getattr(setup.nominal, "reduction_relation", None)
     if tube is None:
@@ -419,7 +423,7 @@ def growing_report(relation, candidates: list | None = None) -> CouplingReport:
     return CouplingReport("growing", info.get("why", ""), delta=[relation.delta_max], residual=info.get("residual"),
                           candidates=candidates,
                           details={k: info[k] for k in ("deviation", "h0", "hH", "feedback_sup", "mean_levels",
-                                                        "mean_residual") if k in info})
+                                                        "mean_residual", "parameter_levels") if k in info})
 
 
 class Growing:
@@ -430,7 +434,7 @@ class Growing:
 
     name = "growing"
     covers_uncertainty = True
-    carries_mean_levels = True
+    carries_levels = True
 
     def floor(self, setup: CouplingSetup) -> tuple[float, str]:
         return float("nan"), "boxes growing over the horizon (docs/method.md §5.5); epsilon is not used"
@@ -440,7 +444,8 @@ class Growing:
             raise ModelError("a growing relation needs the setup's horizon", argument="horizon")
         relation = growing_relation(setup.model, setup.grid, setup.inputs, setup.subcells, setup.horizon,
                                     feedback=setup.feedback, input_halfwidths=setup.input_halfwidths,
-                                    region_widths=setup.region_widths, mean_levels=setup.mean_levels)
+                                    region_widths=setup.region_widths, mean_levels=setup.mean_levels,
+                                    parameter_levels=setup.parameter_levels)
         return relation, growing_report(relation)
 
 

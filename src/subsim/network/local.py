@@ -24,7 +24,7 @@ from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
 from ..coupling.growing import GrowingRelation
-from ..coupling.mean_levels import mean_levels
+from ..coupling.levels import mean_levels, parameter_levels
 from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
@@ -72,8 +72,12 @@ class LocalDesign:
         and the coupling is the one of :func:`~subsim.coupling.growing.growing_relation`).
     mean_levels : int or tuple of int, optional
         Levels per state axis of the uncertain noise means, which the abstraction is then
-        robust over (:func:`~subsim.coupling.mean_levels.mean_levels`, docs/method.md §5.9;
+        robust over (:func:`~subsim.coupling.levels.mean_levels`, docs/method.md §5.9;
         growing relations only). None: the means' deviations are carried in the boxes.
+    parameter_levels : dict of str to int, optional
+        Parts per uncertain dynamics parameter: the abstraction is robust over the models at
+        the centres of Θ's sub-boxes (:func:`~subsim.coupling.levels.parameter_levels`,
+        docs/method.md §5.9; growing relations only).
     """
 
     grid: tuple[int, ...]
@@ -85,6 +89,7 @@ class LocalDesign:
     coupling: str = "joint"
     relation: str = "stationary"
     mean_levels: int | tuple[int, ...] | None = None
+    parameter_levels: dict | None = None
 
     def output_precision(self, output: int) -> float:
         """The precision ε_i of one output axis (ε itself when scalar).
@@ -297,9 +302,11 @@ def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: in
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
     levels = None if design.mean_levels is None else mean_levels(model, design.mean_levels)
+    split = None if design.parameter_levels is None else parameter_levels(model, design.parameter_levels)
     return CouplingSetup(model, Grid(nominal.state_space, design.grid), inputs, design.subcells,
                          feedback=design.feedback, input_halfwidths=half, horizon=horizon,
-                         region_widths=nominal.narrowest_region_widths(), mean_levels=levels)
+                         region_widths=nominal.narrowest_region_widths(), mean_levels=levels,
+                         parameter_levels=split)
 
 
 def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon: int,
@@ -346,7 +353,8 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     dfa = to_dfa(sub.spec, nominal.atoms)
     pair_delta = design.relation != "growing"
     offsets = None if setup.mean_levels is None else setup.mean_levels.offsets
-    check_memory(nominal, grid.counts, len(inputs), subcells=design.subcells, horizon=horizon,
+    n_levels = 1 if setup.parameter_levels is None else setup.parameter_levels.n_levels
+    check_memory(nominal, grid.counts, len(inputs) * n_levels, subcells=design.subcells, horizon=horizon,
                  n_dfa_states=dfa.n_states, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
                  mean_offsets=offsets)
     t0 = time.perf_counter()
@@ -358,7 +366,8 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     t0 = time.perf_counter()
     ab = abstract(nominal, design.grid, inputs, subcells=design.subcells, n_dfa_states=dfa.n_states,
                   horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
-                  mean_offsets=getattr(relation, "mean_offsets", None))
+                  mean_offsets=getattr(relation, "mean_offsets", None),
+                  level_systems=relation.level_systems(model) if isinstance(relation, GrowingRelation) else None)
     seconds["abstraction"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     hold = bool(network.successors(name))

@@ -11,12 +11,13 @@ from ..abstraction.grid import Grid
 from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
                                  run_peak_mib, synthesis_seconds)
 from ..threads import processes_for
-from .plan import (design_seconds, feedback_share, growing_applies, growing_form_for, growing_search_size, make_plan,
-                   stationary_over_budget)
+from .plan import (design_seconds, feedback_share, gathered_inputs, growing_applies, growing_form_for,
+                   growing_search_size, make_plan, stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..coupling.relate import COUPLINGS, floor
+from ..coupling.levels import MeanLevels, mean_levels, parameter_levels, set_parameter_levels
 from ..errors import InfeasibleCouplingError, ModelError, SubsimError
 from ..network.local import local_setup, local_shares
 from ..spec.dfa import to_dfa
@@ -134,12 +135,17 @@ def _share(feedback, n_inputs: int):
     return None if share == "auto" else share
 
 
-def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool):
-    """Estimated peak bytes and seconds of one abstraction and synthesis."""
+def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool,
+          levels: MeanLevels | None = None):
+    """Estimated peak bytes and seconds of one abstraction and synthesis (with mean levels: one correlation
+    per component and level)."""
+    offsets = None if levels is None else levels.offsets
     need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
-                           horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon))
+                           horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
+                           mean_offsets=offsets)
+    kernels = 1 if levels is None else levels.n_kernels
     return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.varying_per_step(horizon),
-                                   correlation_points(nominal, grid.counts, subcells, sampled=True),
+                                   kernels * correlation_points(nominal, grid.counts, subcells, sampled=True),
                                    pair_seconds(nominal))
 
 
@@ -205,21 +211,41 @@ def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> st
     else:
         lines.append(f"  feasible epsilon: none with these coupling regions ({how}); use more regions or a finer grid")
     lines.append(f"  growing relation (relation = \"growing\"): {_growing_note(model, case)}")
-    # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does
-    need, one = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
-    available = available_memory()
     plan, kind = _run_plan(case, model, grid)
-    copies = 2 if kind == "auto" else 1  # "auto" keeps the growing design's abstraction while it designs the other
-    # the likely peak: the cells the means occupy, sampled, and a growing relation's δ one number per step
-    likely = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
-                             horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True,
-                             varying_dfa_states=dfa.varying_per_step(case.horizon))
-    lines.append(f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
-                 f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
-                 + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
-                    else ""))
+    if not isinstance(plan, SubsimError) and kind != "stationary":
+        lines.append(f"  levels of Θ for the growing relation (docs/method.md §5.9): {_levels_note(plan, model)}")
+    lines.append(_memory_line(case, model, grid, dfa, plan, kind))
     lines.append(_time_line(plan, kind, case, model, grid))
     return "\n".join(lines)
+
+
+def _memory_line(case: Problem, model, grid: Grid, dfa, plan, kind: str) -> str:
+    """One abstraction and synthesis's memory, and the whole run's likely peak."""
+    nominal = model.nominal
+    n_inputs = int(np.prod(case.input_levels))
+    # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does; a growing
+    # relation over dynamics levels gathers every input once per level instead (one δ per step)
+    need, _ = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
+    gathered = n_inputs
+    if not isinstance(plan, SubsimError) and kind != "stationary":
+        gathered = gathered_inputs(plan, model)
+        if gathered > n_inputs:
+            need = max(need, _cost(nominal, grid, gathered, case.subcells, dfa, case.horizon, pair_delta=False)[0])
+    available = available_memory()
+    copies = 2 if kind == "auto" else 1  # "auto" keeps the growing design's abstraction while it designs the other
+
+    def likely_bytes(inputs: int, pair_delta: bool) -> int:
+        # the likely peak: the cells the means occupy, sampled
+        return estimate_memory(nominal, grid.counts, inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
+                               horizon=case.horizon, pair_delta=pair_delta, sampled=True,
+                               varying_dfa_states=dfa.varying_per_step(case.horizon))
+
+    # a growing relation's δ is one number per step
+    likely = max(likely_bytes(n_inputs, case.relation != "growing"), likely_bytes(gathered, False))
+    return (f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
+            f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
+            + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
+               else ""))
 
 
 def _run_plan(case: Problem, model, grid: Grid):
@@ -236,6 +262,17 @@ def _run_plan(case: Problem, model, grid: Grid):
     return plan, "growing" if stationary_over_budget(plan, model) else "auto"
 
 
+def _levels_note(plan, model) -> str:
+    """What the growing relation's abstraction is robust over: the dynamics levels and the noise-mean levels."""
+    split = set_parameter_levels(model, plan.parameter_levels)
+    parts = [] if split is None else [
+        f"Θ split into {dict(split.counts)} sub-boxes ({split.n_levels} successor means per input, the worst per step"
+        + (", chosen by parameter_levels = \"auto\")" if plan.problem.parameter_levels == "auto" else ")")]
+    if plan.mean_levels is not None:
+        parts.append(f"noise means at {list(plan.mean_levels)} levels per axis")
+    return "; ".join(parts) or "none (every deviation over Θ is carried in the boxes)"
+
+
 def _time_line(plan, kind: str, case: Problem, model, grid: Grid) -> str:
     """The whole run's estimated time: its design searches, syntheses and relations (as the plan counts them)
     and its Monte Carlo checks (every initial state, set, construction and vertex of Θ)."""
@@ -243,7 +280,8 @@ def _time_line(plan, kind: str, case: Problem, model, grid: Grid) -> str:
         return f"  time estimate: none ({plan})"
     n_sets, n_compared = len(plan.sets), len(plan.couplings) - 1
     # the growing search synthesises one candidate per distinct gain: count them on this grid
-    searched = growing_search_size(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback) \
+    searched = growing_search_size(model, grid, case.input_levels, case.subcells, plan.horizon, plan.feedback,
+                                   set_parameter_levels(model, plan.parameter_levels)) \
         if kind in ("growing", "auto") else None
     if searched is not None and searched[0] == 0 and plan.relation == "auto":
         # no share fits: the growing search synthesises nothing, and the run designs the stationary relation
@@ -320,10 +358,18 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
             "linear" if isinstance(nominal, LinearSystem) else "known nonlinear")
         relation = ("growing relation" if design.relation == "growing"
                     else f"stationary relation, epsilon {design.epsilon}")
+        means = None if design.mean_levels is None else mean_levels(sub.model, design.mean_levels)
+        if means is not None:
+            relation += (f", noise means at {list(means.counts)} levels per axis (worst level per step; the boxes "
+                         f"carry {np.round(means.residual.max(axis=0), 6).tolist()}, docs/method.md §5.9)")
+        gathered = n_inputs  # the operator's columns: each input once per dynamics level
+        if design.parameter_levels is not None:
+            gathered *= parameter_levels(sub.model, design.parameter_levels).n_levels
+            relation += f", Θ split into {design.parameter_levels} parts (the worst centre per step, §5.9)"
         lines.append(f"  {name}: {nominal.n_states} states, {model}, spec {sub.spec!r} ({dfa.n_states} DFA states), "
                      f"grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, {relation}")
-        need, seconds = _cost(nominal, grid, n_inputs, design.subcells, dfa, case.horizon,
-                              pair_delta=design.relation != "growing")
+        need, seconds = _cost(nominal, grid, gathered, design.subcells, dfa, case.horizon,
+                              pair_delta=design.relation != "growing", levels=means)
         total += seconds * len(case.sets) * (2 if case.compare_couplings else 1)
         peak += need  # every subsystem's controller (its staged values and policy) is kept to the end
         lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")

@@ -23,7 +23,7 @@ from .problem import RELATIONS, NetworkProblem, Problem
 from ..abstraction.sizing import DEFAULT_SECONDS, Budget
 from ..errors import ModelError, ProblemFileError, SpecificationError
 from ..models.noise import GaussianMixture
-from ..coupling.mean_levels import mean_levels
+from ..coupling.levels import mean_levels, parameter_levels
 from ..coupling.reduction import DEFAULT_DELTA, reduction_relation
 from ..models.parameters import ParameterBox
 from ..models.reduction import MARGIN, ReducedSystem, reduce_linear, reduced_spaces
@@ -146,7 +146,7 @@ def problem_from_dict(data: dict, *, path: str = "<dict>", text: str = "") -> Pr
     if reduction.data:
         full = model.system
         model.system = _reduced(reduction, full, model.params, x0, horizon)
-    settings = _abstraction_settings(top.table("abstraction"), model.system.nominal.n_states, m, q)
+    settings = _abstraction_settings(top.table("abstraction"), model, m, q)
 
     val = top.table("validation")
     runs = val.get("runs", non_negative_int, default=2000)
@@ -243,11 +243,12 @@ class _Model:
 
 
 
-def _abstraction_settings(ab: Table, n: int, m: int, q: int) -> dict:
+def _abstraction_settings(ab: Table, model: _Model, m: int, q: int) -> dict:
     """A monolithic problem's [abstraction] table: the Problem's settings (what it leaves out is "auto").
 
     A list ``epsilon`` gives one precision per output (q of them; the state when there is no output map).
     """
+    n = model.system.nominal.n_states
     cells = int_vector(n, "state")
     settings = dict(
         grid=ab.get("grid", lambda v: v if v == "auto" else tuple(cells(v)), default="auto"),
@@ -261,6 +262,11 @@ def _abstraction_settings(ab: Table, n: int, m: int, q: int) -> dict:
         relation=ab.get("relation", choice(*RELATIONS), default="auto"),
         compare_couplings=ab.get("compare", boolean, default=False),
     )
+    growing = "growing" if settings["relation"] != "stationary" else "stationary"
+    levels = ab.get("parameter_levels", lambda v: v if v == "auto" else (
+        None if v == "none" else _parameter_levels(model, growing)(v)), default="auto")
+    settings.update(parameter_levels=None if levels == "auto" and growing == "stationary" else levels,
+                    mean_levels=ab.get("mean_levels", lambda v: None if v == "none" else _mean_levels(model, growing)(v)))
     budget_seconds = ab.get("budget_seconds", positive_number)
     budget_mib = ab.get("budget_mib", positive_number)
     ab.finish()
@@ -518,7 +524,8 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
     n = len(model.states)
     n_ext = len(model.inputs) - len(internal)
     n_out = _output_matrix(model.system).shape[0]
-    ab.known = ["grid", "inputs", "epsilon", "internal_levels", "subcells", "feedback", "relation", "mean_levels"]
+    ab.known = ["grid", "inputs", "epsilon", "internal_levels", "subcells", "feedback", "relation", "mean_levels",
+                "parameter_levels"]
     relation = ab.get("relation", choice("stationary", "growing"), default="stationary")
 
     def epsilon(v):
@@ -545,9 +552,25 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
             v if v == "auto" else tuple(vector(n_ext, "external input")(v)))),
         relation=relation,
         mean_levels=ab.get("mean_levels", _mean_levels(model, relation)),
+        parameter_levels=ab.get("parameter_levels", _parameter_levels(model, relation)),
     )
     ab.finish()
     return design
+
+
+def _parameter_levels(model: _Model, relation: str):
+    """The reader of ``parameter_levels``: parts per uncertain dynamics parameter (growing relations)."""
+    def convert(v):
+        if relation != "growing":
+            raise ValueError('is for growing relations (relation = "growing") only')
+        if not isinstance(v, dict):
+            raise ValueError(f"must be a table of parameter = parts, e.g. {{ c = 4 }}, got {v!r}")
+        try:
+            parameter_levels(model.system, v)  # refused here, naming why
+        except ModelError as exc:
+            raise ValueError(str(exc)) from exc
+        return dict(v)
+    return convert
 
 
 def _mean_levels(model: _Model, relation: str):

@@ -18,6 +18,7 @@ from ..abstraction.memory import check_memory, correlation_points
 from ..abstraction.sizing import Budget, GridChoice, choose_grid, pair_seconds, run_seconds
 from ..coupling.cancelled import exact_interface
 from ..coupling.growing import growing_form
+from ..coupling.levels import auto_parameter_levels, set_parameter_levels
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
 from ..models.system import LinearSystem, System
@@ -97,6 +98,11 @@ class Plan(_Progress):
         Print progress lines and bars.
     client : dask.distributed.Client or None
         Where the design search and the Monte Carlo checks run (None: in this process).
+    parameter_levels : dict of str to int or None
+        Parts per uncertain dynamics parameter a growing relation's abstraction is robust over
+        (the problem's, "auto" resolved; docs/method.md §5.9).
+    mean_levels : tuple of int or None
+        Levels per axis of the uncertain noise means, for a growing relation.
     """
 
     problem: Problem
@@ -121,6 +127,8 @@ class Plan(_Progress):
     n_trajectories: int
     progress: bool
     client: object
+    parameter_levels: dict | None = None
+    mean_levels: tuple | None = None
 
     @property
     def coupling(self) -> str:
@@ -377,6 +385,19 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
             "(raise budget_seconds to try it)")
 
 
+def gathered_inputs(plan: Plan, model) -> int:
+    """The operator's columns per cell: every abstract input once per dynamics level (docs/method.md §5.9).
+
+    Parameters
+    ----------
+    plan : Plan
+    model : System or UncertainSystem
+        The set's model.
+    """
+    split = set_parameter_levels(model, plan.parameter_levels)
+    return int(np.prod(plan.problem.input_levels)) * (1 if split is None else split.n_levels)
+
+
 def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: int = 0,
                    growing_search: tuple[int, int] | None = None) -> tuple[float, tuple[int, int, int, int]]:
     """Estimated seconds of the designs and syntheses a run of ``plan`` makes on its grid, and what they count.
@@ -400,7 +421,7 @@ def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: in
     cost = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared, plan.problem.coupling_regions,
                     growing_search=growing_search)
     syntheses, abstractions, builds, regions = cost
-    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
+    seconds = run_seconds(int(np.prod(plan.grid)), gathered_inputs(plan, model), plan.horizon,
                           plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
                           regions=regions, pair_seconds=pair_seconds(model.nominal),
                           fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True),
@@ -465,7 +486,8 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
             regions)
 
 
-def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon: int, share) -> tuple[int, int]:
+def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon: int, share,
+                        parameter_levels=None) -> tuple[int, int]:
     """``(syntheses, abstractions)`` of one set's growing search on ``grid``: one synthesis per distinct
     gain, at most :data:`GROWING_FINALISTS`, on one abstraction for every share it tries
     (:func:`~subsim.synthesis.design.search_growing`).
@@ -481,12 +503,15 @@ def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon:
     subcells, horizon : int
     share : tuple, None or "auto"
         The plan's feedback setting.
+    parameter_levels : ParameterLevels, optional
+        The dynamics levels the search's relations carry (they change which shares fit).
     """
     total = shares = 0
     tried = growing_shares(model.nominal) + [None] if share == "auto" else [share]
     for sh in tried:
         try:
-            total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh)[2])
+            total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh,
+                                           parameter_levels=parameter_levels)[2])
             shares += 1
         except ModelError:
             continue
@@ -503,9 +528,14 @@ def _cancels(model, share) -> bool:
 
 
 def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, subcells: int, horizon: int,
-               budget: Budget) -> GridChoice:
-    """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget."""
+               budget: Budget, levels: dict | None = None) -> GridChoice:
+    """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget.
+
+    With dynamics levels every input is gathered once per level (docs/method.md §5.9): the inputs
+    are counted that many times (for the stationary candidate of "auto" too, an upper estimate)."""
     model = problem.system
+    split = set_parameter_levels(model, levels)
+    gathered = int(np.prod(problem.input_levels)) * (1 if split is None else split.n_levels)
     n_sets = len(problem.parameter_sets) or 1
     if kind == "auto" and not growing_applies(model, share):
         # the stationary relation is then the only candidate, and all of its cost is the run's
@@ -516,7 +546,7 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     def fitted(search) -> GridChoice:
         syntheses, abstractions, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
                                                             problem.coupling_regions, growing_search=search)
-        return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon,
+        return choose_grid(model.nominal, gathered, horizon=horizon,
                            n_dfa_states=dfa.n_states, varying_dfa_states=dfa.varying_per_step(horizon),
                            subcells=subcells, syntheses=syntheses, coupling_builds=builds, regions=regions,
                            copies=copies, budget=budget, abstractions=abstractions)
@@ -529,7 +559,7 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     # search makes no more of them there than were counted
     def searched(counts):
         return growing_search_size(model, Grid(model.nominal.state_space, counts), problem.input_levels, subcells,
-                                   horizon, share)
+                                   horizon, share, split)
 
     search = searched(choice.counts)
     if not search[0]:
@@ -538,6 +568,15 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     if tuple(finer.counts) != tuple(choice.counts) and searched(finer.counts)[0] <= search[0]:
         return finer
     return choice
+
+
+def _levels(problem: Problem, kind: str) -> tuple:
+    """The levels of Θ a growing design carries: the dynamics parameters' counts ("auto" resolved) and the
+    noise means'; none for a stationary design (docs/method.md §5.9)."""
+    if kind not in ("growing", "auto"):
+        return None, None
+    levels = problem.parameter_levels
+    return (auto_parameter_levels(problem.system) if levels == "auto" else levels), problem.mean_levels
 
 
 def _budget(budget, problem: Problem) -> Budget:
@@ -574,18 +613,20 @@ def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=
     n_inputs = int(np.prod(problem.input_levels))
     budget = _budget(budget, problem)
     grid = problem.grid if grid is None else grid
-    choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget) \
+    levels, means = _levels(problem, kind)
+    choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget, levels) \
         if isinstance(grid, str) and grid == "auto" else None
     counts = _grid(grid if choice is None else choice.counts, base.n_states)
-    estimate = check_memory(base, counts, n_inputs, subcells=s, n_dfa_states=dfa.n_states, horizon=T,
-                            varying_dfa_states=dfa.varying_per_step(T))
+    split = set_parameter_levels(model, levels)
+    estimate = check_memory(base, counts, n_inputs * (1 if split is None else split.n_levels), subcells=s,
+                            n_dfa_states=dfa.n_states, horizon=T, varying_dfa_states=dfa.varying_per_step(T))
     return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T, feedback=share,
                 relation=kind, grid_choice=choice, budget=budget, couplings=couplings,
                 points=_points(list(problem.x0) + [tuple(p) for p in x0], _initial_model(base, truth, T)),
                 sets=sets, true_theta=true_theta, true_system=truth, dfa=dfa, memory_estimate=estimate,
                 mc_runs=runs, vertex_runs=n_vertex_runs, seed=_non_negative_int(seed, "seed"),
                 n_trajectories=_positive_int(n_trajectories, "n_trajectories"), progress=bool(progress),
-                client=as_client(client))
+                client=as_client(client), parameter_levels=levels, mean_levels=means)
 
 
 def split_state(network: Network, flat: Sequence[float]) -> dict[str, np.ndarray]:

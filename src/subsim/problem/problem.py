@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..abstraction.sizing import Budget
+from ..coupling.levels import mean_levels, parameter_levels
 from ..errors import ModelError
 from ..models.parameters import ParameterBox
 from ..models.system import System
@@ -83,6 +84,12 @@ class Problem:
     theta_source : dict, optional
         Where Θ came from when it was learned from data (a problem file's ``[data]``):
         the CSV, the number of transitions and the confidence; copied to the summary.
+    parameter_levels : dict of str to int, "auto" or None, default "auto"
+        Parts per uncertain dynamics parameter that a growing relation's abstraction is robust
+        over (docs/method.md §5.9); "auto": :func:`~subsim.coupling.levels.auto_parameter_levels`;
+        None: the deviations are carried in the boxes.
+    mean_levels : int or tuple of int, optional
+        Levels per state axis of the uncertain noise means, for a growing relation (§5.9).
     """
 
     name: str
@@ -105,6 +112,8 @@ class Problem:
     true_system: System | None = None
     theta_source: dict = field(default_factory=dict)
     budget: Budget | None = None
+    parameter_levels: dict | str | None = "auto"
+    mean_levels: int | tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.system, (System, UncertainSystem)):
@@ -129,6 +138,7 @@ class Problem:
             raise ModelError(f"true_system must be a System, got {type(self.true_system).__name__}",
                              argument="true_system")
         _check_horizon(self.horizon)
+        _check_levels(self.system, self.parameter_levels, self.mean_levels)
 
 
 @dataclass(frozen=True)
@@ -203,3 +213,14 @@ def _check_set_names(sets, argument: str) -> None:
 def _check_horizon(horizon) -> None:
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ModelError(f"horizon must be a positive integer, got {horizon!r}", argument="horizon")
+
+
+def _check_levels(system, parameters, means) -> None:
+    """Refuse levels of Θ that do not apply to ``system`` (named, before any long step)."""
+    if parameters is not None and parameters != "auto":
+        if not isinstance(parameters, dict):
+            raise ModelError(f"parameter_levels must be a dict of parameter counts, 'auto' or None, got "
+                             f"{parameters!r}", argument="parameter_levels")
+        parameter_levels(system, parameters)
+    if means is not None:
+        mean_levels(system, means)

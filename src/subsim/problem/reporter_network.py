@@ -117,7 +117,8 @@ def _local_row(loc, design) -> dict:
             "choices": report.choices, "grid": list(design.grid), "n_cells": loc.n_cells, "n_inputs": loc.n_inputs,
             "hold": loc.hold, "timings_s": dict(loc.seconds),
             "feedback": None if loc.feedback is None else list(loc.feedback),
-            **({"feedback_search": loc.feedback_search} if loc.feedback_search is not None else {})}
+            **({"feedback_search": loc.feedback_search} if loc.feedback_search is not None else {}),
+            **{k: report.details[k] for k in ("mean_levels", "mean_residual", "parameter_levels") if k in (report.details or {})}}
 
 
 def report_network(solution: Solution, out: str | Path, arrays: str = "chosen") -> dict:

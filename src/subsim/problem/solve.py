@@ -19,6 +19,7 @@ from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
+from ..coupling.levels import mean_levels, set_parameter_levels
 from ..coupling.report import CouplingReport
 from ..errors import InfeasibleCouplingError, ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, epsilon_text, search_growing
@@ -112,8 +113,15 @@ def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
 
 def _growing_design(plan: Plan, name: str, model, timings: dict) -> _Design:
     share = plan.feedback
+    levels = set_parameter_levels(model, plan.parameter_levels)
+    means = None if plan.mean_levels is None else mean_levels(model, plan.mean_levels)
+    if levels is not None or means is not None:
+        plan.log(f"{name}: growing relations over levels of Θ (docs/method.md §5.9): "
+                 + ", ".join(([f"parameters {dict(levels.counts)}"] if levels else [])
+                             + ([f"noise means {list(means.counts)} per axis"] if means else [])))
     found = search_growing(model, plan.dfa, plan.grid, plan.problem.input_levels, plan.points, horizon=plan.horizon,
-                           subcells=plan.subcells, feedbacks=None if share == "auto" else [share], log=plan.log)
+                           subcells=plan.subcells, feedbacks=None if share == "auto" else [share], log=plan.log,
+                           mean_levels=means, parameter_levels=levels)
     timings["design_search"] += found.seconds
     relation = found.relation
     plan.log(f"{name}: growing relation, feedback {found.share}, h_0 "
@@ -213,6 +221,8 @@ def _solve_set(plan: Plan, grid: Grid, name: str, model, design: _Design, timing
         if chosen:
             relation, report = design.relation, design.report
         else:
+            if ab is not None and (ab.level_systems is not None or ab.operator.mean_offsets is not None):
+                ab = None  # the stationary comparisons do not carry levels of Θ: their own abstraction
             t = time.perf_counter()
             relation, report = relation_for(model, grid, inputs, plan.subcells, design.epsilon,
                                             regions=problem.coupling_regions, feedback=design.feedback,

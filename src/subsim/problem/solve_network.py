@@ -36,9 +36,9 @@ def solve_network(plan: NetworkPlan) -> Solution:
         for cname in plan.couplings:
             key = set_name if cname == plan.coupling else f"{set_name}/{cname}"
             t = time.perf_counter()
-            # the paper's comparison: stationary relations, which do not carry mean levels (method §5.9)
-            designs = {n: dataclasses.replace(d, coupling=cname, **({"relation": "stationary", "mean_levels": None}
-                                                                     if cname == "transitive" else {}))
+            # the paper's comparison: stationary relations, which do not carry levels of Θ (method §5.9)
+            stationary = {"relation": "stationary", "mean_levels": None, "parameter_levels": None}
+            designs = {n: dataclasses.replace(d, coupling=cname, **(stationary if cname == "transitive" else {}))
                        for n, d in problem.designs.items()}
             nr = synthesize_network(net, designs, horizon=problem.horizon, progress=plan.progress,
                                     client=plan.client, points=plan.points)

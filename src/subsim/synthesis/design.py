@@ -448,7 +448,8 @@ def growing_shares(nominal: System, feedbacks: Sequence | None = None) -> list:
 
 
 def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels, subcells: int, horizon: int, share,
-                      *, region_widths=None, finalists: int = GROWING_FINALISTS, domain=None) -> tuple:
+                      *, region_widths=None, finalists: int = GROWING_FINALISTS, domain=None,
+                      mean_levels=None, parameter_levels=None) -> tuple:
     """What a growing search synthesises at one share: the least-growing relation of each distinct gain.
 
     Parameters
@@ -466,6 +467,9 @@ def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels,
     domain : Box, optional
         The specification's :func:`~subsim.abstraction.labels.live_box`
         (:func:`~subsim.coupling.growing.growing_candidates`).
+    mean_levels : MeanLevels, optional
+    parameter_levels : ParameterLevels, optional
+        Levels of Θ the relations carry (docs/method.md §5.9).
 
     Returns
     -------
@@ -486,13 +490,14 @@ def growing_finalists(model: System | UncertainSystem, grid: Grid, input_levels,
     inputs = abstract_inputs(nominal, input_levels, share)
     widths = nominal.narrowest_region_widths() if region_widths is None else region_widths
     found = growing_candidates(model, grid, inputs, subcells, horizon, feedback=share, region_widths=widths,
-                               domain=domain)
+                               domain=domain, mean_levels=mean_levels, parameter_levels=parameter_levels)
     return share, inputs, distinct_gains(found)[:max(1, finalists)]
 
 
 def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int], input_levels, points, *,
                    horizon: int, subcells: int = 1, feedbacks: Sequence | None = None, region_widths=None,
-                   finalists: int = GROWING_FINALISTS, log=None) -> GrowingSearch:
+                   finalists: int = GROWING_FINALISTS, log=None, mean_levels=None,
+                   parameter_levels=None) -> GrowingSearch:
     """The growing relation whose synthesis gives the best mean bound at ``points``.
 
     The growth of the boxes ranks a share's interfaces (gain and coordinates,
@@ -521,6 +526,10 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
         Candidates synthesised per share, one per distinct gain.
     log : callable, optional
         Receives one line per candidate.
+    mean_levels : MeanLevels, optional
+    parameter_levels : ParameterLevels, optional
+        Levels of Θ every candidate carries; the abstractions are robust over them
+        (docs/method.md §5.9).
 
     Returns
     -------
@@ -540,7 +549,9 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
         nonlocal best, refused
         try:
             share, inputs, candidates = growing_finalists(model, grid_obj, input_levels, subcells, horizon, share,
-                                                          region_widths=widths, finalists=finalists, domain=domain)
+                                                          region_widths=widths, finalists=finalists, domain=domain,
+                                                          mean_levels=mean_levels,
+                                                          parameter_levels=parameter_levels)
         except ModelError as exc:
             if feedbacks is not None and len(feedbacks) == 1:
                 raise
@@ -549,7 +560,8 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             rows.append({"feedback": None if share is None else list(share), "error": str(exc)})
             return
         ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon,
-                      varying_dfa_states=dfa.varying_per_step(horizon))
+                      varying_dfa_states=dfa.varying_per_step(horizon), mean_offsets=candidates[0].mean_offsets,
+                      level_systems=candidates[0].level_systems(model))
         for rel in candidates:
             res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
             bound = float(np.mean(res.lower_bound(pts)))

@@ -601,8 +601,9 @@ class _Bellman:
         self.op = abstraction.operator
         self.delta = delta
         self.n_cells = abstraction.n_cells
-        self.adversarial = abstraction.inputs.adversarial
-        self.n_choices = abstraction.n_inputs // self.adversarial
+        self.n_choices = abstraction.n_inputs // abstraction.inputs.adversarial
+        # the dynamics levels are innermost in the operator's columns: one more adversary (docs/method.md §5.9)
+        self.adversarial = abstraction.inputs.adversarial * abstraction.n_levels
         self._corr = None
 
     def __call__(self, W: np.ndarray, choice: np.ndarray | None = None,
