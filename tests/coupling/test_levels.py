@@ -237,3 +237,18 @@ def test_the_bound_with_parameter_levels_holds_at_the_vertices(heavy):
     for theta in model.parameters.vertices(["m", "b1", "b2"]):
         est = monte_carlo(model.at(theta), ctl, x0, runs=300, horizon=rel.horizon, rng=rng)
         assert bound <= est.ci95[1], theta
+
+
+def test_sub_boxes_narrower_than_theta_around_the_same_centres_are_refused(heavy):
+    model, grid, inputs, levels, rel, plain = heavy
+    box = model.parameters
+    # the same centres of m, but b1 and b2 known better: the boxes would miss most of Θ
+    narrow = model.with_parameters(ParameterBox({**{n: (box.lower[n], box.upper[n]) for n in box.names},
+                                                 "b1": (-0.001, 0.001), "b2": (-0.001, 0.001)}, box.nominal))
+    with pytest.raises(ModelError, match="ParameterLevels of this uncertain model and its Θ"):
+        growing_relation(model, grid, inputs, 1, 6, feedback=(0.2,), parameter_levels=parameter_levels(narrow, {"m": 4}))
+    from subsim.abstraction.export import write_drn
+    ab = abstract(model.nominal, grid.counts, InputSet(inputs), horizon=rel.horizon,
+                  level_systems=rel.level_systems(model))
+    with pytest.raises(ModelError, match="not one MDP"):
+        write_drn("/dev/null", ab, to_dfa("safe U goal", model.atoms))

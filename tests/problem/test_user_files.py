@@ -54,3 +54,14 @@ def test_check_shows_the_learned_noise_and_warns_of_a_window_past_the_horizon():
     assert "WARNING: the formula's windows" not in check_problem(pendulum)
     short = check_problem(dataclasses.replace(pendulum, horizon=10))
     assert "WARNING: the formula's windows run to step 20, beyond the horizon of 10 steps" in short
+
+
+def test_auto_levels_split_theta_where_the_deviation_fills_the_boxes():
+    from subsim.problem import make_plan
+
+    # the cold pendulum's friction fills the boxes (no share fits without the levels); the thermal file's
+    # conductance leaves most of their growth to the noise and the grid: not worth six gathers per input
+    assert make_plan(load_problem(USER / "cold/pendulum.toml"), progress=False).parameter_levels == {"c": 6}
+    assert make_plan(load_problem(USER / "thermal.toml"), progress=False).parameter_levels is None
+    report = check_problem(load_problem(USER / "thermal.toml"))
+    assert "none: splitting Θ as {'k': 6} would leave more than 80%" in report

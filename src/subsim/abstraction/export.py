@@ -144,6 +144,10 @@ def _check_arguments(abstraction, dfa, epsilon, delta, max_states) -> int:
         raise ModelError("abstraction must be a GridAbstraction", argument="abstraction")
     if not isinstance(dfa, DFA):
         raise ModelError("dfa must be a DFA", argument="dfa")
+    if abstraction.level_systems is not None:
+        raise ModelError("an abstraction over dynamics levels of Θ takes the worst level at every step (a game, "
+                         "docs/method.md §5.9), not one MDP: export an abstraction without level_systems",
+                         argument="abstraction")
     try:
         eps = float(epsilon)
     except (TypeError, ValueError) as exc:

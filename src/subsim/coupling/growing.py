@@ -428,26 +428,35 @@ class _Split:
 def _levelled(cert: Certification, means, parameters, model, uncertain: bool):
     """``(certification, split, info)`` for the mean and dynamics levels (each may be None)."""
     cert, residual = _with_mean_levels(cert, means, model, uncertain)
-    cert = _with_parameter_levels(cert, parameters, model, uncertain)
+    cert, own = _with_parameter_levels(cert, parameters, model, uncertain)
     info = {**({} if means is None else {"mean_levels": list(means.counts), "mean_residual": residual.tolist()}),
             **({} if parameters is None else {"parameter_levels": dict(parameters.counts)})}
-    return cert, _Split(residual, None if parameters is None else parameters.boxes), info
+    return cert, _Split(residual, None if own is None else own.boxes), info
 
 
-def _with_parameter_levels(cert: Certification, levels, model, uncertain: bool) -> Certification:
-    """Certified for the abstraction over the models at the levels' centres (unchanged without levels)."""
+def _with_parameter_levels(cert: Certification, levels, model, uncertain: bool):
+    """``(certification, levels)``: certified for the abstraction over the models at the levels' centres, and the
+    levels rebuilt from this model's Θ (unchanged, None, without levels)."""
     if levels is None:
-        return cert
-    # rebuilt from this model's Θ: sub-boxes of another set (a narrower one) would leave θ uncovered
-    if not isinstance(levels, ParameterLevels) or not uncertain or not _same_levels(
-            levels.points, levels_of_parameters(model, levels.counts).points):
+        return cert, None
+    # rebuilt from this model's Θ, and only those sub-boxes used: another set's (a narrower one, or boxes
+    # written by hand around the same centres) would leave θ uncovered
+    own = levels_of_parameters(model, levels.counts) if isinstance(levels, ParameterLevels) and uncertain else None
+    if own is None or not _same_levels(levels, own):
         raise ModelError("parameter_levels must be the ParameterLevels of this uncertain model and its Θ "
                          "(subsim.coupling.levels.parameter_levels(model, counts))", argument="parameter_levels")
-    return cert.with_dynamics_levels(levels.points, [model.at(p) for p in levels.points])
+    # the spreads of e (dJ, dB) are read at Θ's vertices: its structure is checked on the whole of Θ
+    vertex_model(model, need_gain=True)
+    return cert.with_dynamics_levels(own.points, [model.at(p) for p in own.points]), own
 
 
-def _same_levels(mine, theirs) -> bool:
-    return len(mine) == len(theirs) and all(dict(a) == dict(b) for a, b in zip(mine, theirs))
+def _same_levels(given: ParameterLevels, own: ParameterLevels) -> bool:
+    """The same centres and the same sub-boxes (bounds and nominal points), compared exactly."""
+    def record(box):
+        return box.lower, box.upper, box.nominal
+    return len(given.points) == len(own.points) and len(given.boxes) == len(own.boxes) and all(
+        dict(a) == dict(b) for a, b in zip(given.points, own.points)) and all(
+        record(a) == record(b) for a, b in zip(given.boxes, own.boxes))
 
 
 def _with_mean_levels(cert: Certification, levels, model, uncertain: bool):

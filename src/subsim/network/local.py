@@ -24,7 +24,7 @@ from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
 from ..coupling.growing import GrowingRelation
-from ..coupling.levels import mean_levels, parameter_levels
+from ..coupling.levels import mean_levels, set_parameter_levels
 from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
@@ -302,7 +302,7 @@ def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: in
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
     levels = None if design.mean_levels is None else mean_levels(model, design.mean_levels)
-    split = None if design.parameter_levels is None else parameter_levels(model, design.parameter_levels)
+    split = set_parameter_levels(model, design.parameter_levels)  # a set that fixes a named parameter drops it
     return CouplingSetup(model, Grid(nominal.state_space, design.grid), inputs, design.subcells,
                          feedback=design.feedback, input_halfwidths=half, horizon=horizon,
                          region_widths=nominal.narrowest_region_widths(), mean_levels=levels,

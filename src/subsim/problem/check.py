@@ -11,13 +11,13 @@ from ..abstraction.grid import Grid
 from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
                                  run_peak_mib, synthesis_seconds)
 from ..threads import processes_for
-from .plan import (design_seconds, feedback_share, gathered_inputs, growing_applies, growing_form_for,
+from .plan import (LEVELS_GAIN, design_seconds, feedback_share, gathered_inputs, growing_applies, growing_form_for,
                    growing_search_size, make_plan, stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..coupling.relate import COUPLINGS, floor
-from ..coupling.levels import MeanLevels, mean_levels, parameter_levels, set_parameter_levels
+from ..coupling.levels import MeanLevels, auto_parameter_levels, mean_levels, parameter_levels, set_parameter_levels
 from ..errors import InfeasibleCouplingError, ModelError, SubsimError
 from ..network.local import local_setup, local_shares
 from ..spec.dfa import to_dfa
@@ -270,6 +270,10 @@ def _levels_note(plan, model) -> str:
         + (", chosen by parameter_levels = \"auto\")" if plan.problem.parameter_levels == "auto" else ")")]
     if plan.mean_levels is not None:
         parts.append(f"noise means at {list(plan.mean_levels)} levels per axis")
+    if not parts and plan.problem.parameter_levels == "auto" and auto_parameter_levels(model) is not None:
+        return (f"none: splitting Θ as {auto_parameter_levels(model)} would leave more than {LEVELS_GAIN:.0%} of "
+                "the boxes' growth on a probe grid (parameter_levels = \"auto\"), so every deviation over Θ is "
+                "carried in the boxes")
     return "; ".join(parts) or "none (every deviation over Θ is carried in the boxes)"
 
 

@@ -570,13 +570,54 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     return choice
 
 
-def _levels(problem: Problem, kind: str) -> tuple:
+#: Cells of the grid on which ``parameter_levels = "auto"`` weighs the boxes with and without the levels.
+LEVELS_PROBE_CELLS = 160_000
+#: The levels are kept where they leave at most this share of the boxes' growth (every input is gathered
+#: once per level, which the grid pays for).
+LEVELS_GAIN = 0.8
+
+
+def _levels(problem: Problem, kind: str, share) -> tuple:
     """The levels of Θ a growing design carries: the dynamics parameters' counts ("auto" resolved) and the
     noise means'; none for a stationary design (docs/method.md §5.9)."""
     if kind not in ("growing", "auto"):
         return None, None
     levels = problem.parameter_levels
-    return (auto_parameter_levels(problem.system) if levels == "auto" else levels), problem.mean_levels
+    return (_auto_levels(problem, share) if levels == "auto" else levels), problem.mean_levels
+
+
+def _auto_levels(problem: Problem, share) -> dict | None:
+    """:func:`~subsim.coupling.levels.auto_parameter_levels` where they shrink the least growth of the boxes
+    (over the shares the search tries, on a probe grid) to at most :data:`LEVELS_GAIN` of it, or where
+    no share fits without them; else None."""
+    counts = auto_parameter_levels(problem.system)
+    if counts is None:
+        return None
+    model = problem.system
+    n = model.nominal.n_states
+    grid = Grid(model.nominal.state_space, [max(20, round(LEVELS_PROBE_CELLS ** (1 / n)))] * n)
+    widths = model.nominal.narrowest_region_widths()
+    shares = growing_shares(model.nominal) + [None] if share == "auto" else [share]
+
+    def least_growth(levels):
+        growth = []
+        for sh in shares:
+            try:
+                found = growing_finalists(model, grid, problem.input_levels, problem.subcells, problem.horizon, sh,
+                                          finalists=1, parameter_levels=levels)[2]
+            except ModelError:
+                continue
+            growth.append(float(np.sum(found[0].halfwidths[1:] / widths)))
+        return min(growth, default=None)
+
+    try:
+        plain = least_growth(None)
+        split = least_growth(set_parameter_levels(model, counts))
+    except ModelError:  # no growing relation applies: nothing to split
+        return None
+    if split is None:
+        return None
+    return counts if plain is None or split <= LEVELS_GAIN * plain else None
 
 
 def _budget(budget, problem: Problem) -> Budget:
@@ -613,7 +654,7 @@ def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=
     n_inputs = int(np.prod(problem.input_levels))
     budget = _budget(budget, problem)
     grid = problem.grid if grid is None else grid
-    levels, means = _levels(problem, kind)
+    levels, means = _levels(problem, kind, share)
     choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget, levels) \
         if isinstance(grid, str) and grid == "auto" else None
     counts = _grid(grid if choice is None else choice.counts, base.n_states)
