@@ -126,3 +126,13 @@ def test_the_sampled_span_is_within_the_bound_and_tight_for_a_contraction():
     generic = System(lambda x, u: 0.2 * x + u, lin.noise, lin.state_space, lin.input_space)
     assert correlation_points(generic, (200, 200), sampled=True) == sampled  # the same means, found by sampling
     assert correlation_points(generic, (200, 200)) >= bound  # no span known in advance: every cell in reach
+
+
+def test_dynamics_levels_pay_their_means_and_a_share_of_a_score_each():
+    from subsim.abstraction.sizing import SECONDS_PER_LEVEL_SCORE, synthesis_seconds
+
+    cells, inputs, steps, pair = 10**6, 5, 20, 1e-7
+    base = synthesis_seconds(cells, inputs, steps, 1.0, pair_seconds=pair)
+    six = synthesis_seconds(cells, inputs, steps, 1.0, pair_seconds=pair, levels=6)
+    # five more means per (cell, input), and five more scores per (cell, input) and step at the level rate
+    assert six - base == pytest.approx(5 * cells * inputs * pair + steps * 5 * cells * inputs * SECONDS_PER_LEVEL_SCORE)

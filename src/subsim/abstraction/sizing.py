@@ -34,6 +34,10 @@ __all__ = ["Budget", "GridChoice", "resolution_scale", "synthesis_seconds", "cou
 #: padding, which a per-cell rate alone misses.
 SECONDS_PER_SCORE = 3.2e-9
 SECONDS_PER_FFT_POINT = 1.9e-8
+#: Each more dynamics level's score per (cell, input) (docs/method.md §5.9); measured on the cold
+#: pendulum's 1.1 M cells × 5 inputs over 20 steps: synthesis 1.24 s with one level, 1.82 s with 6
+#: and 1.74 s with 12 (its abstraction 1.1, 3.6 and 6.3 s: the means, per level).
+SECONDS_PER_LEVEL_SCORE = 0.3e-9
 #: Seconds per (cell, step, varying DFA state) that the Bellman step pays whatever the inputs (the
 #: worst successor, storing the value and the choice, a growing relation's labels of the step):
 #: measured 16–34 ns per cell for 3 inputs on 64 k to 6.4 M cells (benchmarks/user/, 2026-12-23),
@@ -172,7 +176,7 @@ def resolution_scale(system: System) -> np.ndarray:
 
 
 def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float,
-                      fft_points: int | None = None, pair_seconds: float = SECONDS_PER_PAIR) -> float:
+                      fft_points: int | None = None, pair_seconds: float = SECONDS_PER_PAIR, levels: int = 1) -> float:
     """Estimated seconds of one abstraction and synthesis on the CI machine.
 
     Per update (step and live varying DFA state): :data:`SECONDS_PER_SCORE` per (cell, input),
@@ -193,13 +197,18 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
         (:func:`~subsim.abstraction.memory.correlation_points`); ``n_cells`` if omitted.
     pair_seconds : float, default SECONDS_PER_PAIR
         Seconds of abstraction per (cell, input) (:func:`pair_seconds`).
+    levels : int, default 1
+        Dynamics levels of Θ (docs/method.md §5.9): every (cell, input)'s mean is computed once
+        per level, and each more level's scores cost :data:`SECONDS_PER_LEVEL_SCORE` (they sit
+        next to the first's in the correlation, so they mostly hit the cache).
     """
     points = n_cells if fft_points is None else int(fft_points)
     updates = horizon * max(varying_dfa_states, 1.0)
     slower = 1.0 + 0.5 * max(0.0, float(np.log2(max(n_cells, 1) / CACHE_CELLS)))
-    per_update = n_cells * n_inputs * SECONDS_PER_SCORE + slower * (n_cells * SECONDS_PER_CELL_UPDATE
-                                                                     + points * SECONDS_PER_FFT_POINT)
-    return n_cells * n_inputs * pair_seconds + updates * per_update
+    scores = SECONDS_PER_SCORE + (max(int(levels), 1) - 1) * SECONDS_PER_LEVEL_SCORE
+    per_update = n_cells * n_inputs * scores + slower * (n_cells * SECONDS_PER_CELL_UPDATE
+                                                         + points * SECONDS_PER_FFT_POINT)
+    return n_cells * n_inputs * max(int(levels), 1) * pair_seconds + updates * per_update
 
 
 def pair_seconds(system: System, samples: int = 4096) -> float:
@@ -247,18 +256,19 @@ def coupling_seconds(n_cells: int, builds: int, regions: int = 0) -> float:
 
 def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: float, *, syntheses: int,
                 coupling_builds: int, regions: int = 0, fft_points: int | None = None,
-                pair_seconds: float = SECONDS_PER_PAIR, abstractions: int | None = None) -> float:
+                pair_seconds: float = SECONDS_PER_PAIR, abstractions: int | None = None, levels: int = 1) -> float:
     """Estimated seconds of a run's syntheses and stationary relations on one grid.
 
     Parameters
     ----------
-    n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds
+    n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds, levels
         As for :func:`synthesis_seconds`.
     syntheses, coupling_builds, regions, abstractions : int
         As for :func:`choose_grid`.
     """
-    one = synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds)
-    build = n_cells * n_inputs * pair_seconds  # the means of every (cell, input): once per abstraction
+    one = synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds, levels)
+    # the means of every (cell, input) and level: once per abstraction
+    build = n_cells * n_inputs * max(int(levels), 1) * pair_seconds
     built = syntheses if abstractions is None else min(int(abstractions), syntheses)
     return syntheses * one - (syntheses - built) * build + coupling_seconds(n_cells, coupling_builds, regions)
 
@@ -291,7 +301,8 @@ def monte_carlo_seconds(run_steps: int, cores: int) -> float:
 
 def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: int, varying_dfa_states: float,
                 subcells: int = 1, syntheses: int = 1, coupling_builds: int = 0, regions: int = 0,
-                copies: int = 1, budget: Budget | None = None, abstractions: int | None = None) -> GridChoice:
+                copies: int = 1, budget: Budget | None = None, abstractions: int | None = None,
+                levels: int = 1) -> GridChoice:
     """The finest grid, in the problem's proportions, whose estimated cost fits the budget.
 
     Parameters
@@ -320,6 +331,9 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
     abstractions : int, optional
         How many abstractions those syntheses are made on (default one each): a growing
         search builds one per feedback share and synthesises every candidate gain on it.
+    levels : int, default 1
+        Dynamics levels of Θ a growing relation's abstraction gathers every input over
+        (docs/method.md §5.9): its gather index and means are that many times larger.
 
     Returns
     -------
@@ -351,12 +365,16 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         return tuple(int(c) for c in np.maximum(np.ceil(lam * CELLS_PER_SCALE * ratio), 2))
 
     def cost(counts) -> tuple[int, float]:
-        memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
-                                          horizon=horizon, varying_dfa_states=varying_dfa_states)
+        def one(inputs: int, pair_delta: bool) -> int:
+            return estimate_memory(system, counts, inputs, subcells=subcells, n_dfa_states=n_dfa_states,
+                                   horizon=horizon, varying_dfa_states=varying_dfa_states, pair_delta=pair_delta)
+        # a δ per (cell, input) for a stationary relation, or a growing one's gathers over the levels
+        memory = copies * (one(n_inputs, True) if levels <= 1 else max(one(n_inputs, True),
+                                                                       one(n_inputs * levels, False)))
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
                                    syntheses=syntheses, coupling_builds=coupling_builds, pair_seconds=per_pair,
                                    fft_points=correlation_points(system, counts, subcells, sampled=True),
-                                   abstractions=abstractions)
+                                   abstractions=abstractions, levels=levels)
 
     memory, seconds = cost(counts_at(1.0))
     limited_by = "resolution"

@@ -136,17 +136,17 @@ def _share(feedback, n_inputs: int):
 
 
 def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool,
-          levels: MeanLevels | None = None):
+          levels: MeanLevels | None = None, dynamics_levels: int = 1):
     """Estimated peak bytes and seconds of one abstraction and synthesis (with mean levels: one correlation
-    per component and level)."""
+    per component and level; with dynamics levels: every input gathered once per level)."""
     offsets = None if levels is None else levels.offsets
-    need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
-                           horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
-                           mean_offsets=offsets)
+    need = estimate_memory(nominal, grid.counts, n_inputs * dynamics_levels, subcells=subcells,
+                           n_dfa_states=dfa.n_states, horizon=horizon, pair_delta=pair_delta,
+                           varying_dfa_states=dfa.varying_per_step(horizon), mean_offsets=offsets)
     kernels = 1 if levels is None else levels.n_kernels
     return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.varying_per_step(horizon),
                                    kernels * correlation_points(nominal, grid.counts, subcells, sampled=True),
-                                   pair_seconds(nominal))
+                                   pair_seconds(nominal), dynamics_levels)
 
 
 def check_problem(case: Problem | NetworkProblem, coupling: str = "joint") -> str:
@@ -230,7 +230,8 @@ def _memory_line(case: Problem, model, grid: Grid, dfa, plan, kind: str) -> str:
     if not isinstance(plan, SubsimError) and kind != "stationary":
         gathered = gathered_inputs(plan, model)
         if gathered > n_inputs:
-            need = max(need, _cost(nominal, grid, gathered, case.subcells, dfa, case.horizon, pair_delta=False)[0])
+            need = max(need, _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=False,
+                                   dynamics_levels=gathered // n_inputs)[0])
     available = available_memory()
     copies = 2 if kind == "auto" else 1  # "auto" keeps the growing design's abstraction while it designs the other
 
@@ -366,14 +367,14 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
         if means is not None:
             relation += (f", noise means at {list(means.counts)} levels per axis (worst level per step; the boxes "
                          f"carry {np.round(means.residual.max(axis=0), 6).tolist()}, docs/method.md §5.9)")
-        gathered = n_inputs  # the operator's columns: each input once per dynamics level
+        n_levels = 1  # each input gathered once per dynamics level
         if design.parameter_levels is not None:
-            gathered *= parameter_levels(sub.model, design.parameter_levels).n_levels
+            n_levels = parameter_levels(sub.model, design.parameter_levels).n_levels
             relation += f", Θ split into {design.parameter_levels} parts (the worst centre per step, §5.9)"
         lines.append(f"  {name}: {nominal.n_states} states, {model}, spec {sub.spec!r} ({dfa.n_states} DFA states), "
                      f"grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, {relation}")
-        need, seconds = _cost(nominal, grid, gathered, design.subcells, dfa, case.horizon,
-                              pair_delta=design.relation != "growing", levels=means)
+        need, seconds = _cost(nominal, grid, n_inputs, design.subcells, dfa, case.horizon,
+                              pair_delta=design.relation != "growing", levels=means, dynamics_levels=n_levels)
         total += seconds * len(case.sets) * (2 if case.compare_couplings else 1)
         peak += need  # every subsystem's controller (its staged values and policy) is kept to the end
         lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")

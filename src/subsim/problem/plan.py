@@ -385,6 +385,19 @@ def stationary_over_budget(plan: Plan, model) -> str | None:
             "(raise budget_seconds to try it)")
 
 
+def level_count(plan: Plan, model) -> int:
+    """Dynamics levels a growing design of ``plan`` gathers every input over (1 without; docs/method.md §5.9).
+
+    Parameters
+    ----------
+    plan : Plan
+    model : System or UncertainSystem
+        The set's model.
+    """
+    split = set_parameter_levels(model, plan.parameter_levels)
+    return 1 if split is None else split.n_levels
+
+
 def gathered_inputs(plan: Plan, model) -> int:
     """The operator's columns per cell: every abstract input once per dynamics level (docs/method.md §5.9).
 
@@ -394,8 +407,7 @@ def gathered_inputs(plan: Plan, model) -> int:
     model : System or UncertainSystem
         The set's model.
     """
-    split = set_parameter_levels(model, plan.parameter_levels)
-    return int(np.prod(plan.problem.input_levels)) * (1 if split is None else split.n_levels)
+    return int(np.prod(plan.problem.input_levels)) * level_count(plan, model)
 
 
 def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: int = 0,
@@ -421,11 +433,11 @@ def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: in
     cost = run_cost(kind, plan.epsilon, plan.feedback, model, n_sets, n_compared, plan.problem.coupling_regions,
                     growing_search=growing_search)
     syntheses, abstractions, builds, regions = cost
-    seconds = run_seconds(int(np.prod(plan.grid)), gathered_inputs(plan, model), plan.horizon,
+    seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
                           plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
                           regions=regions, pair_seconds=pair_seconds(model.nominal),
                           fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True),
-                          abstractions=abstractions)
+                          abstractions=abstractions, levels=level_count(plan, model))
     return seconds, cost
 
 
@@ -527,15 +539,19 @@ def _cancels(model, share) -> bool:
     return exact_interface(model, grid, 1, share, list(range(nominal.n_inputs))) is not None
 
 
+#: Times the grid is sized again for the syntheses the growing search makes on the last grid chosen.
+SIZING_ROUNDS = 3
+
+
 def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, subcells: int, horizon: int,
                budget: Budget, levels: dict | None = None) -> GridChoice:
     """The grid of ``grid="auto"``: what ``runs`` (sets times constructions) cost, fitted to the budget.
 
-    With dynamics levels every input is gathered once per level (docs/method.md §5.9): the inputs
-    are counted that many times (for the stationary candidate of "auto" too, an upper estimate)."""
+    With dynamics levels every input is gathered once per level (docs/method.md §5.9): the grid
+    choice counts the levels' means and scores (for the stationary candidate of "auto" too, an upper
+    estimate)."""
     model = problem.system
     split = set_parameter_levels(model, levels)
-    gathered = int(np.prod(problem.input_levels)) * (1 if split is None else split.n_levels)
     n_sets = len(problem.parameter_sets) or 1
     if kind == "auto" and not growing_applies(model, share):
         # the stationary relation is then the only candidate, and all of its cost is the run's
@@ -546,17 +562,19 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     def fitted(search) -> GridChoice:
         syntheses, abstractions, builds, regions = run_cost(kind, eps, share, model, n_sets, runs // n_sets - 1,
                                                             problem.coupling_regions, growing_search=search)
-        return choose_grid(model.nominal, gathered, horizon=horizon,
+        return choose_grid(model.nominal, int(np.prod(problem.input_levels)), horizon=horizon,
                            n_dfa_states=dfa.n_states, varying_dfa_states=dfa.varying_per_step(horizon),
                            subcells=subcells, syntheses=syntheses, coupling_builds=builds, regions=regions,
-                           copies=copies, budget=budget, abstractions=abstractions)
+                           copies=copies, budget=budget, abstractions=abstractions,
+                           levels=1 if split is None else split.n_levels)
 
     choice = fitted(None)
     if kind not in ("growing", "auto"):
         return choice
     # the default count assumes every share and five gains each; the search often makes far fewer syntheses
-    # (distinct gains, shares that fit): size the grid for those, and keep the finer grid only where the
-    # search makes no more of them there than were counted
+    # (distinct gains, shares that fit): size the grid for those, and keep the finer grid where the search
+    # makes no more of them there than were counted; where it makes more (a share fits only there), size
+    # again for that count
     def searched(counts):
         return growing_search_size(model, Grid(model.nominal.state_space, counts), problem.input_levels, subcells,
                                    horizon, share, split)
@@ -564,9 +582,12 @@ def _auto_grid(problem: Problem, kind: str, eps, share, runs: int, dfa: DFA, sub
     search = searched(choice.counts)
     if not search[0]:
         return choice
-    finer = fitted(search)
-    if tuple(finer.counts) != tuple(choice.counts) and searched(finer.counts)[0] <= search[0]:
-        return finer
+    for _ in range(SIZING_ROUNDS):
+        finer = fitted(search)
+        there = searched(finer.counts)
+        if there[0] <= search[0]:
+            return finer
+        search = there  # more shares fit on the finer grid: size again for what the search makes there
     return choice
 
 
