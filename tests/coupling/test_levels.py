@@ -51,6 +51,9 @@ def test_levels_split_each_uncertain_coordinate_and_say_what_is_left():
     np.testing.assert_allclose(levels.offsets[1], [[0, -2 / 300], [0, 0], [0, 2 / 300]], atol=1e-15)
     np.testing.assert_allclose(levels.residual, [[0.01, 1 / 300], [0, 1 / 300]], rtol=1e-9, atol=1e-14)
     assert levels.n_kernels == 6
+    # numpy integers read as ints, a 0-d array for every axis
+    assert mean_levels(drifting_car(), np.array([1, 3])).counts == (1, 3)
+    assert mean_levels(drifting_car(), np.array(3)).counts == (3, 3)
 
 
 @settings(max_examples=60, deadline=None)

@@ -96,7 +96,8 @@ def mean_levels(model: UncertainSystem, counts: int | Sequence[int]) -> MeanLeve
         raise ModelError("mean levels are for an uncertain model (its noise means ranging over Θ)",
                          argument="model")
     n = model.nominal.n_states
-    raw = [counts] * n if np.isscalar(counts) else list(counts)
+    raw = np.ravel(np.asarray(counts, dtype=object)).tolist()  # numpy integers as ints, one int for every axis
+    raw = raw * n if np.ndim(counts) == 0 else raw
     if len(raw) != n or not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1
                                 for c in raw):
         raise ModelError(f"mean_levels must be a positive integer or one per state axis ({n}), got {counts!r}",
