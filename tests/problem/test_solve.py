@@ -147,3 +147,13 @@ def test_report_writes_the_arrays_of_each_sets_guarantee_once_and_the_comparison
     with pytest.raises(ModelError) as err:
         report(solution, tmp_path / "bad", arrays="some")
     assert err.value.argument == "arrays" and not (tmp_path / "bad").exists()
+
+
+def test_a_growing_run_says_which_levels_of_theta_it_carried():
+    from subsim.problem.reporter import summary_of
+
+    problem = dataclasses.replace(CASES["package-delivery"], x0=[(-4.0, 4.0)])
+    solution = solve(problem, **{**SETTINGS, "relation": "growing", "feedback": (0.1, 0.1)})
+    rows = summary_of(solution)["sets"]
+    # parameter_levels = "auto": the input gain's deviation fills the boxes, so θ is split (method §5.9)
+    assert all(rows[name]["parameter_levels"] == {"theta": 6} for name in solution.sets)

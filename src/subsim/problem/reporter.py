@@ -166,6 +166,9 @@ def _set_row(run, horizon: int) -> dict:
         "horizon": horizon,
         **({"halfwidths": relation.halfwidths.tolist(), "feedback_candidates": report.candidates}
            if run.coupling == "growing" else {}),
+        # the levels of Θ a growing relation's abstraction is robust over (method §5.9)
+        **{k: report.details[k] for k in ("parameter_levels", "mean_levels", "mean_residual")
+           if k in (report.details or {})},
         "converged": result.converged,
         "iterations": result.iterations,
     }
