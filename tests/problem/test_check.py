@@ -11,7 +11,7 @@ from subsim.abstraction.grid import Grid, residual_halfwidths
 from subsim.abstraction.memory import estimate_memory
 from subsim.abstraction.sizing import RUN_BASE_MIB, monte_carlo_seconds
 from subsim.cases import CASES
-from subsim.coupling.levels import auto_parameter_levels, mean_levels, set_parameter_levels
+from subsim.coupling.levels import mean_levels, set_parameter_levels
 from subsim.coupling.relate import floor
 from subsim.errors import ModelError
 from subsim.network.local import local_setup, local_shares
@@ -133,13 +133,12 @@ def test_memory_line(name):
     case = dataclasses.replace(CASES[name], grid=(120, 90), horizon=25)
     nominal = case.system.nominal
     dfa = to_dfa(case.spec, nominal.atoms)
+    levels = set_parameter_levels(case.system, make_plan(case, progress=False).parameter_levels)
+    # the growing relation gathers every input once per level of Θ (method §5.9)
+    n_levels = 1 if levels is None else levels.n_levels
     need = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
-                           n_dfa_states=dfa.n_states, horizon=25, varying_dfa_states=dfa.varying_per_step(25))
-    levels = set_parameter_levels(case.system, auto_parameter_levels(case.system))
-    if levels is not None:  # the growing relation gathers every input once per level of Θ (method §5.9)
-        need = max(need, estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)) * levels.n_levels,
-                                         subcells=case.subcells, n_dfa_states=dfa.n_states, horizon=25,
-                                         pair_delta=False, varying_dfa_states=dfa.varying_per_step(25)))
+                           n_dfa_states=dfa.n_states, horizon=25, varying_dfa_states=dfa.varying_per_step(25),
+                           n_levels=n_levels)
     text = line(check_problem(case), "memory estimate")
     assert text.startswith(f"memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, ")
     # the whole run: the interpreter and its libraries, and one abstraction (two where relation = "auto"), its
@@ -147,11 +146,7 @@ def test_memory_line(name):
     copies = 2 if case.relation == "auto" else 1
     likely = estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)), subcells=case.subcells,
                              n_dfa_states=dfa.n_states, horizon=25, pair_delta=case.relation != "growing",
-                             sampled=True, varying_dfa_states=dfa.varying_per_step(25))
-    if levels is not None:
-        likely = max(likely, estimate_memory(nominal, (120, 90), int(np.prod(case.input_levels)) * levels.n_levels,
-                                             subcells=case.subcells, n_dfa_states=dfa.n_states, horizon=25,
-                                             pair_delta=False, sampled=True, varying_dfa_states=dfa.varying_per_step(25)))
+                             sampled=True, varying_dfa_states=dfa.varying_per_step(25), n_levels=n_levels)
     assert likely <= need
     assert f"peak about {RUN_BASE_MIB + copies * likely / 2**20:.0f} MiB for the whole run" in text
 
@@ -225,7 +220,9 @@ def test_car_platoon_growing_relations():
 
 def test_successor_of_growing_waits():
     case = CASES["car-platoon"]
-    designs = dict(case.designs, follower=dataclasses.replace(case.designs["follower"], relation="stationary"))
+    # a stationary design carries no levels of Θ (method §5.9)
+    designs = dict(case.designs, follower=dataclasses.replace(case.designs["follower"], relation="stationary",
+                                                              mean_levels=None))
     report = check_network(dataclasses.replace(case, designs=designs))
     assert "feasible epsilon: known once its predecessors with growing relations are synthesised" in report
 
@@ -233,7 +230,7 @@ def test_successor_of_growing_waits():
 def test_stationary_uncertain_subsystem_floor():
     case = CASES["car-platoon"]
     designs = dict(case.designs, leader=dataclasses.replace(case.designs["leader"], relation="stationary",
-                                                            grid=(200, 20), feedback=(0.15,)))
+                                                            grid=(200, 20), feedback=(0.15,), mean_levels=None))
     changed = dataclasses.replace(case, designs=designs)
     report = check_network(changed)
     setup, (found, how) = network_floors(changed)["leader"]

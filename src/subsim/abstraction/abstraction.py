@@ -147,7 +147,7 @@ def abstract(
         Levels of each noise component's mean (a relation's ``mean_offsets``, docs/method.md
         §5.9): the operator is then robust over them.
     level_systems : sequence of System, optional
-        The model at the centre of each sub-box of Θ (a relation's ``level_points``, docs/method.md
+        The model at the centre of each sub-box of Θ (``relation.level_systems(model)``, docs/method.md
         §5.9): each input gets one successor mean per level, the worst of which the synthesis
         takes. ``system`` stays the nominal model (its noise is the operator's).
 
@@ -185,7 +185,7 @@ def abstract(
     mean_offsets = check_mean_offsets(mean_offsets, system.noise)
     levels = _check_level_systems(level_systems, system)
     the_grid = Grid(system.state_space, grid)
-    check_memory(system, the_grid.counts, len(input_set) * len(levels), subcells=subcells,
+    check_memory(system, the_grid.counts, len(input_set), n_levels=len(levels), subcells=subcells,
                  tail_tolerance=tail_tolerance,
                  n_dfa_states=n_dfa_states, horizon=horizon, memory_limit=memory_limit, pair_delta=pair_delta,
                  varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets)

@@ -17,7 +17,7 @@ from scipy import fft
 
 from ..errors import GridTooLargeError
 from ..models.system import LinearSystem, System
-from .operator import MEANS_CHUNK_BYTES, kernel_bandwidth
+from .operator import MEANS_CHUNK_BYTES, kernel_bandwidth, robust_kernels
 
 __all__ = ["AUTO_FLOAT32_BYTES", "available_memory", "estimate_memory", "check_memory", "correlation_points"]
 
@@ -54,6 +54,7 @@ def estimate_memory(
     sampled: bool = False,
     varying_dfa_states: float | None = None,
     mean_offsets: Sequence[np.ndarray] | None = None,
+    n_levels: int = 1,
 ) -> int:
     """Estimated peak bytes of abstraction plus synthesis, computed without allocating.
 
@@ -92,25 +93,29 @@ def estimate_memory(
     mean_offsets : sequence of ndarray of shape (L_k, n), optional
         The noise means' levels (:class:`~subsim.abstraction.operator.TransitionOperator`):
         one spectrum per (component, level) and two more work arrays per correlation block.
+    n_levels : int, default 1
+        Dynamics levels of Θ (docs/method.md §5.9): every input is gathered, and its means
+        computed, once per level (the δ per (cell, input) is not repeated).
     """
     counts = np.asarray(counts, dtype=np.int64)
+    n_levels = max(int(n_levels), 1)
     N = int(np.prod(counts))
     n = counts.size
     widths = system.state_space.widths / counts
     band = np.array(kernel_bandwidth(system.noise, widths, tail_tolerance, mean_offsets))
-    kernels = 1 if mean_offsets is None else sum(len(o) for o in mean_offsets)
+    kernels = robust_kernels(mean_offsets)
     padded = counts + 2 * band
     lo, hi, fft_shape = _correlation_shape(system, counts, widths, band, sampled)
     fft_cells = int(np.prod(fft_shape))
     combos = subcells**n
     pairs = N * n_inputs
-    # one chunk of x, u and f(x, u) per pair with its snapping temporaries (rel, idx, sub, positions)
-    chunk_pairs = min(pairs, max(n_inputs, MEANS_CHUNK_BYTES // (8 * n)))
+    # one chunk of x, u and f(x, u) per gathered column with its snapping temporaries (rel, idx, sub, positions)
+    chunk_pairs = min(pairs * n_levels, max(n_inputs * n_levels, MEANS_CHUNK_BYTES // (8 * n)))
     means = 9 * chunk_pairs * n * 8 + chunk_pairs * system.n_inputs * 8
-    gather = pairs * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
+    gather = pairs * n_levels * (4 if combos * int(np.prod(padded)) < 2**31 - 1 else 8)
     spectra = combos * kernels * fft_cells * 8
     block = int(np.prod(hi - lo + 1)) * 8
-    fft_work = combos * block + 4 * fft_cells * 8 + (0 if mean_offsets is None else 2 * block)
+    fft_work = combos * block + 4 * fft_cells * 8 + (0 if kernels == 1 else 2 * block)
     # δ per (cell, input), the previous stage, W, the new row
     synthesis = pairs * 8 * bool(pair_delta) + (n_dfa_states + 4) * N * 8
     if horizon is None:
@@ -207,6 +212,7 @@ def check_memory(
     pair_delta: bool = True,
     varying_dfa_states: float | None = None,
     mean_offsets: Sequence[np.ndarray] | None = None,
+    n_levels: int = 1,
 ) -> int:
     """Refuse, before anything is allocated, a grid whose estimated memory exceeds the budget.
 
@@ -235,6 +241,7 @@ def check_memory(
     varying_dfa_states : float, optional
         As for :func:`estimate_memory`.
     mean_offsets : sequence of ndarray, optional
+    n_levels : int, default 1
         As for :func:`estimate_memory`.
 
     Raises
@@ -244,7 +251,7 @@ def check_memory(
     limit = int(0.8 * available_memory()) if memory_limit is None else int(memory_limit)
     need = estimate_memory(system, counts, n_inputs, subcells=subcells, tail_tolerance=tail_tolerance,
                            n_dfa_states=n_dfa_states, horizon=horizon, pair_delta=pair_delta,
-                           varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets)
+                           varying_dfa_states=varying_dfa_states, mean_offsets=mean_offsets, n_levels=n_levels)
     if need > limit:
         raise GridTooLargeError(
             f"grid {tuple(counts)} with {n_inputs} inputs and s={subcells} is too large",

@@ -31,7 +31,7 @@ from ..threads import parallel_threads
 from ..models.noise import GaussianMixture
 from .grid import Grid
 
-__all__ = ["TransitionOperator", "check_mean_offsets", "interval_probability", "kernel_bandwidth"]
+__all__ = ["TransitionOperator", "check_mean_offsets", "interval_probability", "kernel_bandwidth", "robust_kernels"]
 
 _UNIT_ROUNDOFF = np.finfo(float).eps / 2
 #: Working-set bound for the successor means computed per chunk of cells.
@@ -96,6 +96,21 @@ def _level_means(noise: GaussianMixture, mean_offsets) -> tuple[np.ndarray, np.n
     return means, component
 
 
+def robust_kernels(mean_offsets) -> int:
+    """Kernels one correlation of an operator with these mean levels runs per sub-cell combination.
+
+    One mixed kernel without levels, or with one level per component (a mixture with moved
+    means); ``Σ_k L_k`` otherwise (:class:`TransitionOperator`).
+
+    Parameters
+    ----------
+    mean_offsets : sequence of array_like of shape (L_k, n), or None
+    """
+    if mean_offsets is None or all(len(o) == 1 for o in mean_offsets):
+        return 1
+    return int(sum(len(o) for o in mean_offsets))
+
+
 def check_mean_offsets(mean_offsets, noise: GaussianMixture) -> tuple[np.ndarray, ...] | None:
     """``mean_offsets`` as a tuple of finite float arrays, one (L_k, n) per component, L_k ≥ 1 (None kept).
 
@@ -104,6 +119,16 @@ def check_mean_offsets(mean_offsets, noise: GaussianMixture) -> tuple[np.ndarray
     mean_offsets : sequence of array_like, or None
     noise : GaussianMixture
         The nominal noise the offsets move.
+
+    Returns
+    -------
+    tuple of ndarray of shape (L_k, n), or None
+
+    Raises
+    ------
+    ModelError
+        If there is not one array per component, or one is empty, not finite or of the
+        wrong width.
     """
     if mean_offsets is None:
         return None
@@ -251,7 +276,8 @@ class TransitionOperator:
         self.subcells = int(subcells)
         self.tail_tolerance = float(tail_tolerance)
         self.mean_offsets = check_mean_offsets(mean_offsets, noise)
-        self._mixed = self.mean_offsets is None or all(len(o) == 1 for o in self.mean_offsets)
+        # one level per component is a mixture with moved means: one spectrum per combination
+        self._mixed = robust_kernels(self.mean_offsets) == 1
         n = grid.dim
         g = grid.widths
         s = self.subcells
@@ -386,7 +412,6 @@ class TransitionOperator:
         rows = len(component)
         spectral_shape = list(self.fft_shape)
         spectral_shape[-1] = self.fft_shape[-1] // 2 + 1
-        # one level per component is a mixture with moved means: one spectrum per combination
         mixed = self._mixed
         spectra = np.zeros((self._n_combos, *(() if mixed else (rows,)), *spectral_shape), dtype=complex)
         norms = np.zeros((self._n_combos, rows, 2))

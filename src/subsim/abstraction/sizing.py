@@ -365,12 +365,9 @@ def choose_grid(system: System, n_inputs: int, *, horizon: int, n_dfa_states: in
         return tuple(int(c) for c in np.maximum(np.ceil(lam * CELLS_PER_SCALE * ratio), 2))
 
     def cost(counts) -> tuple[int, float]:
-        def one(inputs: int, pair_delta: bool) -> int:
-            return estimate_memory(system, counts, inputs, subcells=subcells, n_dfa_states=n_dfa_states,
-                                   horizon=horizon, varying_dfa_states=varying_dfa_states, pair_delta=pair_delta)
-        # a δ per (cell, input) for a stationary relation, or a growing one's gathers over the levels
-        memory = copies * (one(n_inputs, True) if levels <= 1 else max(one(n_inputs, True),
-                                                                       one(n_inputs * levels, False)))
+        # a δ per (cell, input) (a stationary relation's; a growing one needs less), the levels' gathers
+        memory = copies * estimate_memory(system, counts, n_inputs, subcells=subcells, n_dfa_states=n_dfa_states,
+                                          horizon=horizon, varying_dfa_states=varying_dfa_states, n_levels=levels)
         return memory, run_seconds(int(np.prod(counts)), n_inputs, horizon, varying_dfa_states,
                                    syntheses=syntheses, coupling_builds=coupling_builds, pair_seconds=per_pair,
                                    fft_points=correlation_points(system, counts, subcells, sampled=True),

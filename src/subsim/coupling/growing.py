@@ -926,16 +926,16 @@ def _initial_box(initial, grid: Grid, n: int) -> np.ndarray:
 
 
 def _parametric_deviation(model, uncertain: bool, grid: Grid, pts, m: int, n: int, ext: list, internal: list,
-                          h_int, A, B, state_spread, domain: Box | None = None, split: _Split | None = None):
-    """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ and the inputs, and its
-    parts linear in |e| and in |Ke| (for a known model: the spread of ∂f/∂x around A, and none).
+                          h_int, A, B, state_spread, domain: Box | None, split: _Split):
+    """``(dev_const, dJ, dB)``: the parametric deviation's constant part over Θ (each sub-box's about its
+    centre, with dynamics levels) and the inputs, and its parts linear in |e| and in |Ke| (for a known
+    model: the spread of ∂f/∂x around A, and none).
 
     Without a domain the deviation is taken at x̂ (every cell centre) and its change to x,
     ``(A_θ − Â) e``, enters as ``dJ |e|``. With one it is taken at x itself, over the domain
     (x stays in it while the relation matters), and ``dJ`` keeps only the input spread.
     """
     dev_const, dJ, dB = np.zeros(n), state_spread, np.zeros((n, len(ext)))
-    split = _Split() if split is None else split
     if not uncertain:
         return dev_const, dJ, dB
     hull = np.array([[grid.axis_centers(d)[[0, -1]] for d in range(n)]]).transpose(0, 2, 1) if domain is None \

@@ -26,7 +26,7 @@ from ..models.parameters import ParameterBox
 from ..models.uncertain import UncertainSystem
 
 __all__ = ["MeanLevels", "mean_levels", "ParameterLevels", "parameter_levels", "auto_parameter_levels",
-           "set_parameter_levels"]
+           "set_mean_levels", "set_parameter_levels"]
 
 #: The most dynamics levels (sub-boxes of Θ) one abstraction may be robust over: each is one
 #: more gather index of cells × inputs.
@@ -104,8 +104,10 @@ def mean_levels(model: UncertainSystem, counts: int | Sequence[int]) -> MeanLeve
                          argument="mean_levels")
     box, noise = model.parameters, model.noise
     nominal = noise.means_at(box.nominal)
-    lower = np.array([[box.lower[e] if isinstance(e, str) else e for e in row] for row in noise.means], float)
-    upper = np.array([[box.upper[e] if isinstance(e, str) else e for e in row] for row in noise.means], float)
+
+    def bound(side: dict) -> np.ndarray:
+        return np.array([[side[e] if isinstance(e, str) else e for e in row] for row in noise.means], float)
+    lower, upper = bound(box.lower), bound(box.upper)
     if not np.any(upper > lower):
         raise ModelError("mean levels need an uncertain noise mean: every mean of this model's noise is known",
                          argument="mean_levels")
@@ -147,6 +149,7 @@ class ParameterLevels:
 
     @property
     def n_levels(self) -> int:
+        """Sub-boxes of Θ (successor means per input)."""
         return len(self.points)
 
 
@@ -239,6 +242,26 @@ def auto_parameter_levels(model) -> dict | None:
     return {names[0]: AUTO_PARAMETER_LEVELS} if len(names) == 1 else {n: 2 for n in names[:3]}
 
 
+def set_mean_levels(model, counts) -> MeanLevels | None:
+    """:func:`mean_levels` of one uncertainty set (None where its noise means are all known, or without counts).
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+        The model over one set (a tight set may fix a mean another set leaves open).
+    counts : int, sequence of int, or None
+
+    Returns
+    -------
+    MeanLevels or None
+    """
+    if counts is None or not isinstance(model, UncertainSystem):
+        return None
+    box = model.parameters
+    uncertain = {e for row in model.noise.means for e in row if isinstance(e, str) and e in box.uncertain}
+    return mean_levels(model, counts) if uncertain else None
+
+
 def set_parameter_levels(model, counts: Mapping[str, int] | None) -> ParameterLevels | None:
     """:func:`parameter_levels` of one uncertainty set, over the named parameters it leaves uncertain (None
     where it leaves none, or without counts).
@@ -248,6 +271,10 @@ def set_parameter_levels(model, counts: Mapping[str, int] | None) -> ParameterLe
     model : System or UncertainSystem
         The model over one set (a tight set may fix a parameter another set leaves open).
     counts : mapping of str to int, or None
+
+    Returns
+    -------
+    ParameterLevels or None
     """
     if not counts or not isinstance(model, UncertainSystem):
         return None

@@ -24,7 +24,7 @@ from ..abstraction.grid import Grid, InputSet, level_grid
 from ..abstraction.memory import check_memory
 from ..controller.refined import RefinedController
 from ..coupling.growing import GrowingRelation
-from ..coupling.levels import mean_levels, set_parameter_levels
+from ..coupling.levels import set_mean_levels, set_parameter_levels
 from ..coupling.relate import CouplingSetup, relate
 from ..coupling.report import CouplingReport
 from ..coupling.relation import Relation
@@ -90,6 +90,11 @@ class LocalDesign:
     relation: str = "stationary"
     mean_levels: int | tuple[int, ...] | None = None
     parameter_levels: dict | None = None
+
+    def __post_init__(self):
+        if self.relation != "growing" and (self.mean_levels is not None or self.parameter_levels is not None):
+            raise ModelError(f"levels of Θ (mean_levels, parameter_levels) are for growing relations only, this "
+                             f"design's relation is {self.relation!r} (docs/method.md §5.9)", argument="designs")
 
     def output_precision(self, output: int) -> float:
         """The precision ε_i of one output axis (ε itself when scalar).
@@ -301,7 +306,7 @@ def local_setup(network: Network, name: str, design: LocalDesign, *, horizon: in
     controller_points = level_grid(Box(lo, hi), design.input_levels)
     inputs = InputSet.product(controller_points, adversary, ext, internal) if internal else \
         InputSet(np.asarray(controller_points))
-    levels = None if design.mean_levels is None else mean_levels(model, design.mean_levels)
+    levels = set_mean_levels(model, design.mean_levels)  # a set that fixes the means drops them
     split = set_parameter_levels(model, design.parameter_levels)  # a set that fixes a named parameter drops it
     return CouplingSetup(model, Grid(nominal.state_space, design.grid), inputs, design.subcells,
                          feedback=design.feedback, input_halfwidths=half, horizon=horizon,
@@ -354,7 +359,7 @@ def local_synthesis(network: Network, name: str, design: LocalDesign, *, horizon
     pair_delta = design.relation != "growing"
     offsets = None if setup.mean_levels is None else setup.mean_levels.offsets
     n_levels = 1 if setup.parameter_levels is None else setup.parameter_levels.n_levels
-    check_memory(nominal, grid.counts, len(inputs) * n_levels, subcells=design.subcells, horizon=horizon,
+    check_memory(nominal, grid.counts, len(inputs), n_levels=n_levels, subcells=design.subcells, horizon=horizon,
                  n_dfa_states=dfa.n_states, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
                  mean_offsets=offsets)
     t0 = time.perf_counter()

@@ -11,13 +11,14 @@ from ..abstraction.grid import Grid
 from ..abstraction.sizing import (RUN_BASE_SECONDS, RUN_BASE_SECONDS_NETWORK, monte_carlo_seconds, pair_seconds,
                                  run_peak_mib, synthesis_seconds)
 from ..threads import processes_for
-from .plan import (LEVELS_GAIN, design_seconds, feedback_share, gathered_inputs, growing_applies, growing_form_for,
-                   growing_search_size, make_plan, stationary_over_budget)
+from .plan import (LEVELS_GAIN, design_seconds, feedback_share, growing_applies, growing_form_for,
+                   growing_search_size, level_count, make_plan, stationary_over_budget)
 from .problem import Problem, NetworkProblem
 from ..models.system import LinearSystem
 from ..models.uncertain import UncertainSystem
 from ..coupling.relate import COUPLINGS, floor
-from ..coupling.levels import MeanLevels, auto_parameter_levels, mean_levels, parameter_levels, set_parameter_levels
+from ..abstraction.operator import robust_kernels
+from ..coupling.levels import MeanLevels, auto_parameter_levels, set_mean_levels, set_parameter_levels
 from ..errors import InfeasibleCouplingError, ModelError, SubsimError
 from ..network.local import local_setup, local_shares
 from ..spec.dfa import to_dfa
@@ -136,14 +137,14 @@ def _share(feedback, n_inputs: int):
 
 
 def _cost(nominal, grid: Grid, n_inputs: int, subcells: int, dfa, horizon: int, *, pair_delta: bool,
-          levels: MeanLevels | None = None, dynamics_levels: int = 1):
+          mean_levels: MeanLevels | None = None, dynamics_levels: int = 1):
     """Estimated peak bytes and seconds of one abstraction and synthesis (with mean levels: one correlation
     per component and level; with dynamics levels: every input gathered once per level)."""
-    offsets = None if levels is None else levels.offsets
-    need = estimate_memory(nominal, grid.counts, n_inputs * dynamics_levels, subcells=subcells,
-                           n_dfa_states=dfa.n_states, horizon=horizon, pair_delta=pair_delta,
-                           varying_dfa_states=dfa.varying_per_step(horizon), mean_offsets=offsets)
-    kernels = 1 if levels is None else levels.n_kernels
+    offsets = None if mean_levels is None else mean_levels.offsets
+    need = estimate_memory(nominal, grid.counts, n_inputs, subcells=subcells, n_dfa_states=dfa.n_states,
+                           horizon=horizon, pair_delta=pair_delta, varying_dfa_states=dfa.varying_per_step(horizon),
+                           mean_offsets=offsets, n_levels=dynamics_levels)
+    kernels = robust_kernels(offsets)
     return need, synthesis_seconds(grid.n_cells, n_inputs, horizon, dfa.varying_per_step(horizon),
                                    kernels * correlation_points(nominal, grid.counts, subcells, sampled=True),
                                    pair_seconds(nominal), dynamics_levels)
@@ -223,26 +224,20 @@ def _memory_line(case: Problem, model, grid: Grid, dfa, plan, kind: str) -> str:
     """One abstraction and synthesis's memory, and the whole run's likely peak."""
     nominal = model.nominal
     n_inputs = int(np.prod(case.input_levels))
-    # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does; a growing
-    # relation over dynamics levels gathers every input once per level instead (one δ per step)
-    need, _ = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True)
-    gathered = n_inputs
-    if not isinstance(plan, SubsimError) and kind != "stationary":
-        gathered = gathered_inputs(plan, model)
-        if gathered > n_inputs:
-            need = max(need, _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=False,
-                                   dynamics_levels=gathered // n_inputs)[0])
+    levelled = not isinstance(plan, SubsimError) and kind != "stationary"
+    n_levels = level_count(plan, model) if levelled else 1
+    means = set_mean_levels(model, plan.mean_levels) if levelled else None
+    # the run's refusal counts a δ per (cell, input) whatever the relation, as this figure does, and the
+    # levels of Θ a growing design gathers over
+    need, _ = _cost(nominal, grid, n_inputs, case.subcells, dfa, case.horizon, pair_delta=True, mean_levels=means,
+                    dynamics_levels=n_levels)
     available = available_memory()
     copies = 2 if kind == "auto" else 1  # "auto" keeps the growing design's abstraction while it designs the other
-
-    def likely_bytes(inputs: int, pair_delta: bool) -> int:
-        # the likely peak: the cells the means occupy, sampled
-        return estimate_memory(nominal, grid.counts, inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
-                               horizon=case.horizon, pair_delta=pair_delta, sampled=True,
-                               varying_dfa_states=dfa.varying_per_step(case.horizon))
-
-    # a growing relation's δ is one number per step
-    likely = max(likely_bytes(n_inputs, case.relation != "growing"), likely_bytes(gathered, False))
+    # the likely peak: the cells the means occupy, sampled, and a growing relation's δ one number per step
+    likely = estimate_memory(nominal, grid.counts, n_inputs, subcells=case.subcells, n_dfa_states=dfa.n_states,
+                             horizon=case.horizon, pair_delta=case.relation != "growing", sampled=True,
+                             varying_dfa_states=dfa.varying_per_step(case.horizon), n_levels=n_levels,
+                             mean_offsets=None if means is None else means.offsets)
     return (f"  memory estimate: {need / 2**20:.0f} MiB for one abstraction and synthesis, peak about "
             f"{run_peak_mib(likely, copies):.0f} MiB for the whole run (available now: {available / 2**20:.0f} MiB)"
             + ("; over 80 % of it, so `subsim run` refuses this grid before any step" if need > 0.8 * available
@@ -271,8 +266,9 @@ def _levels_note(plan, model) -> str:
         + (", chosen by parameter_levels = \"auto\")" if plan.problem.parameter_levels == "auto" else ")")]
     if plan.mean_levels is not None:
         parts.append(f"noise means at {list(plan.mean_levels)} levels per axis")
-    if not parts and plan.problem.parameter_levels == "auto" and auto_parameter_levels(model) is not None:
-        return (f"none: splitting Θ as {auto_parameter_levels(model)} would leave more than {LEVELS_GAIN:.0%} of "
+    auto = auto_parameter_levels(model) if plan.problem.parameter_levels == "auto" else None
+    if not parts and auto is not None:
+        return (f"none: splitting Θ as {auto} would leave more than {LEVELS_GAIN:.0%} of "
                 "the boxes' growth on a probe grid (parameter_levels = \"auto\"), so every deviation over Θ is "
                 "carried in the boxes")
     return "; ".join(parts) or "none (every deviation over Θ is carried in the boxes)"
@@ -363,18 +359,18 @@ def check_network(case: NetworkProblem, coupling: str = "joint") -> str:
             "linear" if isinstance(nominal, LinearSystem) else "known nonlinear")
         relation = ("growing relation" if design.relation == "growing"
                     else f"stationary relation, epsilon {design.epsilon}")
-        means = None if design.mean_levels is None else mean_levels(sub.model, design.mean_levels)
+        means = set_mean_levels(sub.model, design.mean_levels)
         if means is not None:
             relation += (f", noise means at {list(means.counts)} levels per axis (worst level per step; the boxes "
                          f"carry {np.round(means.residual.max(axis=0), 6).tolist()}, docs/method.md §5.9)")
-        n_levels = 1  # each input gathered once per dynamics level
-        if design.parameter_levels is not None:
-            n_levels = parameter_levels(sub.model, design.parameter_levels).n_levels
+        split = set_parameter_levels(sub.model, design.parameter_levels)
+        n_levels = 1 if split is None else split.n_levels  # each input gathered once per dynamics level
+        if split is not None:
             relation += f", Θ split into {design.parameter_levels} parts (the worst centre per step, §5.9)"
         lines.append(f"  {name}: {nominal.n_states} states, {model}, spec {sub.spec!r} ({dfa.n_states} DFA states), "
                      f"grid {tuple(grid.counts)} = {grid.n_cells} cells x {n_inputs} inputs, {relation}")
         need, seconds = _cost(nominal, grid, n_inputs, design.subcells, dfa, case.horizon,
-                              pair_delta=design.relation != "growing", levels=means, dynamics_levels=n_levels)
+                              pair_delta=design.relation != "growing", mean_levels=means, dynamics_levels=n_levels)
         total += seconds * len(case.sets) * (2 if case.compare_couplings else 1)
         peak += need  # every subsystem's controller (its staged values and policy) is kept to the end
         lines.append(f"    {_local_epsilon_floor(net, name, case.designs, coupling)}")

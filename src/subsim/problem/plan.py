@@ -18,7 +18,8 @@ from ..abstraction.memory import check_memory, correlation_points
 from ..abstraction.sizing import Budget, GridChoice, choose_grid, pair_seconds, run_seconds
 from ..coupling.cancelled import exact_interface
 from ..coupling.growing import growing_form
-from ..coupling.levels import auto_parameter_levels, set_parameter_levels
+from ..abstraction.operator import robust_kernels
+from ..coupling.levels import auto_parameter_levels, set_mean_levels, set_parameter_levels
 from ..coupling.relate import COUPLINGS
 from ..errors import ModelError
 from ..models.system import LinearSystem, System
@@ -398,16 +399,10 @@ def level_count(plan: Plan, model) -> int:
     return 1 if split is None else split.n_levels
 
 
-def gathered_inputs(plan: Plan, model) -> int:
-    """The operator's columns per cell: every abstract input once per dynamics level (docs/method.md §5.9).
-
-    Parameters
-    ----------
-    plan : Plan
-    model : System or UncertainSystem
-        The set's model.
-    """
-    return int(np.prod(plan.problem.input_levels)) * level_count(plan, model)
+def _mean_kernels(plan: Plan, model) -> int:
+    """Kernels per correlation of a growing design over the plan's noise-mean levels (1 without; method §5.9)."""
+    means = set_mean_levels(model, plan.mean_levels)
+    return robust_kernels(None if means is None else means.offsets)
 
 
 def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: int = 0,
@@ -436,7 +431,8 @@ def design_seconds(plan: Plan, model, kind: str, n_sets: int = 1, n_compared: in
     seconds = run_seconds(int(np.prod(plan.grid)), int(np.prod(plan.problem.input_levels)), plan.horizon,
                           plan.dfa.varying_per_step(plan.horizon), syntheses=syntheses, coupling_builds=builds,
                           regions=regions, pair_seconds=pair_seconds(model.nominal),
-                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True),
+                          fft_points=correlation_points(model.nominal, plan.grid, plan.problem.subcells, sampled=True)
+                          * _mean_kernels(plan, model),
                           abstractions=abstractions, levels=level_count(plan, model))
     return seconds, cost
 
@@ -641,6 +637,14 @@ def _auto_levels(problem: Problem, share) -> dict | None:
     return counts if plain is None or split <= LEVELS_GAIN * plain else None
 
 
+def _checked_memory(model, counts, n_inputs: int, subcells: int, dfa: DFA, horizon: int, levels, means) -> int:
+    """One abstraction and synthesis's estimated bytes on ``counts``, with the levels of Θ (refused over budget)."""
+    split, mean_split = set_parameter_levels(model, levels), set_mean_levels(model, means)
+    return check_memory(model.nominal, counts, n_inputs, n_levels=1 if split is None else split.n_levels,
+                        subcells=subcells, mean_offsets=None if mean_split is None else mean_split.offsets,
+                        n_dfa_states=dfa.n_states, horizon=horizon, varying_dfa_states=dfa.varying_per_step(horizon))
+
+
 def _budget(budget, problem: Problem) -> Budget:
     if budget is not None and not isinstance(budget, Budget):
         raise ModelError(f"budget must be a subsim.Budget, got {type(budget).__name__}", argument="budget")
@@ -679,9 +683,7 @@ def _plan(problem: Problem, *, grid: Sequence[int] | str | None = None, epsilon=
     choice = _auto_grid(problem, kind, eps, share, len(sets) * len(couplings), dfa, s, T, budget, levels) \
         if isinstance(grid, str) and grid == "auto" else None
     counts = _grid(grid if choice is None else choice.counts, base.n_states)
-    split = set_parameter_levels(model, levels)
-    estimate = check_memory(base, counts, n_inputs * (1 if split is None else split.n_levels), subcells=s,
-                            n_dfa_states=dfa.n_states, horizon=T, varying_dfa_states=dfa.varying_per_step(T))
+    estimate = _checked_memory(model, counts, n_inputs, s, dfa, T, levels, means)
     return Plan(problem=problem, grid=counts, epsilon=eps, subcells=s, horizon=T, feedback=share,
                 relation=kind, grid_choice=choice, budget=budget, couplings=couplings,
                 points=_points(list(problem.x0) + [tuple(p) for p in x0], _initial_model(base, truth, T)),

@@ -138,7 +138,7 @@ class Problem:
             raise ModelError(f"true_system must be a System, got {type(self.true_system).__name__}",
                              argument="true_system")
         _check_horizon(self.horizon)
-        _check_levels(self.system, self.parameter_levels, self.mean_levels)
+        _check_levels(self.system, self.relation, self.parameter_levels, self.mean_levels)
 
 
 @dataclass(frozen=True)
@@ -215,12 +215,13 @@ def _check_horizon(horizon) -> None:
         raise ModelError(f"horizon must be a positive integer, got {horizon!r}", argument="horizon")
 
 
-def _check_levels(system, parameters, means) -> None:
-    """Refuse levels of Θ that do not apply to ``system`` (named, before any long step)."""
-    if parameters is not None and parameters != "auto":
-        if not isinstance(parameters, dict):
-            raise ModelError(f"parameter_levels must be a dict of parameter counts, 'auto' or None, got "
-                             f"{parameters!r}", argument="parameter_levels")
+def _check_levels(system, relation: str, parameters, means) -> None:
+    """Refuse levels of Θ that do not apply to ``system`` or its relation (named, before any long step)."""
+    explicit = parameters is not None and parameters != "auto"
+    if relation == "stationary" and (explicit or means is not None):
+        raise ModelError("levels of Θ (parameter_levels, mean_levels) are for growing relations, and this "
+                         "problem's relation is 'stationary' (docs/method.md §5.9)", argument="relation")
+    if explicit:
         parameter_levels(system, parameters)
     if means is not None:
         mean_levels(system, means)

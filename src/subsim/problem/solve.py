@@ -19,7 +19,7 @@ from ..abstraction.abstraction import abstract
 from ..abstraction.grid import Grid
 from ..controller.refined import RefinedController
 from ..coupling.relate import growing_report, relation_for
-from ..coupling.levels import mean_levels, set_parameter_levels
+from ..coupling.levels import set_mean_levels, set_parameter_levels
 from ..coupling.report import CouplingReport
 from ..errors import InfeasibleCouplingError, ModelError
 from ..synthesis.design import DesignSearch, abstract_inputs, choose_design, epsilon_text, search_growing
@@ -114,7 +114,7 @@ def _design(plan: Plan, grid: Grid, name: str, model, timings: dict) -> _Design:
 def _growing_design(plan: Plan, name: str, model, timings: dict) -> _Design:
     share = plan.feedback
     levels = set_parameter_levels(model, plan.parameter_levels)
-    means = None if plan.mean_levels is None else mean_levels(model, plan.mean_levels)
+    means = set_mean_levels(model, plan.mean_levels)
     if levels is not None or means is not None:
         plan.log(f"{name}: growing relations over levels of Θ (docs/method.md §5.9): "
                  + ", ".join(([f"parameters {dict(levels.counts)}"] if levels else [])

@@ -559,8 +559,10 @@ def search_growing(model: System | UncertainSystem, dfa: DFA, grid: Sequence[int
             refused = exc
             rows.append({"feedback": None if share is None else list(share), "error": str(exc)})
             return
+        # a growing relation's δ is one number per step: no δ per (cell, input) to hold
         ab = abstract(nominal, grid, inputs, subcells=subcells, n_dfa_states=dfa.n_states, horizon=horizon,
-                      varying_dfa_states=dfa.varying_per_step(horizon), mean_offsets=candidates[0].mean_offsets,
+                      pair_delta=False, varying_dfa_states=dfa.varying_per_step(horizon),
+                      mean_offsets=candidates[0].mean_offsets,
                       level_systems=candidates[0].level_systems(model))
         for rel in candidates:
             res = synthesize(ab, dfa, rel, horizon=horizon, progress=False, model=model)
