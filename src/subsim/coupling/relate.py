@@ -41,7 +41,10 @@ from .relation import Relation
 from .report import CouplingReport
 
 __all__ = ["CouplingSetup", "CouplingReport", "CONSTRUCTIONS", "register", "relate", "floor", "relation_for",
-           "growing_report", "COUPLINGS"]
+           "growing_report", "COUPLINGS", "LEVEL_DETAILS"]
+
+#: The keys of a growing relation's report details that say which levels of Θ it carries (method §5.9).
+LEVEL_DETAILS = ("parameter_levels", "mean_levels", "mean_residual")
 
 #: The couplings :func:`relation_for` offers an uncertain system by default; every name in
 #: :data:`CONSTRUCTIONS` is accepted.
@@ -422,8 +425,8 @@ def growing_report(relation, candidates: list | None = None) -> CouplingReport:
     info = relation.info
     return CouplingReport("growing", info.get("why", ""), delta=[relation.delta_max], residual=info.get("residual"),
                           candidates=candidates,
-                          details={k: info[k] for k in ("deviation", "h0", "hH", "feedback_sup", "mean_levels",
-                                                        "mean_residual", "parameter_levels") if k in info})
+                          details={k: info[k] for k in ("deviation", "h0", "hH", "feedback_sup", *LEVEL_DETAILS)
+                                   if k in info})
 
 
 class Growing:

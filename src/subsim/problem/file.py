@@ -262,11 +262,12 @@ def _abstraction_settings(ab: Table, model: _Model, m: int, q: int) -> dict:
         relation=ab.get("relation", choice(*RELATIONS), default="auto"),
         compare_couplings=ab.get("compare", boolean, default=False),
     )
-    growing = "growing" if settings["relation"] != "stationary" else "stationary"
+    # levels of Θ are for growing relations: "auto" may design one
+    kind = "growing" if settings["relation"] != "stationary" else "stationary"
     levels = ab.get("parameter_levels", lambda v: v if v == "auto" else (
-        None if v == "none" else _parameter_levels(model, growing)(v)), default="auto")
-    settings.update(parameter_levels=None if levels == "auto" and growing == "stationary" else levels,
-                    mean_levels=ab.get("mean_levels", lambda v: None if v == "none" else _mean_levels(model, growing)(v)))
+        None if v == "none" else _parameter_levels(model, kind)(v)), default="auto")
+    settings.update(parameter_levels=None if levels == "auto" and kind == "stationary" else levels,
+                    mean_levels=ab.get("mean_levels", lambda v: None if v == "none" else _mean_levels(model, kind)(v)))
     budget_seconds = ab.get("budget_seconds", positive_number)
     budget_mib = ab.get("budget_mib", positive_number)
     ab.finish()

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..abstraction.grid import Grid
 from ..controller.simulate import MonteCarloEstimate, clopper_pearson, monte_carlo, simulate
+from ..coupling.relate import LEVEL_DETAILS
 from ..errors import ModelError
 from ..parallel import run_tasks
 from ..threads import processes_for
@@ -167,8 +168,7 @@ def _set_row(run, horizon: int) -> dict:
         **({"halfwidths": relation.halfwidths.tolist(), "feedback_candidates": report.candidates}
            if run.coupling == "growing" else {}),
         # the levels of Θ a growing relation's abstraction is robust over (method §5.9)
-        **{k: report.details[k] for k in ("parameter_levels", "mean_levels", "mean_residual")
-           if k in (report.details or {})},
+        **{k: report.details[k] for k in LEVEL_DETAILS if k in (report.details or {})},
         "converged": result.converged,
         "iterations": result.iterations,
     }

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..coupling.relate import LEVEL_DETAILS
 from ..models.uncertain import UncertainSystem
 from ..network.closed_loop import monte_carlo_network
 from ..network.network import Network
@@ -118,7 +119,7 @@ def _local_row(loc, design) -> dict:
             "hold": loc.hold, "timings_s": dict(loc.seconds),
             "feedback": None if loc.feedback is None else list(loc.feedback),
             **({"feedback_search": loc.feedback_search} if loc.feedback_search is not None else {}),
-            **{k: report.details[k] for k in ("mean_levels", "mean_residual", "parameter_levels") if k in (report.details or {})}}
+            **{k: report.details[k] for k in LEVEL_DETAILS if k in (report.details or {})}}
 
 
 def report_network(solution: Solution, out: str | Path, arrays: str = "chosen") -> dict:
