@@ -534,7 +534,11 @@ class TransitionOperator:
         w2 = float(np.sqrt(squares))
         entries = float(sum(2 * b + 1 for b in self.bandwidth))
         kernel = KERNEL_ENTRY_ULPS * _UNIT_ROUNDOFF * entries * top
-        return 16 * _UNIT_ROUNDOFF * np.log2(max(size, 2)) * (w2 * l1 + w1 * l2) + kernel + 1e-300
+        # with mean levels the components are weighed and summed in space, not in the spectrum: each of the
+        # K products and sums rounds by at most u·max|W| (the partial sums stay below max|W|), and the
+        # guard's own subtraction once more
+        summed = 0.0 if self._mixed else (2 * self.noise.n_components + 1) * _UNIT_ROUNDOFF * top
+        return 16 * _UNIT_ROUNDOFF * np.log2(max(size, 2)) * (w2 * l1 + w1 * l2) + kernel + summed + 1e-300
 
     def expectation(self, W: np.ndarray) -> np.ndarray:
         """Lower bound on ``E[W(x̂⁺) | x̂, û]`` for all cells and inputs, shape (n_cells, n_inputs).
