@@ -208,7 +208,20 @@ def synthesis_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_sta
     scores = SECONDS_PER_SCORE + (max(int(levels), 1) - 1) * SECONDS_PER_LEVEL_SCORE
     per_update = n_cells * n_inputs * scores + slower * (n_cells * SECONDS_PER_CELL_UPDATE
                                                          + points * SECONDS_PER_FFT_POINT)
-    return n_cells * n_inputs * max(int(levels), 1) * pair_seconds + updates * per_update
+    return _means_seconds(n_cells, n_inputs, pair_seconds, levels) + updates * per_update
+
+
+def _means_seconds(n_cells: int, n_inputs: int, pair_seconds: float, levels: int = 1) -> float:
+    """Seconds of an abstraction's successor means: every (cell, input), once per dynamics level.
+
+    Parameters
+    ----------
+    n_cells, n_inputs : int
+    pair_seconds : float
+        Seconds per (cell, input) (:func:`pair_seconds`).
+    levels : int, default 1
+    """
+    return n_cells * n_inputs * max(int(levels), 1) * pair_seconds
 
 
 def pair_seconds(system: System, samples: int = 4096) -> float:
@@ -267,8 +280,7 @@ def run_seconds(n_cells: int, n_inputs: int, horizon: int, varying_dfa_states: f
         As for :func:`choose_grid`.
     """
     one = synthesis_seconds(n_cells, n_inputs, horizon, varying_dfa_states, fft_points, pair_seconds, levels)
-    # the means of every (cell, input) and level: once per abstraction
-    build = n_cells * n_inputs * max(int(levels), 1) * pair_seconds
+    build = _means_seconds(n_cells, n_inputs, pair_seconds, levels)  # once per abstraction
     built = syntheses if abstractions is None else min(int(abstractions), syntheses)
     return syntheses * one - (syntheses - built) * build + coupling_seconds(n_cells, coupling_builds, regions)
 

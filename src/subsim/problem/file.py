@@ -559,35 +559,34 @@ def _local_design(ab: Table, model: _Model, internal: list[int]) -> LocalDesign:
     return design
 
 
-def _parameter_levels(model: _Model, relation: str):
-    """The reader of ``parameter_levels``: parts per uncertain dynamics parameter (growing relations)."""
+def _growing_only(relation: str, levels_of, read):
+    """A reader of a levels key: growing relations only, the value read, then refused here (naming why) where
+    ``levels_of`` refuses it for this model."""
     def convert(v):
         if relation != "growing":
             raise ValueError('is for growing relations (relation = "growing") only')
-        if not isinstance(v, dict):
-            raise ValueError(f"must be a table of parameter = parts, e.g. {{ c = 4 }}, got {v!r}")
+        out = read(v)
         try:
-            parameter_levels(model.system, v)  # refused here, naming why
-        except ModelError as exc:
-            raise ValueError(str(exc)) from exc
-        return dict(v)
-    return convert
-
-
-def _mean_levels(model: _Model, relation: str):
-    """The reader of ``mean_levels``: levels per state axis of the uncertain noise means (growing relations)."""
-    n = len(model.states)
-
-    def convert(v):
-        if relation != "growing":
-            raise ValueError('is for growing relations (relation = "growing") only')
-        out = tuple(int_vector(n, "state")(v))
-        try:
-            mean_levels(model.system, out)  # refused here, naming why, if the noise means are not uncertain
+            levels_of(out)
         except ModelError as exc:
             raise ValueError(str(exc)) from exc
         return out
     return convert
+
+
+def _parameter_levels(model: _Model, relation: str):
+    """The reader of ``parameter_levels``: parts per uncertain dynamics parameter (growing relations)."""
+    def read(v):
+        if not isinstance(v, dict):
+            raise ValueError(f"must be a table of parameter = parts, e.g. {{ c = 4 }}, got {v!r}")
+        return dict(v)
+    return _growing_only(relation, lambda v: parameter_levels(model.system, v), read)
+
+
+def _mean_levels(model: _Model, relation: str):
+    """The reader of ``mean_levels``: levels per state axis of the uncertain noise means (growing relations)."""
+    return _growing_only(relation, lambda v: mean_levels(model.system, v),
+                         lambda v: tuple(int_vector(len(model.states), "state")(v)))
 
 
 def _refuse_unused(table: Table, params: dict, dynamics: SymbolicDynamics, noise: list) -> None:

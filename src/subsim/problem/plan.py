@@ -494,6 +494,18 @@ def run_cost(kind: str, epsilon, share, model, n_sets: int, n_compared: int, cou
             regions)
 
 
+def searched_shares(model, share) -> list:
+    """The shares a growing search of the plan's feedback setting tries: "auto" its shares and no feedback
+    (:func:`~subsim.synthesis.design.search_growing`), else the one given.
+
+    Parameters
+    ----------
+    model : System or UncertainSystem
+    share : tuple, None or "auto"
+    """
+    return growing_shares(model.nominal) + [None] if share == "auto" else [share]
+
+
 def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon: int, share,
                         parameter_levels=None) -> tuple[int, int]:
     """``(syntheses, abstractions)`` of one set's growing search on ``grid``: one synthesis per distinct
@@ -515,8 +527,7 @@ def growing_search_size(model, grid: Grid, input_levels, subcells: int, horizon:
         The dynamics levels the search's relations carry (they change which shares fit).
     """
     total = shares = 0
-    tried = growing_shares(model.nominal) + [None] if share == "auto" else [share]
-    for sh in tried:
+    for sh in searched_shares(model, share):
         try:
             total += len(growing_finalists(model, grid, input_levels, subcells, horizon, sh,
                                            parameter_levels=parameter_levels)[2])
@@ -614,11 +625,9 @@ def _auto_levels(problem: Problem, share) -> dict | None:
     n = model.nominal.n_states
     grid = Grid(model.nominal.state_space, [max(20, round(LEVELS_PROBE_CELLS ** (1 / n)))] * n)
     widths = model.nominal.narrowest_region_widths()
-    shares = growing_shares(model.nominal) + [None] if share == "auto" else [share]
-
     def least_growth(levels):
         growth = []
-        for sh in shares:
+        for sh in searched_shares(model, share):
             try:
                 found = growing_finalists(model, grid, problem.input_levels, problem.subcells, problem.horizon, sh,
                                           finalists=1, parameter_levels=levels)[2]
